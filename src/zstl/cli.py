@@ -1,0 +1,138 @@
+"""``zstl <command>``: argument parsing only; the work is done by ``zstl.stages`` and the library.
+
+Expected failures (bad params, missing or corrupt data, bad input files) print one
+``error:`` line and exit with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from pathlib import Path
+from typing import Callable
+
+from zstl.errors import UserError
+
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+
+
+
+def _params(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file (default: params.yaml)")
+
+
+def _stage(module: str, func: str = "run") -> Callable[..., object]:
+    def call(**kwargs: object) -> object:
+        return getattr(importlib.import_module(f"zstl.{module}"), func)(**kwargs)
+
+    return call
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="zstl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("generate", help="generate the main and zero-shot datasets")
+    _params(p)
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--metrics", type=Path, required=True, help="throughput metrics JSON")
+    p.set_defaults(func=_stage("stages.generate"), keys=("params", "out", "metrics"))
+
+    p = sub.add_parser("split", help="split the main set into train/val/test")
+    _params(p)
+    p.add_argument("--data", type=Path, required=True, help="main dataset directory")
+    p.add_argument("--out", type=Path, required=True, help="output directory for train/, val/, test/")
+    p.add_argument("--metrics", type=Path, required=True, help="split sizes JSON")
+    p.set_defaults(func=_stage("stages.split"), keys=("params", "data", "out", "metrics"))
+
+    p = sub.add_parser("show", help="render one sample to PNG")
+    _params(p)
+    p.add_argument("--data", type=Path, required=True, help="dataset directory or shard")
+    p.add_argument("--index", type=int, default=0, help="row index in the dataset")
+    p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    p.set_defaults(func=_stage("render", "show"), keys=("params", "data", "index", "out"))
+
+    p = sub.add_parser("bench", help="print throughput figures")
+    p.add_argument("what", choices=["generate"], help="what to benchmark")
+    _params(p)
+    p.add_argument("--samples", type=int, default=200, help="samples to generate")
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.set_defaults(func=_stage("bench"), keys=("what", "params", "samples", "workers"))
+
+    _add_later_stages(sub)
+    return parser
+
+
+def _add_later_stages(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("info", help="print model parameter counts")
+    _params(p)
+    p.set_defaults(func=_stage("stages.info"), keys=("params",))
+
+    for name, module, prev in (
+        ("train-embedding", "stages.train_embedding", None),
+        ("train-trajectory", "stages.train_trajectory", "--embedding"),
+    ):
+        p = sub.add_parser(name, help=f"stage {name}")
+        _params(p)
+        p.add_argument("--train", type=Path, required=True, help="train split directory")
+        p.add_argument("--val", type=Path, required=True, help="val split directory")
+        if prev:
+            p.add_argument(prev, type=Path, required=True, help="embedding model directory")
+        p.add_argument("--out", type=Path, required=True, help="model output directory")
+        p.add_argument("--log-csv", type=Path, required=True, help="per-epoch metrics CSV")
+        keys = ("params", "train", "val", "out", "log_csv") + (("embedding",) if prev else ())
+        p.set_defaults(func=_stage(module), keys=keys)
+
+    p = sub.add_parser("evaluate", help="stage evaluate")
+    _params(p)
+    p.add_argument("--splits", type=Path, required=True, help="directory with test/")
+    p.add_argument("--generated", type=Path, required=True, help="directory with the zero-shot sets")
+    p.add_argument("--trajectory", type=Path, required=True, help="trajectory model directory")
+    p.add_argument("--embedding", type=Path, required=True, help="embedding model directory")
+    p.add_argument("--future-trajectory", type=Path, default=None, help="optional model trained on lidar.context=future")
+    p.add_argument("--metrics-dir", type=Path, required=True, help="directory for metrics/*.json")
+    p.add_argument("--out", type=Path, required=True, help="directory for per-sample predictions")
+    p.set_defaults(
+        func=_stage("stages.evaluate"),
+        keys=("params", "splits", "generated", "trajectory", "embedding", "future_trajectory", "metrics_dir", "out"),
+    )
+
+    p = sub.add_parser("plot", help="stage plot")
+    _params(p)
+    p.add_argument("--eval", type=Path, required=True, help="evaluate's prediction directory")
+    p.add_argument("--metrics-dir", type=Path, required=True, help="directory of metrics/*.json")
+    p.add_argument("--logs", type=Path, required=True, help="directory of the per-epoch CSVs")
+    p.add_argument("--out", type=Path, required=True, help="plots directory")
+    p.set_defaults(func=_stage("stages.plot"), keys=("params", "eval", "metrics_dir", "logs", "out"))
+
+    p = sub.add_parser("predict", help="predict a trajectory for a scene and an instruction")
+    p.add_argument("--checkpoint", type=Path, required=True, help="trajectory model directory or checkpoint file")
+    p.add_argument("--scene", type=Path, default=None, help="scene JSON file (see README for the schema)")
+    p.add_argument("--data", type=Path, default=None, help="dataset directory, with --sample-id")
+    p.add_argument("--sample-id", default=None, help="sample id in --data")
+    p.add_argument("--instruction", required=True, help="instruction text")
+    p.add_argument("--png", type=Path, default=None, help="optional PNG of the plan")
+    p.set_defaults(func=_stage("predict"), keys=("checkpoint", "scene", "data", "sample_id", "instruction", "png"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    kwargs = {k: getattr(args, k) for k in args.keys}
+    kwargs = {("params_path" if k == "params" else k): v for k, v in kwargs.items()}
+    try:
+        args.func(**kwargs)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

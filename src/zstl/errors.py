@@ -1,0 +1,8 @@
+"""Errors caused by the user's input (params, data files, scene files, instructions).
+
+The CLI reports a ``UserError`` as one ``error:`` line and exit status 2.
+"""
+
+
+class UserError(Exception):
+    """Bad input: the message names the problem and how to fix it."""

@@ -1,0 +1,75 @@
+"""Planar unicycle kinematics: THE rollout used by the simulator, the losses and the evaluator.
+
+Commands are normalised ``[v, 0, omega]`` in [-1, 1]^3; the physical speeds are
+``v * v_max`` (m/s) and ``omega * w_max`` (rad/s). One explicit Euler step is
+
+    x += v cos(theta) dt,   y += v sin(theta) dt,   theta += omega dt
+
+so within a step the robot moves on a straight segment at the step's start heading.
+The rollout is written with cumulative sums: batched, loop-free and differentiable.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def rollout(
+    actions: Tensor,
+    start: Tensor,
+    *,
+    dt: float,
+    v_max: float,
+    w_max: float,
+    mask: Tensor | None = None,
+) -> Tensor:
+    """Integrate normalised commands from a start pose.
+
+    Args:
+        actions: (..., T, 3) normalised commands ``[v, 0, omega]``.
+        start: (..., 3) start pose ``[x, y, theta]``.
+        mask: optional (..., T) 0/1; masked steps are executed as zero commands.
+
+    Returns:
+        (..., T + 1, 3) poses, the start pose first.
+    """
+    if mask is not None:
+        actions = actions * mask.unsqueeze(-1).to(actions.dtype)
+    v = actions[..., 0] * (v_max * dt)  # (..., T) metres per step
+    w = actions[..., 2] * (w_max * dt)  # (..., T) radians per step
+    theta0 = start[..., 2:3]
+    # heading at the beginning of each step: theta_t = theta_0 + sum_{s<t} w_s
+    theta = torch.cat([theta0, theta0 + torch.cumsum(w, dim=-1)], dim=-1)  # (..., T+1)
+    dx = v * torch.cos(theta[..., :-1])
+    dy = v * torch.sin(theta[..., :-1])
+    x = torch.cat([start[..., 0:1], start[..., 0:1] + torch.cumsum(dx, dim=-1)], dim=-1)
+    y = torch.cat([start[..., 1:2], start[..., 1:2] + torch.cumsum(dy, dim=-1)], dim=-1)
+    return torch.stack([x, y, theta], dim=-1)
+
+
+def interpolate_positions(poses: Tensor, substeps: int) -> Tensor:
+    """Positions along the swept path, ``substeps`` points per control step.
+
+    Within an Euler step the robot moves on a straight segment, so linear
+    interpolation between consecutive poses is exact.
+
+    Args:
+        poses: (..., T + 1, 3) from ``rollout``.
+
+    Returns:
+        (..., T * substeps + 1, 2) positions, start and end included.
+    """
+    xy = poses[..., :2]
+    if substeps == 1:
+        return xy
+    a, b = xy[..., :-1, :], xy[..., 1:, :]  # (..., T, 2)
+    frac = torch.arange(substeps, dtype=xy.dtype, device=xy.device) / substeps  # (S,)
+    pts = a.unsqueeze(-2) + (b - a).unsqueeze(-2) * frac[:, None]  # (..., T, S, 2)
+    pts = pts.flatten(-3, -2)  # (..., T*S, 2)
+    return torch.cat([pts, xy[..., -1:, :]], dim=-2)
+
+
+def wrap_angle(theta: Tensor) -> Tensor:
+    """Wrap angles to (-pi, pi]."""
+    return torch.atan2(torch.sin(theta), torch.cos(theta))

@@ -1,0 +1,257 @@
+"""Trajectory mode: a 101-token context decoded into 50 Gaussian velocity commands.
+
+The context is 49 depth tokens (ResNet-18 map + row/column position embeddings),
+51 LiDAR tokens (one per scan + temporal position embeddings) and one text token
+([CLS] pooling), each plus a learned modality embedding, all at width ``dim``.
+
+The decoder follows DETR (``models/transformer.py`` of facebookresearch/detr):
+``num_steps`` learnable queries decoded from zeros, the query embedding re-added at
+every layer, post-norm layers, and the last layer's output read out. The
+alternative is an autoregressive LSTM. Both end in ``GaussianHead``: linear mean
+and log-variance, the log-variance clamped to [-10, 2].
+
+The mean is not squashed with tanh: expert commands sit exactly at the bounds +-1
+(full speed), which a tanh only reaches at infinite pre-activation, and the NLL stays
+the plain Gaussian one. Code that executes ``mu`` should clamp it to [-1, 1].
+
+For the contrastive regulariser the model also returns unit embeddings of the
+modalities in ``trajectory.contrastive_pairs``: the mean of each modality's projected
+tokens, and the projected ``ActionEncoder`` output for the ground-truth actions.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from zstl import keys
+from zstl.config import MODALITIES, Params, TrajectoryConfig
+from zstl.models.encoders import RESNET_STRIDE, ActionEncoder, DepthEncoder, LidarEncoder, Projection
+from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
+from zstl.models.text import TextEncoder, build_text_encoder
+
+LOG_VAR_MIN, LOG_VAR_MAX = -10.0, 2.0
+
+
+class GaussianHead(nn.Module):
+    """(..., d) -> mean (..., 3) and clamped log-variance (..., 3)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.mu = nn.Linear(dim, 3)
+        self.log_var = nn.Linear(dim, 3)
+
+    def forward(self, h: Tensor) -> tuple[Tensor, Tensor]:
+        return self.mu(h), self.log_var(h).clamp(LOG_VAR_MIN, LOG_VAR_MAX)
+
+
+class GridPositionEmbedding(nn.Module):
+    """Learned 2-D positions as row + column embeddings: () -> (rows*cols, d), row-major."""
+
+    def __init__(self, rows: int, cols: int, dim: int) -> None:
+        super().__init__()
+        self.row = nn.Embedding(rows, dim)
+        self.col = nn.Embedding(cols, dim)
+
+    def forward(self) -> Tensor:
+        return (self.row.weight[:, None] + self.col.weight[None, :]).flatten(0, 1)
+
+
+class ContextAssembler(nn.Module):
+    """Adds position and modality embeddings and concatenates depth, LiDAR and text tokens."""
+
+    def __init__(self, dim: int, grid: int, num_scans: int) -> None:
+        super().__init__()
+        self.depth_pos = GridPositionEmbedding(grid, grid, dim)
+        self.lidar_pos = nn.Embedding(num_scans, dim)
+        self.modality = nn.Embedding(3, dim)
+
+    def forward(self, depth: Tensor, lidar: Tensor, text: Tensor) -> Tensor:
+        """(B, 49, d), (B, 51, d), (B, 1, d) -> (B, 101, d)."""
+        parts = (depth + self.depth_pos(), lidar + self.lidar_pos.weight[: lidar.shape[1]], text)
+        return torch.cat([p + self.modality.weight[i] for i, p in enumerate(parts)], dim=1)
+
+
+class DecoderLayer(nn.Module):
+    """DETR post-norm decoder layer; ``query_pos`` is added to the queries of both attentions."""
+
+    def __init__(self, dim: int, heads: int, ffn_dim: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.ReLU(), nn.Dropout(dropout), nn.Linear(ffn_dim, dim))
+        self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, tgt: Tensor, query_pos: Tensor, memory: Tensor) -> Tensor:
+        q = tgt + query_pos
+        tgt = self.norms[0](tgt + self.dropout(self.self_attn(q, q, tgt, need_weights=False)[0]))
+        attended = self.cross_attn(tgt + query_pos, memory, memory, need_weights=False)[0]
+        tgt = self.norms[1](tgt + self.dropout(attended))
+        return self.norms[2](tgt + self.dropout(self.ffn(tgt)))
+
+
+class TransformerDecoder(nn.Module):
+    """Learnable queries attending to the context: (B, N, d) -> mu, log_var (B, T, 3)."""
+
+    def __init__(self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int, ffn_dim: int = 2048) -> None:
+        super().__init__()
+        self.queries = nn.Embedding(num_steps, dim)
+        self.layers = nn.ModuleList(DecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(layers))
+        self.head = GaussianHead(dim)
+
+    def forward(self, context: Tensor) -> tuple[Tensor, Tensor]:
+        query_pos = self.queries.weight.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, T, d)
+        tgt = torch.zeros_like(query_pos)
+        for layer in self.layers:
+            tgt = layer(tgt, query_pos, context)
+        return self.head(tgt)
+
+
+class LSTMDecoder(nn.Module):
+    """Autoregressive LSTM: (B, N, d) -> mu, log_var (B, T, 3).
+
+    Step t reads the previous predicted mean (zeros at t = 0) and an attention-pooled
+    context vector whose query is the previous LSTM output (the mean context at t = 0).
+    """
+
+    def __init__(self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int) -> None:
+        super().__init__()
+        self.attend = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.inp = nn.Linear(dim + 3, dim)
+        self.lstm = nn.LSTM(dim, dim, num_layers=layers, batch_first=True, dropout=dropout if layers > 1 else 0.0)
+        self.dropout = nn.Dropout(dropout)
+        self.head = GaussianHead(dim)
+        self.num_steps = num_steps
+
+    def forward(self, context: Tensor) -> tuple[Tensor, Tensor]:
+        query = context.mean(dim=1, keepdim=True)  # (B, 1, d)
+        prev_mu = context.new_zeros(context.shape[0], 1, 3)
+        state = None
+        mus, log_vars = [], []
+        for _ in range(self.num_steps):
+            pooled = self.attend(query, context, context, need_weights=False)[0]  # (B, 1, d)
+            query, state = self.lstm(self.inp(torch.cat([pooled, prev_mu], dim=-1)), state)
+            prev_mu, log_var = self.head(self.dropout(query))
+            mus.append(prev_mu)
+            log_vars.append(log_var)
+        return torch.cat(mus, dim=1), torch.cat(log_vars, dim=1)
+
+
+def build_decoder(cfg: TrajectoryConfig, num_steps: int = keys.HORIZON) -> nn.Module:
+    decoder = TransformerDecoder if cfg.decoder == "transformer" else LSTMDecoder
+    return decoder(dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps)
+
+
+def pair_modalities(pairs: Mapping[str, float]) -> tuple[str, ...]:
+    """Modalities named by ``a-b`` pair keys, in ``MODALITIES`` order."""
+    named = {m for key in pairs for m in key.split("-")}
+    return tuple(m for m in MODALITIES if m in named)
+
+
+class TrajectoryModel(nn.Module):
+    """forward(batch) -> {"mu": (B,T,3), "log_var": (B,T,3), "embeddings": {modality: (B,dim)}}.
+
+    The batch needs "instruction", "lidar" and "depth" or precomputed "depth_features"
+    (B, 512, 7, 7); "actions" and "mask" only when "action" is a contrastive modality.
+    """
+
+    def __init__(
+        self,
+        text: TextEncoder,
+        depth: DepthEncoder,
+        lidar: LidarEncoder,
+        decoder: nn.Module,
+        *,
+        dim: int,
+        tau: float,
+        action: ActionEncoder | None = None,
+        contrastive_modalities: tuple[str, ...] = ("text", "action"),
+        dropout: float = 0.1,
+        image_size: int = keys.IMAGE_SIZE,
+        num_scans: int = keys.NUM_SCANS,
+    ) -> None:
+        super().__init__()
+        if "action" in contrastive_modalities and action is None:
+            raise ValueError("an ActionEncoder is needed for an 'action' contrastive modality")
+        self.text, self.depth, self.lidar, self.action = text, depth, lidar, action
+        in_dims = {"text": text.out_dim, "depth": depth.out_dim, "lidar": lidar.out_dim}
+        if action is not None:
+            in_dims["action"] = action.out_dim
+        self.proj = nn.ModuleDict({m: Projection(d, dim, dropout) for m, d in in_dims.items()})
+        self.context = ContextAssembler(dim, image_size // RESNET_STRIDE, num_scans)
+        self.decoder = decoder
+        self.contrastive_modalities = contrastive_modalities
+        self.register_buffer("log_logit_scale", torch.tensor(math.log(1.0 / tau)))
+
+    def logit_scale(self) -> Tensor:
+        """The fixed InfoNCE scale 1/tau of the contrastive regulariser."""
+        return self.log_logit_scale.exp()
+
+    def tokens(self, batch: Mapping[str, object]) -> dict[str, Tensor]:
+        """Projected tokens per modality, before position embeddings."""
+        fmap = self.depth.batch_feature_map(batch)
+        return {
+            "depth": self.proj["depth"](self.depth.tokens(fmap)),  # (B, 49, d)
+            "lidar": self.proj["lidar"](self.lidar(batch["lidar"])),  # (B, 51, d)
+            "text": self.proj["text"](self.text(batch["instruction"])).unsqueeze(1),  # (B, 1, d)
+        }
+
+    def embeddings(self, tokens: Mapping[str, Tensor], batch: Mapping[str, object]) -> dict[str, Tensor]:
+        """Unit embeddings of the contrastive modalities, (B, d) each."""
+        out = {}
+        for m in self.contrastive_modalities:
+            if m == "action":
+                pooled = self.proj["action"](self.action(batch["actions"], batch["mask"]))
+            else:
+                pooled = tokens[m].mean(dim=1)
+            out[m] = F.normalize(pooled, dim=-1)
+        return out
+
+    def forward(self, batch: Mapping[str, object]) -> dict[str, object]:
+        tokens = self.tokens(batch)
+        mu, log_var = self.decoder(self.context(tokens["depth"], tokens["lidar"], tokens["text"]))
+        return {"mu": mu, "log_var": log_var, "embeddings": self.embeddings(tokens, batch)}
+
+
+def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -> TrajectoryModel:
+    """The trajectory model of ``params``; ``text`` replaces the encoder named by ``text.model``.
+
+    ``trajectory.freeze_vision`` freezes the ResNet-18 backbone (kept in eval mode).
+    """
+    cfg = params.trajectory
+    modalities = pair_modalities(cfg.contrastive_pairs)
+    return TrajectoryModel(
+        text if text is not None else build_text_encoder(params.text, pooling="cls"),
+        build_depth_encoder(params.vision, freeze=cfg.freeze_vision),
+        build_lidar_encoder(params.lidar),
+        build_decoder(cfg),
+        dim=cfg.dim,
+        tau=params.tau,
+        action=ActionEncoder(params.embedding.action_hidden) if "action" in modalities else None,
+        contrastive_modalities=modalities,
+        dropout=cfg.dropout,
+    )
+
+
+def load_encoders_from_embedding(model: TrajectoryModel, embedding_state: Mapping[str, Tensor]) -> list[str]:
+    """Initialise ``model``'s encoders from an ``EmbeddingModel`` state dict.
+
+    Loads every entry under the shared encoder attributes (``text.``: the text
+    backbone and its LayerNorm; ``depth.``: ResNet-18 and its LayerNorm; ``lidar.``:
+    the conv or LSTM layers and LayerNorm; ``action.``: the action MLP) whose name
+    and shape match. Projections, which map to a different width, are not loaded.
+    Clears the text feature cache. Returns the names loaded, sorted.
+    """
+    own = model.state_dict()
+    prefixes = tuple(f"{m}." for m in MODALITIES)  # encoder attributes are named by modality
+    matched = {
+        k: v for k, v in embedding_state.items() if k.startswith(prefixes) and k in own and own[k].shape == v.shape
+    }
+    model.load_state_dict(matched, strict=False)
+    model.text.clear_cache()
+    return sorted(matched)

@@ -1,0 +1,95 @@
+"""One dataset sample: scene, task, expert, approach path, sensors and instruction.
+
+Each sample is a pure function of ``(seed, dataset, index)``: its random generator is
+seeded from those three numbers only, so the bytes written do not depend on the
+number of worker processes or on the order in which samples are made.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from zstl import keys
+from zstl.config import DataConfig, LidarConfig
+from zstl.sim.instructions import CATEGORIES, phrasings, render
+from zstl.sim.scene import Scene, make_scene
+from zstl.sim.sensors import depth_image, lidar_scans
+from zstl.sim.tasks import Infeasible, approach_path, expert_poses, sample_task
+
+DATASET_CODES = {keys.MAIN: 0, keys.ZS_INSTRUCTIONS: 1, keys.ZS_LAYOUTS: 2}
+MAX_ATTEMPTS = 500
+
+
+def sample_rng(seed: int, dataset: str, index: int) -> np.random.Generator:
+    return np.random.default_rng([seed, DATASET_CODES[dataset], index])
+
+
+def _families(cfg: DataConfig, dataset: str) -> tuple[str, ...]:
+    return (cfg.zs_layout_family,) if dataset == keys.ZS_LAYOUTS else cfg.main_families
+
+
+def _feasible_task(category: str, cfg: DataConfig, lidar: LidarConfig, dataset: str, rng: np.random.Generator):
+    families = _families(cfg, dataset)
+    for _ in range(MAX_ATTEMPTS):
+        scene = make_scene(families[int(rng.integers(len(families)))], cfg, rng)
+        try:
+            return sample_task(category, scene, cfg, lidar.max_range, rng)
+        except Infeasible:
+            continue
+    raise RuntimeError(
+        f"no feasible {category!r} task in {MAX_ATTEMPTS} scenes of {list(families)}: "
+        "check data.arena_size, data.robot_radius and data.max_obstacles"
+    )
+
+
+def pad_actions(actions: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-pad (T, 3) commands to (horizon, 3) and return the 0/1 mask (horizon,)."""
+    out = np.zeros((horizon, 3))
+    out[: len(actions)] = actions
+    mask = np.zeros(horizon)
+    mask[: len(actions)] = 1.0
+    return out, mask
+
+
+def scene_columns(scene: Scene) -> dict:
+    """The scene's primitives as flat float lists, walls first among the boxes."""
+    return {
+        keys.SEGMENTS: scene.segments.astype(np.float32).ravel(),
+        keys.BOXES: scene.boxes.astype(np.float32).ravel(),
+        keys.CIRCLES: scene.circles.astype(np.float32).ravel(),
+        keys.WALL_BOXES: scene.wall_boxes,
+        keys.FREE_CELLS: scene.free.astype(np.uint8).ravel(),
+    }
+
+
+def make_sample(cfg: DataConfig, lidar: LidarConfig, seed: int, dataset: str, index: int) -> dict:
+    """Build sample ``index`` of ``dataset`` as a row of column name -> value."""
+    rng = sample_rng(seed, dataset, index)
+    category = CATEGORIES[index % len(CATEGORIES)]
+    scene, start, expert = _feasible_task(category, cfg, lidar, dataset, rng)
+    actions, mask = pad_actions(expert.actions, cfg.horizon)
+    poses = expert_poses(actions, start, cfg)  # (51, 3); stays put after the last valid step
+    history = approach_path(scene, start, cfg, rng)  # (51, 3), ends at start
+    scans = lidar_scans(scene, np.concatenate([history, poses[1:]]), lidar.num_rays, lidar.max_range)
+    template = int(rng.choice(phrasings(category, cfg.held_out_phrasings, dataset == keys.ZS_INSTRUCTIONS)))
+    return {
+        keys.SAMPLE_ID: f"{dataset}-{index:06d}",
+        keys.CATEGORY: category,
+        keys.CATEGORY_ID: CATEGORIES.index(category),
+        keys.TASK_PARAMS: json.dumps(expert.task, sort_keys=True),
+        keys.INSTRUCTION: render(category, expert.task, template, rng),
+        keys.TEMPLATE_ID: f"{category}/{template}",
+        keys.FAMILY: scene.family,
+        **scene_columns(scene),
+        keys.START: start.astype(np.float32),
+        keys.DEPTH: depth_image(scene, start, cfg.camera).ravel(),
+        keys.LIDAR_HISTORY: scans[: cfg.horizon + 1].ravel(),
+        keys.LIDAR_FUTURE: scans[cfg.horizon :].ravel(),
+        keys.ACTIONS: actions.astype(np.float32).ravel(),
+        keys.MASK: mask.astype(np.float32),
+        keys.EXPERT_POSES: poses.astype(np.float32).ravel(),
+        keys.APPROACH_POSES: history.astype(np.float32).ravel(),
+    }
+

@@ -1,0 +1,88 @@
+"""LiDAR scans and egocentric depth images, both rendered by ``geometry.raycast``.
+
+LiDAR: ``num_rays`` rays at equal angles over the full circle, starting straight
+ahead and going counter-clockwise, from the robot centre. Ranges are clipped at
+``max_range`` and mapped linearly to [-1, 1] (-1 = touching, 1 = nothing in range).
+
+Depth: a forward-facing pinhole camera at height ``camera.height`` with a square
+``fov_deg`` field of view. Each image column is one horizontal ray; a pixel sees
+the floor, the vertical face of the primitive that column hits (each primitive has
+a height: walls, boxes, cylinders), or nothing. Pixel values are the forward
+(z-) depth over ``max_depth``, clipped to [0, 1]: near is dark (0), far is bright (1).
+The world is 2-D, so an object hidden behind a nearer, lower one stays hidden.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from zstl.config import CameraConfig
+from zstl.sim.geometry import raycast
+from zstl.sim.scene import Scene
+
+
+def lidar_angles(num_rays: int) -> np.ndarray:
+    """(R,) ray angles in the robot frame, rad: 0 is straight ahead, counter-clockwise."""
+    return np.arange(num_rays) * (2 * np.pi / num_rays)
+
+
+def normalize_ranges(ranges: np.ndarray, max_range: float) -> np.ndarray:
+    return 2.0 * np.asarray(ranges) / max_range - 1.0
+
+
+def denormalize_ranges(scan: np.ndarray, max_range: float) -> np.ndarray:
+    return (np.asarray(scan) + 1.0) * (max_range / 2.0)
+
+
+def lidar_scans(scene: Scene, poses: np.ndarray, num_rays: int, max_range: float) -> np.ndarray:
+    """Normalised scans at each pose.
+
+    Args:
+        poses: (P, 3) world poses; repeated poses are cast once.
+
+    Returns:
+        (P, num_rays) float32 in [-1, 1].
+    """
+    poses, inverse = np.unique(np.asarray(poses, dtype=np.float64), axis=0, return_inverse=True)
+    angles = poses[:, 2:3] + lidar_angles(num_rays)[None, :]  # (U, R), U unique poses
+    origins = np.ascontiguousarray(np.broadcast_to(poses[:, None, :2], angles.shape + (2,)))
+    ranges, _ = raycast(
+        scene.batch,
+        torch.as_tensor(origins.reshape(1, -1, 2), dtype=torch.float32),
+        torch.as_tensor(angles.reshape(1, -1), dtype=torch.float32),
+        max_range,
+    )
+    scans = normalize_ranges(ranges.reshape(angles.shape).numpy(), max_range).astype(np.float32)
+    return scans[inverse.reshape(-1)]
+
+
+def depth_image(scene: Scene, pose: np.ndarray, cam: CameraConfig) -> np.ndarray:
+    """(H, W) float32 depth in [0, 1] seen from ``pose``; column 0 is the robot's left."""
+    size = cam.image_size
+    focal = (size / 2) / math.tan(math.radians(cam.fov_deg) / 2)
+    offsets = (size / 2 - np.arange(size) - 0.5) / focal  # (W,) tan of the column angle, left positive
+    alpha = np.arctan(offsets)
+    angles = pose[2] + alpha
+    origins = np.tile(np.asarray(pose[:2], dtype=np.float64), (size, 1))
+    far = cam.max_depth / np.cos(alpha).min()  # slant range that reaches max_depth at the image edge
+    t, index = raycast(
+        scene.batch,
+        torch.as_tensor(origins[None], dtype=torch.float32),
+        torch.as_tensor(angles[None], dtype=torch.float32),
+        float(far),
+    )
+    t, index = t[0].numpy().astype(np.float64), index[0].numpy()
+    z_hit = t * np.cos(alpha)  # (W,) forward depth of the hit face
+    heights = scene.heights(cam.wall_height, cam.box_height, cam.cylinder_height)
+    top = np.where(index >= 0, heights[np.clip(index, 0, None)], 0.0)  # (W,)
+    rows = ((size / 2 - np.arange(size) - 0.5) / focal)[:, None]  # (H, 1) tan of the row elevation, up positive
+    elevation = cam.height + rows * z_hit[None, :]  # (H, W) height where the pixel ray meets the face
+    sees_face = (index[None, :] >= 0) & (elevation >= 0) & (elevation <= top[None, :])
+    with np.errstate(divide="ignore"):
+        z_floor = np.where(rows < 0, cam.height / -rows, np.inf) * np.ones((1, size))
+    depth = np.where(sees_face, z_hit[None, :], np.inf)
+    depth = np.minimum(depth, z_floor)
+    return (np.minimum(depth, cam.max_depth) / cam.max_depth).astype(np.float32)

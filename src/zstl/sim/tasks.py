@@ -1,0 +1,342 @@
+"""The eleven task categories: feasible start poses and rule-based expert trajectories.
+
+Every expert outputs normalised commands ``[v, 0, omega]`` (|v|, |omega| <= 1) for at
+most ``horizon`` steps; the poses always come from ``kinematics.rollout``. An expert
+is accepted only if the robot disc stays clear of every primitive along the swept
+path (``geometry.sdf`` on sub-stepped positions). Open-loop primitives (forward,
+turns, stop, ...) use full speed with a fractional last step so distances and
+angles are exact. Perception-dependent experts (approach, follow_corridor,
+take_opening, go_around) are pure-pursuit trackers of a path derived from the
+geometry around the start pose, which the start LiDAR scan and depth image show.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from zstl.config import DataConfig
+from zstl.kinematics import interpolate_positions, rollout
+from zstl.sim.geometry import raycast, sdf
+from zstl.sim.scene import Scene
+
+FORWARD_DISTANCES = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+BACKWARD_DISTANCES = (0.5, 1.0, 1.5, 2.0)
+TURN_ANGLES = (45, 90, 135)
+FTT_DISTANCES = (0.5, 1.0, 1.5, 2.0)
+SIDES = ("left", "right")
+
+CLEARANCE_SLACK = 0.02  # m kept between the robot disc and any primitive
+PATH_SPEED = 0.8  # normalised cruise speed of the path-tracking experts
+LOOKAHEAD = 0.6  # m, pure-pursuit look-ahead distance
+SUBSTEPS = 5
+MAX_OPENING_DISTANCE = 2.4  # m from the start to the turn, so the turn happens within the horizon
+
+# grid directions (d_row, d_col) and their headings
+_DIRS = ((0, 1), (1, 0), (0, -1), (-1, 0))
+_DIR_HEADING = {(0, 1): 0.0, (1, 0): math.pi / 2, (0, -1): math.pi, (-1, 0): -math.pi / 2}
+
+
+class Infeasible(Exception):
+    """The sampled scene and start pose do not admit this task."""
+
+
+@dataclass(frozen=True)
+class Expert:
+    """An expert demonstration: commands (T, 3) with T <= horizon, and the task parameters."""
+
+    actions: np.ndarray
+    task: dict
+
+
+def _t(x: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x), dtype=torch.float64)
+
+
+def expert_poses(actions: np.ndarray, start: np.ndarray, cfg: DataConfig) -> np.ndarray:
+    """(T + 1, 3) poses of ``actions`` (T, 3) from ``start``, by the shared rollout."""
+    return rollout(_t(actions), _t(start), dt=cfg.dt, v_max=cfg.v_max, w_max=cfg.w_max).numpy()
+
+
+def path_clearance(scene: Scene, poses: np.ndarray) -> float:
+    """Minimum signed distance from the swept centre path of ``poses`` (T + 1, 3) to the scene, m."""
+    pts = interpolate_positions(_t(poses), SUBSTEPS)[None]
+    return float(sdf(scene.batch, pts.float()).min())
+
+
+def is_clear(scene: Scene, poses: np.ndarray, cfg: DataConfig) -> bool:
+    return path_clearance(scene, poses) >= cfg.robot_radius + CLEARANCE_SLACK
+
+
+def constant_steps(amount: float, per_step: float, sign: float, channel: int) -> np.ndarray:
+    """Full-speed steps that cover ``amount`` exactly, the last one fractional -> (T, 3)."""
+    n_full = int(math.floor(amount / per_step + 1e-9))
+    rest = amount / per_step - n_full
+    values = [1.0] * n_full + ([rest] if rest > 1e-9 else [])
+    out = np.zeros((len(values), 3))
+    out[:, channel] = sign * np.asarray(values)
+    return out
+
+
+def _straight(d: float, cfg: DataConfig, sign: float) -> np.ndarray:
+    return constant_steps(d, cfg.v_max * cfg.dt, sign, 0)
+
+
+def _turn(angle_deg: float, cfg: DataConfig, sign: float) -> np.ndarray:
+    return constant_steps(math.radians(angle_deg), cfg.w_max * cfg.dt, sign, 2)
+
+
+def _range_ahead(scene: Scene, pose: np.ndarray, max_range: float) -> tuple[float, int]:
+    t, idx = raycast(scene.batch, _t(pose[None, None, :2]).float(), _t([[pose[2]]]).float(), max_range)
+    return float(t[0, 0]), int(idx[0, 0])
+
+
+# ----- path tracking ------------------------------------------------------------------
+
+
+def _arc_lengths(path: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+
+
+def _point_at(path: np.ndarray, arc: np.ndarray, s: float) -> np.ndarray:
+    s = float(np.clip(s, 0.0, arc[-1]))
+    return np.array([np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1])])
+
+
+def _closest_arc(path: np.ndarray, arc: np.ndarray, xy: np.ndarray) -> float:
+    a, b = path[:-1], path[1:]
+    e = b - a
+    t = np.clip(((xy - a) * e).sum(1) / np.maximum((e * e).sum(1), 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(a + t[:, None] * e - xy, axis=1)
+    i = int(np.argmin(d))
+    return float(arc[i] + t[i] * np.linalg.norm(e[i]))
+
+
+def track_path(path: np.ndarray, start: np.ndarray, cfg: DataConfig, speed: float = PATH_SPEED) -> np.ndarray:
+    """Pure-pursuit commands (T, 3) that follow ``path`` (M, 2) and stop at its end.
+
+    Each step is integrated with the shared ``rollout`` so the controller sees the
+    same poses that the dataset stores.
+    """
+    arc = _arc_lengths(path)
+    pose = np.asarray(start, dtype=np.float64)
+    actions = []
+    step = cfg.v_max * cfg.dt
+    for _ in range(cfg.horizon):
+        s = _closest_arc(path, arc, pose[:2])
+        remaining = arc[-1] - s
+        if remaining < 0.02:
+            break
+        target = _point_at(path, arc, s + LOOKAHEAD)
+        alpha = math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2]
+        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+        v = speed * max(math.cos(alpha), 0.0) ** 2
+        v = min(v, remaining / step)  # do not overshoot the end of the path
+        dist = max(np.hypot(*(target - pose[:2])), 1e-6)
+        omega = 2.0 * math.sin(alpha) / dist * max(v * cfg.v_max, 0.15)  # curvature * speed, rad/s
+        a = np.array([v, 0.0, float(np.clip(omega / cfg.w_max, -1.0, 1.0))])
+        actions.append(a)
+        pose = expert_poses(a[None], pose, cfg)[-1]
+    return np.asarray(actions).reshape(-1, 3)
+
+
+# ----- start poses --------------------------------------------------------------------
+
+
+def random_free_pose(scene: Scene, cfg: DataConfig, rng: np.random.Generator, clearance: float = 0.1) -> np.ndarray:
+    """A pose with the robot disc clear of everything, anywhere in a free cell."""
+    cells = np.argwhere(scene.free)
+    for _ in range(100):
+        row, col = cells[rng.integers(len(cells))]
+        xy = scene.cell_center(row, col) + rng.uniform(-0.45, 0.45, size=2) * scene.cell_size
+        pose = np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
+        if float(sdf(scene.batch, _t(xy[None, None]).float())) >= cfg.robot_radius + clearance:
+            return pose
+    raise Infeasible("no free start pose")
+
+
+def _corridor_pose(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> tuple[np.ndarray, tuple[int, int], tuple[int, int]]:
+    """A pose near a free cell's centre, heading along a free neighbouring direction."""
+    n = scene.free.shape[0]
+    cells = np.argwhere(scene.free)
+    row, col = cells[rng.integers(len(cells))]
+    dirs = [d for d in _DIRS if 0 <= row + d[0] < n and 0 <= col + d[1] < n and scene.free[row + d[0], col + d[1]]]
+    if not dirs:
+        raise Infeasible("isolated cell")
+    d = dirs[rng.integers(len(dirs))]
+    xy = scene.cell_center(row, col) + rng.uniform(-0.08, 0.08, size=2) * scene.cell_size
+    theta = _DIR_HEADING[d] + rng.uniform(-0.15, 0.15)
+    return np.array([xy[0], xy[1], theta]), (int(row), int(col)), d
+
+
+def _is_free(scene: Scene, row: int, col: int) -> bool:
+    n = scene.free.shape[0]
+    return 0 <= row < n and 0 <= col < n and bool(scene.free[row, col])
+
+
+def _left_of(d: tuple[int, int]) -> tuple[int, int]:
+    return (d[1], -d[0])
+
+
+def _right_of(d: tuple[int, int]) -> tuple[int, int]:
+    return (-d[1], d[0])
+
+
+# ----- experts ------------------------------------------------------------------------
+
+
+def _expert_open_loop(category: str, cfg: DataConfig, rng: np.random.Generator) -> Expert:
+    if category == "forward":
+        d = float(rng.choice(FORWARD_DISTANCES))
+        return Expert(_straight(d, cfg, 1.0), {"distance": d})
+    if category == "backward":
+        d = float(rng.choice(BACKWARD_DISTANCES))
+        return Expert(_straight(d, cfg, -1.0), {"distance": d})
+    if category in ("turn_left", "turn_right"):
+        a = int(rng.choice(TURN_ANGLES))
+        return Expert(_turn(a, cfg, 1.0 if category == "turn_left" else -1.0), {"angle": a})
+    if category == "turn_around":
+        return Expert(_turn(180, cfg, 1.0), {})
+    if category == "stop":
+        return Expert(np.zeros((cfg.horizon, 3)), {})
+    if category == "forward_then_turn":
+        d = float(rng.choice(FTT_DISTANCES))
+        side = str(rng.choice(SIDES))
+        turn = _turn(90, cfg, 1.0 if side == "left" else -1.0)
+        return Expert(np.concatenate([_straight(d, cfg, 1.0), turn]), {"distance": d, "side": side})
+    raise ValueError(category)
+
+
+def _expert_approach(scene: Scene, start: np.ndarray, cfg: DataConfig, max_range: float) -> Expert:
+    ahead, index = _range_ahead(scene, start, max_range)
+    if index < 0:
+        raise Infeasible("nothing ahead")
+    travel = ahead - cfg.robot_radius - cfg.approach_clearance
+    if not 0.3 <= travel <= cfg.horizon * cfg.v_max * cfg.dt:
+        raise Infeasible("target too close or too far")
+    is_wall = index < len(scene.segments) + scene.wall_boxes
+    return Expert(_straight(travel, cfg, 1.0), {"target": "wall" if is_wall else "obstacle"})
+
+
+def _corridor_path(scene: Scene, cell: tuple[int, int], d: tuple[int, int], start: np.ndarray) -> np.ndarray:
+    """Cell-centre path that follows the corridor from ``cell`` heading ``d``: straight first,
+    else the one free turn; ambiguous junctions are infeasible."""
+    points = [start[:2], scene.cell_center(*cell)]
+    row, col = cell
+    for _ in range(scene.free.shape[0] * 2):
+        options = [o for o in (d, _left_of(d), _right_of(d)) if _is_free(scene, row + o[0], col + o[1])]
+        if not options:
+            break
+        if options[0] != d and len(options) > 1:
+            raise Infeasible("ambiguous junction")
+        d = options[0]
+        row, col = row + d[0], col + d[1]
+        points.append(scene.cell_center(row, col))
+    if len(points) < 3:
+        raise Infeasible("corridor too short")
+    return np.asarray(points)
+
+
+def _expert_follow(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> tuple[np.ndarray, Expert]:
+    if scene.family == "open_room":
+        raise Infeasible("no corridor")
+    start, cell, d = _corridor_pose(scene, cfg, rng)
+    path = _corridor_path(scene, cell, d, start)
+    return start, Expert(track_path(path, start, cfg), {})
+
+
+def _expert_opening(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> tuple[np.ndarray, Expert]:
+    if scene.family == "open_room":
+        raise Infeasible("no corridor")
+    start, (row, col), d = _corridor_pose(scene, cfg, rng)
+    side = str(rng.choice(SIDES))
+    turn = _left_of(d) if side == "left" else _right_of(d)
+    if _is_free(scene, row + turn[0], col + turn[1]):
+        raise Infeasible("already at an opening")
+    points = [start[:2], scene.cell_center(row, col)]
+    for _ in range(scene.free.shape[0]):
+        row, col = row + d[0], col + d[1]
+        if not _is_free(scene, row, col):
+            raise Infeasible("no opening on that side")
+        points.append(scene.cell_center(row, col))
+        if _is_free(scene, row + turn[0], col + turn[1]):
+            break
+    else:
+        raise Infeasible("no opening on that side")
+    if np.linalg.norm(points[-1] - start[:2]) > MAX_OPENING_DISTANCE:
+        raise Infeasible("the opening is too far to turn into within the horizon")
+    while _is_free(scene, row + turn[0], col + turn[1]):
+        row, col = row + turn[0], col + turn[1]
+        points.append(scene.cell_center(row, col))
+    return start, Expert(track_path(np.asarray(points), start, cfg), {"side": side})
+
+
+def _expert_go_around(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> tuple[Scene, np.ndarray, Expert]:
+    """Place an obstacle ahead of a free pose and pass it on the side with more clearance."""
+    start = random_free_pose(scene, cfg, rng, clearance=0.2)
+    heading = np.array([math.cos(start[2]), math.sin(start[2])])
+    normal = np.array([-heading[1], heading[0]])  # left
+    dist, lateral, radius = rng.uniform(1.0, 1.6), rng.uniform(-0.15, 0.15), rng.uniform(0.15, 0.3)
+    center = start[:2] + dist * heading + lateral * normal
+    scene = Scene(
+        family=scene.family,
+        segments=scene.segments,
+        boxes=scene.boxes,
+        circles=np.concatenate([scene.circles, [[center[0], center[1], radius]]]),
+        wall_boxes=scene.wall_boxes,
+        free=scene.free,
+        arena_size=scene.arena_size,
+    )
+    offset = radius + cfg.robot_radius + 0.3
+    best = None
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        side_point = center + sign * offset * normal
+        path = np.stack([start[:2], center - 0.6 * heading + sign * offset * normal, side_point,
+                         center + 0.8 * heading + sign * offset * 0.5 * normal, center + 2.0 * heading])
+        actions = track_path(path, start, cfg)
+        clearance = path_clearance(scene, expert_poses(actions, start, cfg))
+        if best is None or clearance > best[0]:
+            best = (clearance, actions)
+    return scene, start, Expert(best[1], {})
+
+
+def sample_task(
+    category: str, scene: Scene, cfg: DataConfig, max_range: float, rng: np.random.Generator
+) -> tuple[Scene, np.ndarray, Expert]:
+    """Sample a start pose and the expert for ``category``; raise ``Infeasible`` if unsafe."""
+    if category == "follow_corridor":
+        start, expert = _expert_follow(scene, cfg, rng)
+    elif category == "take_opening":
+        start, expert = _expert_opening(scene, cfg, rng)
+    elif category == "go_around":
+        scene, start, expert = _expert_go_around(scene, cfg, rng)
+    elif category == "approach":
+        start = random_free_pose(scene, cfg, rng)
+        expert = _expert_approach(scene, start, cfg, max_range)
+    else:
+        start = random_free_pose(scene, cfg, rng)
+        expert = _expert_open_loop(category, cfg, rng)
+    actions = expert.actions[: cfg.horizon]
+    if len(actions) == 0 or not is_clear(scene, expert_poses(actions, start, cfg), cfg):
+        raise Infeasible("expert path collides")
+    return scene, start, Expert(actions, expert.task)
+
+
+def approach_path(scene: Scene, start: np.ndarray, cfg: DataConfig, rng: np.random.Generator) -> np.ndarray:
+    """(horizon + 1, 3) collision-free poses of the motion that brought the robot to ``start``.
+
+    Driven backwards from the start pose and reversed in time; a gentler or
+    straighter motion is tried when a bolder one collides, and a robot that stood
+    still is the last resort.
+    """
+    tries = [(rng.uniform(0.4, 0.9), rng.uniform(-0.5, 0.5)) for _ in range(3)]
+    tries += [(rng.uniform(0.3, 0.8), 0.0), (0.3, 0.0), (0.1, 0.0)]
+    for speed, turn in tries:
+        back = np.tile([-speed, 0.0, turn], (cfg.horizon, 1))
+        poses = expert_poses(back, start, cfg)[::-1].copy()  # chronological, ending at start
+        if is_clear(scene, poses, cfg):
+            return poses
+    return np.tile(start, (cfg.horizon + 1, 1))

@@ -1,0 +1,1 @@
+"""Thin DVC stage entry points: read a params section, call library code, write outputs."""
