@@ -53,7 +53,7 @@ class Expert:
 
 
 def _t(x: np.ndarray) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(x), dtype=torch.float64)
+    return torch.tensor(np.asarray(x), dtype=torch.float64)
 
 
 def expert_poses(actions: np.ndarray, start: np.ndarray, cfg: DataConfig) -> np.ndarray:

@@ -1,0 +1,58 @@
+import pytest
+import yaml
+
+from zstl.config import ConfigError, load_params, params_from_dict
+from conftest import REPO
+
+
+def test_committed_params_load_with_the_paper_values():
+    p = load_params(REPO / "params.yaml")
+    assert (p.w_t, p.w_coll, p.w_c, p.tau) == (1.0, 2.1, 0.1, 0.07)
+    assert (p.embedding.batch_size, p.embedding.lr, p.embedding.dim, p.embedding.warmup_epochs) == (32, 1e-3, 512, 5)
+    assert (p.trajectory.batch_size, p.trajectory.lr, p.trajectory.dim, p.trajectory.grad_clip) == (16, 1e-4, 256, None)
+    assert p.lidar.context == "history"
+
+
+@pytest.mark.parametrize(
+    "patch,message",
+    [
+        ({"w_coll": -1}, "w_coll must be >= 0.0, got -1"),
+        ({"data": {"robot_radius": 2.0}}, "data.robot_radius must be in"),
+        ({"lidar": {"context": "past"}}, "lidar.context must be one of"),
+        ({"data": {"num_samples": "many"}}, "data.num_samples must be an integer"),
+        ({"embedding": {"epochs": 0}}, "embedding.epochs must be >= 1"),
+        ({"split": {"train": 0.9}}, "split.train + split.val + split.test must be 1"),
+        ({"trajectory": {"heads": 7}}, "trajectory.dim (256) must be divisible by trajectory.heads (7)"),
+    ],
+)
+def test_bad_values_name_the_key(params_dict, patch, message):
+    for key, value in patch.items():
+        if isinstance(value, dict):
+            params_dict[key].update(value)
+        else:
+            params_dict[key] = value
+    with pytest.raises(ConfigError) as err:
+        params_from_dict(params_dict)
+    assert message in str(err.value)
+
+
+def test_unknown_keys_are_rejected(params_dict):
+    params_dict["data"]["num_sample"] = 3
+    with pytest.raises(ConfigError, match="unknown key.*data.num_sample"):
+        params_from_dict(params_dict)
+
+
+def test_bad_yaml_and_missing_file(tmp_path):
+    bad = tmp_path / "params.yaml"
+    bad.write_text("data: [unclosed")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_params(bad)
+    with pytest.raises(ConfigError, match="not found"):
+        load_params(tmp_path / "missing.yaml")
+
+
+def test_params_are_frozen(params_dict):
+    p = params_from_dict(params_dict)
+    with pytest.raises(Exception):
+        p.data.num_samples = 3  # type: ignore[misc]
+    assert yaml.safe_dump(params_dict)
