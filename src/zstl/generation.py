@@ -1,7 +1,8 @@
-"""Dataset generation: samples in parallel worker processes, written as Parquet shards.
+"""Dataset generation: Parquet shards made in parallel worker processes.
 
-Samples are made by ``sim.samples.make_sample`` in a process pool and consumed in
-index order, so the shards are byte-identical whatever ``data.workers`` is.
+Sample ``i`` is a pure function of ``(seed, dataset, i)`` (``sim.samples.make_sample``)
+and shard ``k`` always holds samples ``k*shard_size ..``, so the shards are
+byte-identical whatever ``data.workers`` is.
 """
 
 from __future__ import annotations
@@ -36,33 +37,39 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _make(params: Params, dataset: str, index: int) -> dict:
-    return make_sample(params.data, params.lidar, params.seed, dataset, index)
+LIGHT_COLUMNS = (keys.CATEGORY, keys.INSTRUCTION, keys.TEMPLATE_ID, keys.FAMILY, keys.MASK)
 
 
-def iter_samples(params: Params, dataset: str, count: int, workers: int) -> Iterator[dict]:
-    """Yield samples ``0 .. count-1`` of ``dataset`` in order, made by ``workers`` processes."""
-    make = functools.partial(_make, params, dataset)
+def _make_shard(params: Params, dataset: str, count: int, out_dir: Path, shard: int) -> list[dict]:
+    """Make and write shard ``shard`` of ``dataset``; return its rows' light columns for the stats."""
+    first = shard * params.data.shard_size
+    indices = range(first, min(first + params.data.shard_size, count))
+    rows = [make_sample(params.data, params.lidar, params.seed, dataset, i) for i in indices]
+    write_table(rows_to_table(rows), shard_path(out_dir, shard))
+    return [{c: r[c] for c in LIGHT_COLUMNS} for r in rows]
+
+
+def iter_shards(params: Params, dataset: str, count: int, out_dir: Path, workers: int) -> Iterator[list[dict]]:
+    """Write the shards of ``dataset`` with ``workers`` processes, yielding each shard's light rows in order.
+
+    Each worker writes whole shards, so no sample crosses a process boundary.
+    """
+    make = functools.partial(_make_shard, params, dataset, count, out_dir)
+    shards = range(-(-count // params.data.shard_size))
     if workers <= 1:
         _init_worker()
-        yield from map(make, range(count))
+        yield from map(make, shards)
         return
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    with ctx.Pool(workers, initializer=_init_worker) as pool:
-        yield from pool.imap(make, range(count), chunksize=4)
+    with ctx.Pool(min(workers, len(shards)), initializer=_init_worker) as pool:
+        yield from pool.imap(make, shards)
 
 
 def write_dataset(params: Params, dataset: str, count: int, out_dir: Path, workers: int) -> list[dict]:
     """Generate ``dataset`` into ``out_dir`` shards; return the light columns of every row for stats."""
-    shard, light, k = [], [], 0
-    for row in progress(iter_samples(params, dataset, count, workers), count, f"generate {dataset}", "samples"):
-        shard.append(row)
-        light.append({c: row[c] for c in (keys.CATEGORY, keys.INSTRUCTION, keys.TEMPLATE_ID, keys.FAMILY, keys.MASK)})
-        if len(shard) == params.data.shard_size:
-            write_table(rows_to_table(shard), shard_path(out_dir, k))
-            shard, k = [], k + 1
-    if shard:
-        write_table(rows_to_table(shard), shard_path(out_dir, k))
+    light: list[dict] = []
+    for rows in progress(iter_shards(params, dataset, count, out_dir, workers), count, f"generate {dataset}", "samples", size=len):
+        light.extend(rows)
     return light
 
 

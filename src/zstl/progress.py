@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Iterable, Iterator, TypeVar
+from typing import Callable, Iterable, Iterator, TypeVar
 
 from tqdm import tqdm
 
@@ -15,17 +15,27 @@ def is_terminal() -> bool:
     return sys.stderr.isatty()
 
 
-def progress(iterable: Iterable[T], total: int, desc: str, unit: str = "it", lines: int = 10) -> Iterator[T]:
-    """Yield from ``iterable`` with a progress bar, or about ``lines`` status lines off a terminal."""
+def progress(
+    iterable: Iterable[T], total: int, desc: str, unit: str = "it", lines: int = 10, size: Callable[[T], int] | None = None
+) -> Iterator[T]:
+    """Yield from ``iterable`` with a progress bar, or about ``lines`` status lines off a terminal.
+
+    ``size(item)`` is how many units an item counts for (1 by default), so that a
+    stream of shards can report samples/s.
+    """
+    size = size or (lambda _: 1)
     if is_terminal():
-        yield from tqdm(iterable, total=total, desc=desc, unit=unit, dynamic_ncols=True, leave=False)
+        with tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True, leave=False) as bar:
+            for item in iterable:
+                yield item
+                bar.update(size(item))
         return
-    start = time.perf_counter()
-    every = max(total // lines, 1)
-    for i, item in enumerate(iterable, 1):
+    start, done, next_line = time.perf_counter(), 0, max(total // lines, 1)
+    for item in iterable:
         yield item
-        if i % every == 0 or i == total:
-            elapsed = time.perf_counter() - start
-            rate = i / max(elapsed, 1e-9)
-            eta = (total - i) / max(rate, 1e-9)
-            print(f"{desc}: {i}/{total} {unit} ({rate:.1f} {unit}/s, ETA {eta:.0f}s)", file=sys.stderr, flush=True)
+        done += size(item)
+        if done >= next_line or done >= total:
+            next_line = done + max(total // lines, 1)
+            rate = done / max(time.perf_counter() - start, 1e-9)
+            eta = (total - done) / max(rate, 1e-9)
+            print(f"{desc}: {done}/{total} {unit} ({rate:.1f} {unit}/s, ETA {eta:.0f}s)", file=sys.stderr, flush=True)

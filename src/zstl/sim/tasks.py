@@ -280,6 +280,8 @@ def _expert_go_around(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -
     heading = np.array([math.cos(start[2]), math.sin(start[2])])
     normal = np.array([-heading[1], heading[0]])  # left
     dist, lateral, radius = rng.uniform(1.0, 1.6), rng.uniform(-0.15, 0.15), rng.uniform(0.15, 0.3)
+    if _range_ahead(scene, start, dist + 2.0)[0] < dist + 2.0:
+        raise Infeasible("no room to pass an obstacle ahead")
     center = start[:2] + dist * heading + lateral * normal
     scene = Scene(
         family=scene.family,
@@ -292,14 +294,18 @@ def _expert_go_around(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -
     )
     offset = radius + cfg.robot_radius + 0.3
     best = None
-    for side, sign in (("left", 1.0), ("right", -1.0)):
+    for sign in (1.0, -1.0):  # left, right
         side_point = center + sign * offset * normal
+        if float(sdf(scene.batch, _t(side_point[None, None]).float())) < cfg.robot_radius + CLEARANCE_SLACK:
+            continue  # no room on this side: skip tracking it
         path = np.stack([start[:2], center - 0.6 * heading + sign * offset * normal, side_point,
                          center + 0.8 * heading + sign * offset * 0.5 * normal, center + 2.0 * heading])
         actions = track_path(path, start, cfg)
         clearance = path_clearance(scene, expert_poses(actions, start, cfg))
         if best is None or clearance > best[0]:
             best = (clearance, actions)
+    if best is None:
+        raise Infeasible("no free side")
     return scene, start, Expert(best[1], {})
 
 
