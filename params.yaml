@@ -48,6 +48,7 @@ text:
 
 vision:
   weights: null              # optional local ResNet-18 state dict
+  cpu_bf16: true             # bfloat16 backbone on CPUs with AMX / AVX-512 BF16
 
 lidar:
   context: history           # history | future (the paper's protocol)

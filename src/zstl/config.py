@@ -177,9 +177,12 @@ class VisionConfig:
 
     Args:
         weights: optional local file of ResNet-18 weights (state dict); none by default.
+        cpu_bf16: on a CPU with bfloat16 matrix units (AMX / AVX-512 BF16), run the
+            ResNet-18 backbone under bfloat16 autocast; ignored elsewhere.
     """
 
     weights: str | None = None
+    cpu_bf16: bool = True
 
 
 @dataclass(frozen=True)
@@ -324,6 +327,8 @@ class EvaluateConfig:
         success_threshold_cm: final position error below which a plan succeeds (10).
         collision_substeps: sub-steps per control step for the collision check.
         replan_every: closed loop executes this many steps before observing again.
+        closed_loop_samples: closed loop runs on this many test samples, evenly
+            spaced through the split (all of them when it has fewer); 0 skips it.
         latency_runs: batch-1 forward passes timed for the latency figures.
         batch_size: evaluation batch size.
     """
@@ -331,6 +336,7 @@ class EvaluateConfig:
     success_threshold_cm: float = 10.0
     collision_substeps: int = 5
     replan_every: int = 10
+    closed_loop_samples: int = 200
     latency_runs: int = 50
     batch_size: int = 64
 
@@ -338,6 +344,7 @@ class EvaluateConfig:
         _positive("evaluate.success_threshold_cm", self.success_threshold_cm)
         _at_least("evaluate.collision_substeps", self.collision_substeps, 1)
         _at_least("evaluate.replan_every", self.replan_every, 1)
+        _at_least("evaluate.closed_loop_samples", self.closed_loop_samples, 0)
         _at_least("evaluate.latency_runs", self.latency_runs, 1)
         _at_least("evaluate.batch_size", self.batch_size, 1)
 

@@ -29,9 +29,12 @@ def gaussian_nll(mu: Tensor, log_var: Tensor, target: Tensor, mask: Tensor) -> T
     and dimensions, equal to ``GaussianNLLLoss(full=True, reduction="mean")`` when
     nothing is padded.
 
+    Computed in float32, so it is safe under autocast.
+
     Args:
         mu, log_var, target: (B, T, 3). mask: (B, T) 0/1.
     """
+    mu, log_var, target = mu.float(), log_var.float(), target.float()
     per_dim = 0.5 * (log_var + LOG_2PI + (target - mu) ** 2 * torch.exp(-log_var))  # (B, T, 3)
     m = mask.to(per_dim.dtype)
     return (per_dim.sum(-1) * m).sum() / (m.sum() * per_dim.shape[-1]).clamp_min(1.0)
@@ -45,7 +48,8 @@ def _path_sdf(
     Returns (B, T*substeps + 1) distances and 0/1 weights: the start pose (fixed,
     not the plan's doing) and the points of padded steps weigh 0.
     """
-    poses = rollout(mu, start, dt=dt, v_max=v_max, w_max=w_max, mask=mask)  # (B, T+1, 3)
+    # float32: half-precision cumulative sums would drift along the path
+    poses = rollout(mu.float(), start.float(), dt=dt, v_max=v_max, w_max=w_max, mask=mask)  # (B, T+1, 3)
     points = interpolate_positions(poses, substeps)  # (B, T*S+1, 2)
     # point j >= 1 lies on step (j - 1) // S
     step_mask = mask.to(points.dtype).repeat_interleave(substeps, dim=-1)  # (B, T*S)
@@ -115,7 +119,7 @@ def info_nce(a: Tensor, b: Tensor, logit_scale: Tensor | float, groups: Tensor |
     size), i.e. the KL divergence, so perfect alignment scores 0 with or without
     groups; the gradient is the cross-entropy's. ``groups=None``: the diagonal only.
     """
-    a, b = F.normalize(a, dim=-1), F.normalize(b, dim=-1)
+    a, b = F.normalize(a.float(), dim=-1), F.normalize(b.float(), dim=-1)
     logits = logit_scale * a @ b.T  # (B, B)
     if groups is None:
         target = torch.arange(len(a), device=a.device)
@@ -144,8 +148,11 @@ def contrastive_loss(
 
 def total_loss(
     nll: Tensor, collision: Tensor, contrastive: Tensor, *, w_t: float, w_coll: float, w_c: float
-) -> tuple[Tensor, dict[str, float]]:
-    """``w_t * nll + w_coll * collision + w_c * contrastive``, and the unweighted terms for logging."""
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """``w_t * nll + w_coll * collision + w_c * contrastive``, and the terms, detached, for logging.
+
+    The logged terms stay tensors (unweighted, on the device), so logging forces no sync.
+    """
     total = w_t * nll + w_coll * collision + w_c * contrastive
     terms = {"nll": nll, "collision": collision, "contrastive": contrastive, "total": total}
-    return total, {k: float(v.detach()) for k, v in terms.items()}
+    return total, {k: v.detach() for k, v in terms.items()}

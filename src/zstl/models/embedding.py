@@ -9,7 +9,7 @@ learnable log-scale initialised at log(1/tau) whose scale is clamped at 100.
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from typing import Any, Mapping
 
 import torch
 import torch.nn.functional as F
@@ -54,7 +54,7 @@ class EmbeddingModel(nn.Module):
         scale = self.log_logit_scale.exp()
         return scale.clamp(max=MAX_LOGIT_SCALE) if self.learnable_temperature else scale
 
-    def features(self, batch: Mapping[str, object]) -> dict[str, Tensor]:
+    def features(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """Pooled, LayerNormed encoder outputs before projection."""
         return {
             "text": self.text(batch["instruction"]),  # (B, H)
@@ -63,7 +63,7 @@ class EmbeddingModel(nn.Module):
             "action": self.action(batch["actions"], batch["mask"]),  # (B, hidden)
         }
 
-    def forward(self, batch: Mapping[str, object]) -> dict[str, Tensor]:
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         return {m: F.normalize(self.proj[m](f), dim=-1) for m, f in self.features(batch).items()}
 
 

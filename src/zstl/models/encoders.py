@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Mapping
 
 import torch
 import torchvision
@@ -25,6 +25,7 @@ from torch import Tensor, nn
 
 from zstl import keys
 from zstl.config import LidarConfig, VisionConfig
+from zstl.errors import UserError
 
 RESNET_CHANNELS = 512
 RESNET_STRIDE = 32
@@ -49,7 +50,7 @@ def _load_resnet_weights(resnet: nn.Module, path: str | Path) -> None:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(
+        raise UserError(
             f"vision.weights: no such file {path}; set vision.weights to null (random init) "
             "or to a local ResNet-18 state-dict file"
         )
@@ -59,7 +60,7 @@ def _load_resnet_weights(resnet: nn.Module, path: str | Path) -> None:
     missing, unexpected = resnet.load_state_dict(state, strict=False)
     missing = [k for k in missing if not k.startswith("fc.")]
     if missing or unexpected:
-        raise ValueError(
+        raise UserError(
             f"vision.weights {path} is not a ResNet-18 state dict: missing {missing[:5]}, unexpected {unexpected[:5]}"
         )
 
@@ -84,11 +85,12 @@ class DepthEncoder(nn.Module):
 
     out_dim = RESNET_CHANNELS
 
-    def __init__(self, *, weights: str | Path | None = None, freeze: bool = False) -> None:
+    def __init__(self, *, weights: str | Path | None = None, freeze: bool = False, cpu_bf16: bool = False) -> None:
         super().__init__()
-        self.backbone = resnet18_trunk(weights)
+        self.backbone = resnet18_trunk(weights).to(memory_format=torch.channels_last)
         self.norm = nn.LayerNorm(RESNET_CHANNELS)
         self.freeze = freeze
+        self.cpu_bf16 = cpu_bf16
         if freeze:
             self.backbone.requires_grad_(False)
             self.backbone.eval()
@@ -100,13 +102,22 @@ class DepthEncoder(nn.Module):
         return self
 
     def feature_map(self, depth: Tensor) -> Tensor:
-        """(B, 1, 224, 224) -> (B, 512, 7, 7)."""
+        """(B, 1, 224, 224) -> (B, 512, 7, 7) float32.
+
+        On a CPU with bfloat16 matrix units and ``cpu_bf16``, the backbone runs under
+        bfloat16 autocast (about 10x faster with AMX); its output is cast back to float32,
+        so everything after the backbone stays in full precision.
+        """
+        depth = depth.contiguous(memory_format=torch.channels_last)
+        if self.cpu_bf16 and depth.device.type == "cpu":
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                return self.backbone(depth).float()
         return self.backbone(depth)
 
-    def batch_feature_map(self, batch: Mapping[str, object]) -> Tensor:
+    def batch_feature_map(self, batch: Mapping[str, Any]) -> Tensor:
         if "depth_features" in batch:
-            return batch["depth_features"]  # type: ignore[return-value]
-        return self.feature_map(batch["depth"])  # type: ignore[arg-type]
+            return batch["depth_features"]
+        return self.feature_map(batch["depth"])
 
     def pooled(self, fmap: Tensor) -> Tensor:
         """Global average pooling: (B, 512, h, w) -> (B, 512)."""
@@ -198,8 +209,13 @@ class ActionEncoder(nn.Module):
         return self.norm(pooled)
 
 
+def cpu_has_fast_bf16() -> bool:
+    """Whether this CPU has bfloat16 matrix instructions (AMX or AVX-512 BF16)."""
+    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
 def build_depth_encoder(cfg: VisionConfig, *, freeze: bool = False) -> DepthEncoder:
-    return DepthEncoder(weights=cfg.weights, freeze=freeze)
+    return DepthEncoder(weights=cfg.weights, freeze=freeze, cpu_bf16=cfg.cpu_bf16 and cpu_has_fast_bf16())
 
 
 def build_lidar_encoder(cfg: LidarConfig) -> LidarEncoder:

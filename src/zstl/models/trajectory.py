@@ -22,7 +22,7 @@ tokens, and the projected ``ActionEncoder`` output for the ground-truth actions.
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from typing import Any, Mapping
 
 import torch
 import torch.nn.functional as F
@@ -170,7 +170,7 @@ class TrajectoryModel(nn.Module):
         dim: int,
         tau: float,
         action: ActionEncoder | None = None,
-        contrastive_modalities: tuple[str, ...] = ("text", "action"),
+        contrastive_modalities: tuple[str, ...] = (),
         dropout: float = 0.1,
         image_size: int = keys.IMAGE_SIZE,
         num_scans: int = keys.NUM_SCANS,
@@ -192,7 +192,7 @@ class TrajectoryModel(nn.Module):
         """The fixed InfoNCE scale 1/tau of the contrastive regulariser."""
         return self.log_logit_scale.exp()
 
-    def tokens(self, batch: Mapping[str, object]) -> dict[str, Tensor]:
+    def tokens(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """Projected tokens per modality, before position embeddings."""
         fmap = self.depth.batch_feature_map(batch)
         return {
@@ -201,7 +201,7 @@ class TrajectoryModel(nn.Module):
             "text": self.proj["text"](self.text(batch["instruction"])).unsqueeze(1),  # (B, 1, d)
         }
 
-    def embeddings(self, tokens: Mapping[str, Tensor], batch: Mapping[str, object]) -> dict[str, Tensor]:
+    def embeddings(self, tokens: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """Unit embeddings of the contrastive modalities, (B, d) each."""
         out = {}
         for m in self.contrastive_modalities:
@@ -212,7 +212,7 @@ class TrajectoryModel(nn.Module):
             out[m] = F.normalize(pooled, dim=-1)
         return out
 
-    def forward(self, batch: Mapping[str, object]) -> dict[str, object]:
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         tokens = self.tokens(batch)
         mu, log_var = self.decoder(self.context(tokens["depth"], tokens["lidar"], tokens["text"]))
         return {"mu": mu, "log_var": log_var, "embeddings": self.embeddings(tokens, batch)}

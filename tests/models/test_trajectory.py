@@ -1,0 +1,150 @@
+"""Trajectory model: shapes of both decoders and LiDAR encoders, context, heads,
+frozen vision, encoder transfer from the embedding model, and a real generated batch."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from zstl.batches import BatchLoader, load_split
+from zstl.config import EmbeddingConfig, LidarConfig, Params, TextConfig, TrajectoryConfig
+from zstl.losses import collision_loss, collision_rate, contrastive_loss, gaussian_nll, total_loss
+from zstl.models.embedding import build_embedding_model
+from zstl.models.trajectory import LOG_VAR_MAX, build_trajectory_model, load_encoders_from_embedding
+
+B = 2
+
+
+def _params(encoder: str = "conv", **trajectory) -> Params:
+    return Params(
+        text=TextConfig(model="tiny-random-bert"),
+        lidar=LidarConfig(channels=4, encoder=encoder),
+        embedding=EmbeddingConfig(dim=16, action_hidden=8),
+        trajectory=TrajectoryConfig(dim=16, heads=2, layers=2, **trajectory),
+    )
+
+
+def _batch() -> dict:
+    g = torch.Generator().manual_seed(0)
+    return {
+        "depth": torch.rand(B, 1, 224, 224, generator=g),
+        "lidar": torch.rand(B, 51, 360, generator=g) * 2 - 1,
+        "instruction": ["turn left ninety degrees", "stop"],
+        "actions": torch.rand(B, 50, 3, generator=g) * 2 - 1,
+        "mask": torch.ones(B, 50),
+    }
+
+
+@pytest.mark.parametrize("encoder", ["conv", "bilstm"])
+@pytest.mark.parametrize("decoder", ["transformer", "lstm"])
+def test_output_shapes(encoder, decoder):
+    torch.manual_seed(0)
+    model = build_trajectory_model(_params(encoder, decoder=decoder))
+    contexts = []
+    model.decoder.register_forward_pre_hook(lambda module, args: contexts.append(args[0].shape))
+    out = model(_batch())
+    assert contexts == [(B, 101, 16)]
+    assert out["mu"].shape == (B, 50, 3) and out["log_var"].shape == (B, 50, 3)
+    assert out["log_var"].min() >= -10.0 and out["log_var"].max() <= 2.0
+    assert set(out["embeddings"]) == {"text", "action"}
+    for emb in out["embeddings"].values():
+        assert emb.shape == (B, 16)
+        torch.testing.assert_close(emb.norm(dim=-1), torch.ones(B))
+
+
+def test_embeddings_follow_the_contrastive_pairs():
+    model = build_trajectory_model(_params(contrastive_pairs={"depth-lidar": 1.0, "text-depth": 0.5}))
+    assert model.action is None and "action" not in model.proj
+    assert set(model(_batch())["embeddings"]) == {"depth", "lidar", "text"}
+
+
+def test_log_var_is_clamped():
+    model = build_trajectory_model(_params())
+    with torch.no_grad():
+        model.decoder.head.log_var.bias.fill_(50.0)
+    assert model(_batch())["log_var"].max().item() == LOG_VAR_MAX
+
+
+def test_queries_give_distinct_steps():
+    model = build_trajectory_model(_params()).eval()
+    with torch.no_grad():
+        mu = model(_batch())["mu"]
+    assert not torch.allclose(mu[:, 0], mu[:, 1])
+
+
+@pytest.mark.parametrize("decoder", ["transformer", "lstm"])
+def test_every_trainable_parameter_gets_a_gradient(decoder):
+    torch.manual_seed(0)
+    model = build_trajectory_model(_params(decoder=decoder)).train()
+    batch = _batch()
+    out = model(batch)
+    nll = gaussian_nll(out["mu"], out["log_var"], batch["actions"], batch["mask"])
+    contrastive = contrastive_loss(out["embeddings"], {"text-action": 1.0}, model.logit_scale())
+    total, _ = total_loss(nll, torch.zeros(()), contrastive, w_t=1.0, w_coll=0.0, w_c=0.1)
+    total.backward()
+    assert not [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
+
+
+def test_frozen_vision_accepts_precomputed_feature_maps():
+    torch.manual_seed(0)
+    model = build_trajectory_model(_params(freeze_vision=True)).train()
+    assert not model.depth.backbone.training
+    assert not any(p.requires_grad for p in model.depth.backbone.parameters())
+    model.eval()
+    batch = _batch()
+    with torch.no_grad():
+        expected = model(batch)
+        cached = {k: v for k, v in batch.items() if k != "depth"}
+        cached["depth_features"] = model.depth.feature_map(batch["depth"])
+        got = model(cached)
+    torch.testing.assert_close(got["mu"], expected["mu"])
+    torch.testing.assert_close(got["log_var"], expected["log_var"])
+
+
+@pytest.mark.parametrize("encoder", ["conv", "bilstm"])
+def test_encoders_load_from_the_embedding_model(encoder):
+    params = _params(encoder)
+    torch.manual_seed(1)
+    embedding = build_embedding_model(params)
+    torch.manual_seed(2)
+    trajectory = build_trajectory_model(params)
+    trajectory.text(["stop"])  # fill the frozen-text cache, which loading must clear
+    loaded = load_encoders_from_embedding(trajectory, embedding.state_dict())
+    traj_state, emb_state = trajectory.state_dict(), embedding.state_dict()
+    for prefix in ("text.backbone.", "text.norm.", "depth.backbone.", "depth.norm.", "lidar.rays.", "action.inp."):
+        names = [k for k in traj_state if k.startswith(prefix)]
+        assert names and set(names) <= set(loaded), prefix
+    assert not [k for k in loaded if k.startswith(("proj.", "context.", "decoder."))]
+    for k in loaded:
+        torch.testing.assert_close(traj_state[k], emb_state[k])
+    assert trajectory.text.cache == {}
+
+
+def test_forward_and_losses_on_a_generated_batch(tiny_dataset):
+    params = _params()
+    split = load_split(tiny_dataset["split"] / "train", params.lidar.context)
+    loader = BatchLoader(split, batch_size=4, shuffle=True)
+    loader.set_epoch(0)
+    batch = next(iter(loader))
+    d, t = params.data, params.trajectory
+    kinematics = {"dt": d.dt, "v_max": d.v_max, "w_max": d.w_max}
+    torch.manual_seed(0)
+    model = build_trajectory_model(params)
+    out = model(batch)
+    assert out["mu"].shape == batch["actions"].shape == (4, 50, 3)
+    nll = gaussian_nll(out["mu"], out["log_var"], batch["actions"], batch["mask"])
+    coll = collision_loss(
+        out["mu"], batch["start"], batch["scene"], batch["mask"], **kinematics,
+        robot_radius=d.robot_radius, margin=t.collision_margin, epsilon=t.collision_epsilon,
+    )
+    contrastive = contrastive_loss(out["embeddings"], t.contrastive_pairs, model.logit_scale(), batch["group"])
+    assert all(torch.isfinite(x) for x in (nll, coll, contrastive)) and coll >= 0
+    (nll + coll + contrastive).backward()
+    # the expert's own commands keep the robot clear of every obstacle
+    expert = collision_rate(
+        batch["actions"], batch["start"], batch["scene"], batch["mask"], **kinematics,
+        robot_radius=d.robot_radius, substeps=params.evaluate.collision_substeps,
+    )
+    assert expert.item() == 0.0
+    embeddings = build_embedding_model(params)(batch)
+    assert all(e.shape == (4, 16) for e in embeddings.values())
