@@ -56,9 +56,14 @@ lidar:
   num_rays: 360
   max_range: 8.0             # m
   channels: 64
+  sectors: 8                 # angular sectors each scan is pooled into
 
 embedding:
   dim: 512
+  action_hidden: 256
+  dropout: 0.1
+  learnable_temperature: false
+  pairs: {text-depth: 1.0, text-lidar: 1.0, text-action: 1.0, depth-lidar: 1.0}
   batch_size: 32
   lr: 0.001
   weight_decay: 0.0001
@@ -70,6 +75,8 @@ trajectory:
   dim: 256
   layers: 2
   heads: 8
+  ffn_dim: 2048
+  dropout: 0.1
   decoder: transformer       # transformer | lstm
   batch_size: 16
   lr: 0.0001

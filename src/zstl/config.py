@@ -195,6 +195,7 @@ class LidarConfig:
         encoder: ``conv`` (1-D conv with circular padding) or ``bilstm``.
         num_rays: rays over the full circle. max_range: m; ranges map to [-1, 1].
         channels: hidden channels of the encoder.
+        sectors: angular sectors each scan's ray features are pooled into.
     """
 
     context: str = "history"
@@ -202,6 +203,7 @@ class LidarConfig:
     num_rays: int = 360
     max_range: float = 8.0
     channels: int = 64
+    sectors: int = 8
 
     def __post_init__(self) -> None:
         _one_of("lidar.context", self.context, ("history", "future"))
@@ -209,6 +211,7 @@ class LidarConfig:
         _at_least("lidar.num_rays", self.num_rays, 8)
         _positive("lidar.max_range", self.max_range)
         _at_least("lidar.channels", self.channels, 1)
+        _at_least("lidar.sectors", self.sectors, 1)
 
 
 @dataclass(frozen=True)
@@ -252,6 +255,7 @@ class EmbeddingConfig(OptimConfig):
 
     dim: int = 512
     action_hidden: int = 256
+    dropout: float = 0.1
     pairs: dict[str, float] = field(
         default_factory=lambda: {"text-depth": 1.0, "text-lidar": 1.0, "text-action": 1.0, "depth-lidar": 1.0}
     )
@@ -261,6 +265,7 @@ class EmbeddingConfig(OptimConfig):
         self._validate("embedding")
         _at_least("embedding.dim", self.dim, 1)
         _at_least("embedding.action_hidden", self.action_hidden, 1)
+        _in_range("embedding.dropout", self.dropout, 0.0, 0.9)
         _check(bool(self.pairs), "embedding.pairs must name at least one pair")
         for key, weight in self.pairs.items():
             parts = key.split("-")
@@ -291,6 +296,7 @@ class TrajectoryConfig(OptimConfig):
     dim: int = 256
     layers: int = 2
     heads: int = 8
+    ffn_dim: int = 2048
     dropout: float = 0.1
     decoder: str = "transformer"
     freeze_vision: bool = False
@@ -305,6 +311,7 @@ class TrajectoryConfig(OptimConfig):
         _at_least("trajectory.dim", self.dim, 8)
         _at_least("trajectory.layers", self.layers, 1)
         _at_least("trajectory.heads", self.heads, 1)
+        _at_least("trajectory.ffn_dim", self.ffn_dim, 1)
         _check(self.dim % self.heads == 0, f"trajectory.dim ({self.dim}) must be divisible by trajectory.heads ({self.heads})")
         _in_range("trajectory.dropout", self.dropout, 0.0, 0.9)
         _one_of("trajectory.decoder", self.decoder, ("transformer", "lstm"))

@@ -78,4 +78,5 @@ def build_embedding_model(params: Params, *, text: TextEncoder | None = None) ->
         dim=cfg.dim,
         tau=params.tau,
         learnable_temperature=cfg.learnable_temperature,
+        dropout=cfg.dropout,
     )

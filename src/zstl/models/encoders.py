@@ -219,4 +219,4 @@ def build_depth_encoder(cfg: VisionConfig, *, freeze: bool = False) -> DepthEnco
 
 
 def build_lidar_encoder(cfg: LidarConfig) -> LidarEncoder:
-    return LidarEncoder(encoder=cfg.encoder, channels=cfg.channels)
+    return LidarEncoder(encoder=cfg.encoder, channels=cfg.channels, sectors=cfg.sectors)

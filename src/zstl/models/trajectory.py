@@ -143,8 +143,11 @@ class LSTMDecoder(nn.Module):
 
 
 def build_decoder(cfg: TrajectoryConfig, num_steps: int = keys.HORIZON) -> nn.Module:
-    decoder = TransformerDecoder if cfg.decoder == "transformer" else LSTMDecoder
-    return decoder(dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps)
+    if cfg.decoder == "transformer":
+        return TransformerDecoder(
+            dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps, ffn_dim=cfg.ffn_dim
+        )
+    return LSTMDecoder(dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps)
 
 
 def pair_modalities(pairs: Mapping[str, float]) -> tuple[str, ...]:
