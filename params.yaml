@@ -55,8 +55,9 @@ lidar:
   encoder: conv              # conv | bilstm
   num_rays: 360
   max_range: 8.0             # m
-  channels: 64
+  channels: 32
   sectors: 8                 # angular sectors each scan is pooled into
+  stride: 2                  # conv stride: 360 rays -> 90 features per channel
 
 embedding:
   dim: 512

@@ -196,14 +196,16 @@ class LidarConfig:
         num_rays: rays over the full circle. max_range: m; ranges map to [-1, 1].
         channels: hidden channels of the encoder.
         sectors: angular sectors each scan's ray features are pooled into.
+        stride: stride of both conv layers (downsamples the rays; conv encoder only).
     """
 
     context: str = "history"
     encoder: str = "conv"
     num_rays: int = 360
     max_range: float = 8.0
-    channels: int = 64
+    channels: int = 32
     sectors: int = 8
+    stride: int = 2
 
     def __post_init__(self) -> None:
         _one_of("lidar.context", self.context, ("history", "future"))
@@ -212,6 +214,7 @@ class LidarConfig:
         _positive("lidar.max_range", self.max_range)
         _at_least("lidar.channels", self.channels, 1)
         _at_least("lidar.sectors", self.sectors, 1)
+        _at_least("lidar.stride", self.stride, 1)
 
 
 @dataclass(frozen=True)

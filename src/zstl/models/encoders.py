@@ -129,13 +129,17 @@ class DepthEncoder(nn.Module):
 
 
 class ConvRays(nn.Module):
-    """Two 1-D convolutions with circular padding (the scan wraps around): (N, 1, R) -> (N, C, R)."""
+    """Two 1-D convolutions with circular padding (the scan wraps around): (N, 1, R) -> (N, C, R / stride^2).
 
-    def __init__(self, channels: int, kernel_size: int = 5) -> None:
+    A stride above 1 downsamples the rays; it is what makes the encoder cheap on CPU
+    (51 scans per sample), and the features are pooled into a few sectors anyway.
+    """
+
+    def __init__(self, channels: int, kernel_size: int = 5, stride: int = 1) -> None:
         super().__init__()
         pad = kernel_size // 2
-        self.conv1 = nn.Conv1d(1, channels, kernel_size, padding=pad, padding_mode="circular")
-        self.conv2 = nn.Conv1d(channels, channels, kernel_size, padding=pad, padding_mode="circular")
+        self.conv1 = nn.Conv1d(1, channels, kernel_size, stride=stride, padding=pad, padding_mode="circular")
+        self.conv2 = nn.Conv1d(channels, channels, kernel_size, stride=stride, padding=pad, padding_mode="circular")
         self.act = nn.ReLU()
         self.out_channels = channels
 
@@ -169,11 +173,11 @@ class LidarEncoder(nn.Module):
     the obstacles are; LayerNorm follows. Embedding mode pools over scans itself.
     """
 
-    def __init__(self, *, encoder: str, channels: int, sectors: int = 8) -> None:
+    def __init__(self, *, encoder: str, channels: int, sectors: int = 8, stride: int = 1) -> None:
         super().__init__()
         if encoder not in ("conv", "bilstm"):
             raise ValueError(f"lidar encoder must be 'conv' or 'bilstm', got {encoder!r}")
-        self.rays = ConvRays(channels) if encoder == "conv" else BiLSTMRays(channels)
+        self.rays = ConvRays(channels, stride=stride) if encoder == "conv" else BiLSTMRays(channels)
         self.pool = nn.AdaptiveAvgPool1d(sectors)
         self.out_dim = self.rays.out_channels * sectors
         self.norm = nn.LayerNorm(self.out_dim)
@@ -219,4 +223,4 @@ def build_depth_encoder(cfg: VisionConfig, *, freeze: bool = False) -> DepthEnco
 
 
 def build_lidar_encoder(cfg: LidarConfig) -> LidarEncoder:
-    return LidarEncoder(encoder=cfg.encoder, channels=cfg.channels, sectors=cfg.sectors)
+    return LidarEncoder(encoder=cfg.encoder, channels=cfg.channels, sectors=cfg.sectors, stride=cfg.stride)
