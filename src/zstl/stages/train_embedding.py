@@ -1,0 +1,31 @@
+"""Stage ``train-embedding``: the four encoders trained with symmetric InfoNCE (embedding mode).
+
+Writes ``best.pt`` and ``last.pt`` to ``--out`` (see ``zstl.checkpoint``), the
+per-epoch CSV to ``--log-csv``, and one MLflow run (see ``zstl.tracking``).
+Rerunning the command over the same ``--out`` resumes an interrupted run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from zstl.config import MODALITIES, load_params
+from zstl.models import build_embedding_model
+from zstl.models.trajectory import pair_modalities
+from zstl.train import Job, TrainState, build_embedding_objective, fingerprint, load_splits, prepare, run_job
+
+STAGE = "train-embedding"
+TRACKED_PARAMS = ("seed", "text", "vision", "lidar", "embedding", "tau")  # the stage's params in dvc.yaml
+
+
+def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path) -> TrainState:
+    params = load_params(params_path)
+    cfg = params.embedding
+    ctx = prepare(cfg, params.seed)
+    train_data, val_data = load_splits(train, val, params.lidar.context, ctx.device)
+    model = build_embedding_model(params).to(ctx.device)
+    job = Job(STAGE, "embedding", cfg, params, fingerprint("embedding", params, train_data, val_data), out, log_csv)
+    # DDP must be told when a modality is in no pair: its encoder then gets no gradient.
+    unused = set(pair_modalities(cfg.pairs)) != set(MODALITIES)
+    objective = build_embedding_objective(params)
+    return run_job(job, model, objective, train_data, val_data, ctx, tracked=TRACKED_PARAMS, find_unused=unused)

@@ -1,0 +1,59 @@
+"""Stage ``train-trajectory``: the trajectory model, ``w_t*NLL + w_coll*collision + w_c*contrastive``.
+
+Chaining (``trajectory.init_from_embedding``, on by default): the encoders start
+from ``best.pt`` of the embedding stage's ``--embedding`` directory, wherever the
+modules match by name and shape (``models.load_encoders_from_embedding``): the text
+backbone and its LayerNorm, ResNet-18 and its LayerNorm, the LiDAR ray encoder and
+its LayerNorm, and the action MLP and its LayerNorm. The projections (512 wide
+there, 256 here), the context embeddings and the decoder start from scratch.
+
+``trajectory.freeze_vision`` freezes ResNet-18 after that initialisation and caches
+its (512, 7, 7) maps of every train and val image once, before the first epoch.
+
+Outputs as for ``train-embedding``: ``best.pt``/``last.pt`` in ``--out``, the CSV
+at ``--log-csv``, one MLflow run; rerunning over the same ``--out`` resumes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from zstl import checkpoint
+from zstl.batches import with_depth_features
+from zstl.config import load_params
+from zstl.models import TrajectoryModel, build_trajectory_model, load_encoders_from_embedding
+from zstl.train import Job, TrainState, build_trajectory_objective, fingerprint, load_splits, prepare, run_job
+
+STAGE = "train-trajectory"
+# The stage's params in dvc.yaml, plus what the collision loss and action encoder read.
+TRACKED_PARAMS = (
+    "seed", "text", "vision", "lidar", "trajectory", "w_t", "w_coll", "w_c", "tau",
+    "data.robot_radius", "data.dt", "data.v_max", "data.w_max", "embedding.action_hidden",
+)  # fmt: skip
+
+
+def init_from_embedding(model: TrajectoryModel, embedding_dir: Path, *, verbose: bool) -> str:
+    """Load the embedding encoders into ``model``; returns an id of that checkpoint."""
+    path = checkpoint.checkpoint_path(embedding_dir, "best")
+    state = checkpoint.load(path)
+    if state.get("kind") != "embedding":
+        raise checkpoint.CheckpointError(f"{path} holds a {state.get('kind')!r} model, expected an embedding model")
+    loaded = load_encoders_from_embedding(model, state["model"])
+    if verbose:
+        modules = sorted({name.split(".")[0] for name in loaded})
+        print(f"{STAGE}: initialised {len(loaded)} tensors of {', '.join(modules)} from {path}")
+    return f"{state['fingerprint']}@{state['epoch']}"
+
+
+def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, embedding: Path) -> TrainState:
+    params = load_params(params_path)
+    cfg = params.trajectory
+    ctx = prepare(cfg, params.seed)
+    train_data, val_data = load_splits(train, val, params.lidar.context, ctx.device)
+    model = build_trajectory_model(params).to(ctx.device)
+    source = init_from_embedding(model, embedding, verbose=ctx.is_main) if cfg.init_from_embedding else ""
+    if cfg.freeze_vision:
+        train_data, val_data = (with_depth_features(s, model.depth.feature_map, cfg.batch_size) for s in (train_data, val_data))
+    run_id = fingerprint("trajectory", params, train_data, val_data, source)
+    job = Job(STAGE, "trajectory", cfg, params, run_id, out, log_csv, amp=cfg.amp)
+    return run_job(job, model, build_trajectory_objective(params), train_data, val_data, ctx, tracked=TRACKED_PARAMS)
