@@ -45,6 +45,9 @@ stages:
       - src/zstl/models
       - src/zstl/losses.py
       - src/zstl/train.py
+      - src/zstl/batches.py
+      - src/zstl/checkpoint.py
+      - src/zstl/distributed.py
       - src/zstl/stages/train_embedding.py
     params:
       - seed
@@ -71,6 +74,9 @@ stages:
       - src/zstl/models
       - src/zstl/losses.py
       - src/zstl/train.py
+      - src/zstl/batches.py
+      - src/zstl/checkpoint.py
+      - src/zstl/distributed.py
       - src/zstl/stages/train_trajectory.py
     params:
       - seed
@@ -88,3 +94,72 @@ stages:
       - logs/train_trajectory.csv:
           cache: false
           x: epoch
+
+  evaluate:
+    cmd: >-
+      zstl evaluate --params params.yaml --splits data/split --generated data/generated
+      --trajectory models/trajectory --embedding models/embedding --metrics-dir metrics --out eval
+    deps:
+      - data/split/test
+      - data/split/train
+      - data/generated/zs_instructions
+      - data/generated/zs_layouts
+      - models/trajectory
+      - models/embedding
+      - src/zstl/metrics.py
+      - src/zstl/evaluation.py
+      - src/zstl/predict.py
+      - src/zstl/stages/evaluate.py
+      - src/zstl/checkpoint.py
+      - src/zstl/models
+      - src/zstl/losses.py
+      - src/zstl/kinematics.py
+      - src/zstl/sim
+      - src/zstl/data.py
+    params:
+      - seed
+      - evaluate
+      - data.dt
+      - data.v_max
+      - data.w_max
+      - data.robot_radius
+      - data.arena_size
+      - data.camera
+      - data.held_out_phrasings
+      - lidar.num_rays
+      - lidar.max_range
+    outs:
+      - eval
+    metrics:
+      - metrics/trajectory.json:
+          cache: false
+      - metrics/closed_loop.json:
+          cache: false
+      - metrics/embedding.json:
+          cache: false
+      - metrics/latency.json:
+          cache: false
+
+  plot:
+    cmd: zstl plot --params params.yaml --eval eval --metrics-dir metrics --logs logs --out plots
+    deps:
+      - eval
+      - metrics/split.json
+      - metrics/generate.json
+      - logs/train_trajectory.csv
+      - logs/train_embedding.csv
+      - src/zstl/plots.py
+      - src/zstl/render.py
+      - src/zstl/predict.py
+      - src/zstl/stages/plot.py
+    params:
+      - plot
+    outs:
+      - plots/report.md
+    plots:
+      - plots/figures
+      - plots/per_category.csv:
+          template: bar_horizontal
+          x: success_pct
+          y: category
+          title: Test success rate per category (%)

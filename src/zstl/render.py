@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
+from matplotlib.patches import Circle, Ellipse, Polygon  # noqa: E402
 
 from zstl import keys  # noqa: E402
 from zstl.config import load_params  # noqa: E402
@@ -57,6 +57,15 @@ def draw_path(ax: Axes, poses: np.ndarray, color: str, label: str, radius: float
         for p in poses[:: max(len(poses) // 10, 1)]:
             ax.add_patch(Circle(p[:2], radius, color=color, alpha=0.08, lw=0))
     ax.plot(poses[:, 0], poses[:, 1], color=color, lw=1.8, label=label)
+
+
+def draw_band(ax: Axes, poses: np.ndarray, cov: np.ndarray, color: str, every: int = 3) -> None:
+    """1-sigma position ellipses (covariances (T, 2, 2)) around every ``every``-th pose of (T, 3)."""
+    for pose, c in list(zip(poses, cov))[every::every]:
+        eigval, eigvec = np.linalg.eigh(c)
+        width, height = 2.0 * np.sqrt(np.clip(eigval[::-1], 0.0, None))
+        angle = np.degrees(np.arctan2(eigvec[1, 1], eigvec[0, 1]))
+        ax.add_patch(Ellipse(pose[:2], width, height, angle=angle, color=color, alpha=0.18, lw=0))
 
 
 def draw_lidar(ax: Axes, pose: np.ndarray, scan: np.ndarray, max_range: float) -> None:

@@ -1,0 +1,661 @@
+"""Figures and the Markdown report of the ``plot`` stage (matplotlib, headless).
+
+Figures follow the paper's numbering: Fig. 3-5 are the training curves (trajectory
+NLL, total loss, collision loss) from the per-epoch CSVs, Fig. 6 the histogram of
+final position errors with the success threshold, Figs. 7-11 galleries of predicted
+against expert paths (corridor, long-horizon, cluttered, goal-misalignment and
+curved cases). Further figures: best / median / worst plans per category, per-category
+bars, the embedding model's cross-modal similarity matrices and recall bars.
+
+Every figure is drawn from evaluate's outputs only (``summary.json`` and the
+per-sample ``<set>.npz``); no model or dataset is loaded here.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import textwrap
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from zstl.data import atomic_write_bytes
+from zstl.errors import UserError
+from zstl.predict import scene_from_dict
+from zstl.render import draw_band, draw_path, draw_robot, draw_scene, plt
+from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
+from zstl.sim.scene import Scene
+
+Figure = Any  # matplotlib.figure.Figure
+
+PAPER = {"fpe_cm": 9.97, "collision_free_pct": 65.9, "success_pct": 59.2}
+EXPECTED_COVERAGE = {"within_1sigma_pct": 68.3, "within_2sigma_pct": 95.4}
+PREDICTED, EXPERT = "tab:blue", "tab:green"
+ROW_COLORS = {
+    "model": "tab:blue",
+    "future_model": "tab:purple",
+    "blind": "tab:gray",
+    "expert": "tab:green",
+}  # also the row order
+CASES = {  # figure number -> (case, title)
+    7: ("corridor", "Corridor cases (follow_corridor, take_opening)"),
+    8: ("long_horizon", "Long-horizon cases (longest quarter of expert paths)"),
+    9: ("cluttered", "Cluttered cases (most obstacles)"),
+    10: ("goal_misalignment", "Goal misalignment (goal more than 45 deg off the start heading)"),
+    11: ("curved", "Curved cases (expert turns by more than 1 rad while driving over 1 m)"),
+}
+
+
+def save_png(fig: Figure, path: Path, dpi: int) -> None:
+    """Write ``fig`` as PNG atomically and close it."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+# ----- training curves ----------------------------------------------------------------
+
+
+def read_log(path: Path) -> pd.DataFrame | None:
+    """A per-epoch CSV with an ``epoch`` column (the row number when absent); None if missing or empty."""
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        return None
+    try:
+        frame = pd.read_csv(path)
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise UserError(f"cannot read the training log {path}: {exc}") from None
+    frame.columns = [str(c).strip() for c in frame.columns]
+    if frame.empty:
+        return None
+    if "epoch" not in frame.columns:
+        frame["epoch"] = np.arange(1, len(frame) + 1)
+    return frame
+
+
+def loss_curves(logs: Mapping[str, pd.DataFrame | None], term: str, title: str) -> Figure:
+    """``train_<term>`` and ``val_<term>`` per epoch, one panel per log that has them."""
+    fig, axes = plt.subplots(1, len(logs), figsize=(5 * len(logs), 3.6), squeeze=False)
+    for ax, (name, frame) in zip(axes[0], logs.items()):
+        columns = [] if frame is None else [c for c in (f"train_{term}", f"val_{term}") if c in frame.columns]
+        for column in columns:
+            ax.plot(frame["epoch"], frame[column], marker="o", ms=3, label=column.split("_")[0])
+        if columns and "val_total" in frame.columns:
+            best = frame["epoch"][frame["val_total"].idxmin()]
+            ax.axvline(best, color="gray", ls=":", label=f"best checkpoint (epoch {best})")
+        if columns:
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, f"no {term} column in this log", ha="center", va="center", transform=ax.transAxes)
+        ax.set_xlabel("epoch")
+        ax.set_ylabel(term)
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+# ----- per-sample figures -------------------------------------------------------------
+
+
+def load_predictions(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as npz:
+        return {k: npz[k] for k in npz.files}
+
+
+def fpe_histogram(fpe: Mapping[str, np.ndarray], threshold_cm: float) -> Figure:
+    """Final position errors per set, log-spaced bins, with the success threshold marked."""
+    values = np.concatenate([np.asarray(v) for v in fpe.values()])
+    top = max(float(values.max()) if values.size else 1.0, threshold_cm * 2)
+    bins = np.logspace(np.log10(0.1), np.log10(top * 1.05), 40)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, v in fpe.items():
+        ax.hist(np.clip(v, 0.1, None), bins=bins, histtype="step", lw=1.8, label=f"{name} (n={len(v)})")
+    ax.axvline(threshold_cm, color="tab:red", ls="--", label=f"success threshold {threshold_cm:g} cm")
+    ax.set_xscale("log")
+    ax.set_xlabel("final position error (cm)")
+    ax.set_ylabel("samples")
+    ax.set_title("Fig. 6: final position errors (open loop)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _scene(pred: Mapping[str, np.ndarray], i: int) -> Scene:
+    stored = json.loads(str(pred["scene"][i]))
+    return scene_from_dict(stored, default_arena=stored["arena_size"])
+
+
+def plan_panel(
+    ax: Any, scene: Scene, poses: np.ndarray, cov: np.ndarray, radius: float, expert: np.ndarray | None, title: str
+) -> None:
+    """Top-down scene with the predicted path, its 1-sigma ellipses and footprint, and the expert's path."""
+    draw_scene(ax, scene)
+    if expert is not None:
+        draw_path(ax, expert, EXPERT, "expert", radius=radius)
+    draw_band(ax, poses, cov, PREDICTED)
+    draw_path(ax, poses, PREDICTED, "predicted", radius=radius)
+    draw_robot(ax, poses[0], radius, "black")
+    points = np.concatenate([poses[:, :2]] + ([expert[:, :2]] if expert is not None else []))
+    centre, half = (points.max(0) + points.min(0)) / 2, max(float((points.max(0) - points.min(0)).max()) / 2 + 1.0, 1.5)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_title(title, fontsize=7)
+
+
+def gallery(
+    pred: Mapping[str, np.ndarray], rows: Sequence[Sequence[int]], row_labels: Sequence[str], radius: float, title: str
+) -> Figure:
+    """A grid of plan panels: one row per list of sample indices."""
+    columns = max([len(r) for r in rows] + [1])
+    fig, axes = plt.subplots(len(rows), columns, figsize=(3.0 * columns, 3.2 * len(rows)), squeeze=False)
+    for axes_row, indices, label in zip(axes, rows, row_labels):
+        for ax in axes_row:
+            ax.axis("off")
+        for ax, i in zip(axes_row, indices):
+            ax.axis("on")
+            last = int(pred["mask"][i].sum()) + 1
+            instruction = textwrap.fill(f'{label + ": " if label else ""}"{pred["instruction"][i]}"', 42)
+            outcome = f"{pred['category'][i]}, FPE {pred['fpe_cm'][i]:.1f} cm, {'clear' if pred['collision_free'][i] else 'COLLIDES'}"
+            caption = f"{instruction}\n{outcome}"
+            plan_panel(
+                ax,
+                _scene(pred, i),
+                pred["pred_poses"][i][:last],
+                pred["position_cov"][i][:last],
+                radius,
+                pred["expert_poses"][i][:last],
+                caption,
+            )
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.03, 1, 0.98))
+    return fig
+
+
+def spread_by_error(fpe: np.ndarray, candidates: np.ndarray, k: int) -> list[int]:
+    """``k`` candidates at evenly spaced ranks of final position error: best, ..., median, ..., worst."""
+    ordered = candidates[np.argsort(fpe[candidates], kind="stable")]
+    if len(ordered) == 0:
+        return []
+    picks = np.unique(np.round(np.linspace(0, len(ordered) - 1, min(k, len(ordered)))).astype(int))
+    return [int(ordered[p]) for p in picks]
+
+
+def case_masks(pred: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Boolean (N,) membership of each gallery case, from the expert's path and the scene."""
+    poses, mask = pred["expert_poses"], pred["mask"]
+    steps = np.linalg.norm(np.diff(poses[..., :2], axis=1), axis=-1) * mask  # (N, T)
+    length = steps.sum(axis=1)
+    turning = (np.abs(np.diff(poses[..., 2], axis=1)) * mask).sum(axis=1)
+    goal = poses[:, -1, :2] - poses[:, 0, :2]
+    bearing = np.arctan2(goal[:, 1], goal[:, 0]) - poses[:, 0, 2]
+    bearing = np.abs(np.arctan2(np.sin(bearing), np.cos(bearing)))
+    obstacles = np.array([len(s["boxes"]) + len(s["circles"]) for s in map(json.loads, pred["scene"])])
+    return {
+        "corridor": np.isin(pred["category"], ("follow_corridor", "take_opening")),
+        "long_horizon": (length > 0) & (length >= np.quantile(length, 0.75)),
+        "cluttered": obstacles >= max(np.quantile(obstacles, 0.75), 1),
+        "goal_misalignment": (bearing > np.radians(45)) & (np.linalg.norm(goal, axis=1) > 0.3),
+        "curved": (turning > 1.0) & (length > 1.0),
+    }
+
+
+def case_gallery(pred: Mapping[str, np.ndarray], case: str, title: str, k: int, radius: float) -> Figure:
+    rows = np.flatnonzero(case_masks(pred)[case])
+    picks = spread_by_error(pred["fpe_cm"], rows, k)
+    labels = ["best", "median", "worst"] if len(picks) == 3 else [f"#{j + 1} by FPE" for j in range(len(picks))]
+    fig = gallery(pred, [picks], [""], radius, f"{title}: {len(rows)} test samples")
+    for ax, label in zip(fig.axes, labels):
+        ax.set_title(f"{label}: " + ax.get_title(), fontsize=7)
+    return fig
+
+
+def category_gallery(pred: Mapping[str, np.ndarray], k: int, radius: float) -> Figure:
+    """Best, median and worst plans of each category (one row per category)."""
+    present = [c for c in CATEGORIES if np.any(pred["category"] == c)]
+    rows = [spread_by_error(pred["fpe_cm"], np.flatnonzero(pred["category"] == c), k) for c in present]
+    return gallery(pred, rows, present, radius, "Best, median and worst test plans per category")
+
+
+def plan_figure(
+    scene: Scene,
+    approach: np.ndarray,
+    poses: np.ndarray,
+    cov: np.ndarray,
+    depth: np.ndarray,
+    instruction: str,
+    radius: float,
+) -> Figure:
+    """``zstl predict --png``: the plan on the scene, beside the depth image the model saw."""
+    fig, (top, cam) = plt.subplots(1, 2, figsize=(10, 5))
+    draw_scene(top, scene)
+    draw_path(top, approach, "tab:gray", "approach")
+    draw_band(top, poses, cov, PREDICTED)
+    draw_path(top, poses, PREDICTED, "plan", radius=radius)
+    draw_robot(top, poses[0], radius, "black")
+    top.legend(loc="lower left", fontsize=7)
+    top.set_title(f'"{instruction}"', fontsize=9)
+    cam.imshow(depth, cmap="gray", vmin=0, vmax=1)
+    cam.set_title("depth (near = dark)", fontsize=9)
+    cam.axis("off")
+    fig.tight_layout()
+    return fig
+
+
+# ----- summary figures ----------------------------------------------------------------
+
+
+def category_bars(trajectory: Mapping[str, Any], split: str = "test") -> Figure:
+    """Success, collision-free and FPE per category for the model(s) and the blind baseline."""
+    rows = {
+        name: trajectory[name][split]["per_category"]
+        for name in ROW_COLORS
+        if name != "expert" and split in trajectory.get(name, {})
+    }
+    present = [c for c in CATEGORIES if any(c in r for r in rows.values())]
+    fig, axes = plt.subplots(3, 1, figsize=(12, 9), sharex=True)
+    width = 0.8 / max(len(rows), 1)
+    x = np.arange(len(present))
+    for ax, metric in zip(axes, ("success_pct", "collision_free_pct", "fpe_cm")):
+        for j, (name, per_category) in enumerate(rows.items()):
+            values = [per_category.get(c, {}).get(metric, np.nan) for c in present]
+            ax.bar(x + (j - (len(rows) - 1) / 2) * width, values, width, label=name, color=ROW_COLORS.get(name))
+        ax.set_ylabel(metric)
+        ax.grid(axis="y", alpha=0.3)
+    axes[2].set_yscale("log")
+    axes[2].set_ylim(bottom=0.1)
+    axes[0].legend(fontsize=8, ncol=len(rows))
+    axes[2].set_xticks(x, [f"{c}*" if c in PERCEPTION_CATEGORIES else c for c in present], rotation=30, ha="right")
+    fig.suptitle(f"Per-category open-loop metrics on {split} (* perception-dependent)")
+    fig.tight_layout()
+    return fig
+
+
+def similarity_figure(matrices: Mapping[str, Sequence[Sequence[float]]], split: str) -> Figure:
+    """Mean cross-modal cosine similarity between categories, one heatmap per modality pair."""
+    fig, axes = plt.subplots(1, len(matrices), figsize=(4.6 * len(matrices), 4.6), squeeze=False)
+    for ax, (pair, matrix) in zip(axes[0], matrices.items()):
+        image = ax.imshow(np.asarray(matrix, dtype=float), cmap="viridis")  # null (absent category) -> NaN, blank
+        a, b = pair.split("_")
+        ax.set_title(f"{a} (rows) vs {b} (columns)", fontsize=9)
+        ax.set_xticks(range(len(CATEGORIES)), CATEGORIES, rotation=90, fontsize=6)
+        ax.set_yticks(range(len(CATEGORIES)), CATEGORIES, fontsize=6)
+        fig.colorbar(image, ax=ax, fraction=0.046)
+    fig.suptitle(f"Embedding mode: mean cosine similarity between categories ({split})")
+    fig.tight_layout()
+    return fig
+
+
+def recall_figure(embedding: Mapping[str, Any]) -> Figure:
+    """Recall@1/5/10 per retrieval direction, at sample and category level, per set."""
+    levels = ("sample", "category")
+    fig, axes = plt.subplots(len(embedding), len(levels), figsize=(13, 3.8 * len(embedding)), squeeze=False)
+    for axes_row, (split, results) in zip(axes, embedding.items()):
+        for ax, level in zip(axes_row, levels):
+            directions = list(results[level])
+            x = np.arange(len(directions))
+            for j, k in enumerate((1, 5, 10)):
+                ax.bar(
+                    x + (j - 1) * 0.27,
+                    [results[level][d][f"recall_at_{k}_pct"] for d in directions],
+                    0.27,
+                    label=f"R@{k}",
+                )
+            ax.set_xticks(x, [d.replace("_to_", "->") for d in directions], rotation=30, ha="right", fontsize=7)
+            ax.set_ylim(0, 100)
+            ax.set_ylabel("recall (%)")
+            ax.set_title(f"{split}, {level} level", fontsize=9)
+            ax.grid(axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def per_category_table(trajectory: Mapping[str, Any], row: str = "model", split: str = "test") -> pd.DataFrame:
+    """Per-category metrics of one row as a table (the CSV that ``dvc plots`` draws as bars)."""
+    per_category = trajectory[row][split]["per_category"]
+    columns = ("n", "success_pct", "collision_free_pct", "fpe_cm", "mpe_cm", "nll")
+    return pd.DataFrame([{"category": c, **{k: per_category[c][k] for k in columns}} for c in per_category])
+
+
+# ----- report -------------------------------------------------------------------------
+
+
+def _fmt(value: Any, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_fmt(v) for v in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+TRAJECTORY_COLUMNS = (
+    ("n", "n"),
+    ("fpe_cm", "FPE cm"),
+    ("fpe_cm_median", "FPE median cm"),
+    ("mpe_cm", "MPE cm"),
+    ("collision_free_pct", "collision-free %"),
+    ("success_pct", "success %"),
+    ("vel_mse", "vel MSE"),
+    ("vel_mae", "vel MAE"),
+    ("nll", "NLL"),
+    ("within_1sigma_pct", "in 1 sigma %"),
+    ("within_2sigma_pct", "in 2 sigma %"),
+)
+
+
+def _metric_rows(named: Mapping[str, Mapping[str, float]]) -> str:
+    return _table(
+        ["", *(c[1] for c in TRAJECTORY_COLUMNS)],
+        [[name, *(m.get(k) for k, _ in TRAJECTORY_COLUMNS)] for name, m in named.items()],
+    )
+
+
+def _ordered(trajectory: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    """Rows in the order model, future model, blind, expert (the summary's keys are sorted)."""
+    return sorted(
+        trajectory.items(),
+        key=lambda item: list(ROW_COLORS).index(item[0]) if item[0] in ROW_COLORS else len(ROW_COLORS),
+    )
+
+
+def _label(row: str, meta: Mapping[str, Any]) -> str:
+    return {
+        "model": f"ours: model (lidar {meta.get('model_lidar_context', '?')})",
+        "future_model": "ours: model (lidar future, the paper's protocol)",
+        "expert": "expert (evaluator check)",
+        "blind": "blind baseline (category + params mean)",
+    }.get(row, row)
+
+
+def _headline(summary: Mapping[str, Any]) -> list[str]:
+    meta, trajectory = summary["meta"], summary["trajectory"]
+    rows = [["paper (ZSTL)", PAPER["fpe_cm"], PAPER["collision_free_pct"], PAPER["success_pct"]]]
+    for name, sets in _ordered(trajectory):
+        o = sets["test"]["overall"]
+        rows.append([_label(name, meta), o["fpe_cm"], o["collision_free_pct"], o["success_pct"]])
+    model = trajectory["model"]["test"]["overall"]
+    checks = [
+        ("success", model["success_pct"] >= PAPER["success_pct"]),
+        ("collision-free", model["collision_free_pct"] >= PAPER["collision_free_pct"]),
+        ("FPE", model["fpe_cm"] <= PAPER["fpe_cm"]),
+    ]
+    verdict = ", ".join(f"{name} {'met' if ok else 'NOT met'}" for name, ok in checks)
+    return [
+        "## Headline: test set, open loop, against the paper",
+        "",
+        _table(["", "mean FPE (cm)", "collision-free (%)", "success (%)"], rows),
+        "",
+        f"Targets (at least the paper's numbers, with the history protocol): {verdict}.",
+        "",
+    ]
+
+
+def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
+    model, blind = trajectory["model"]["test"]["per_category"], trajectory["blind"]["test"]["per_category"]
+    rows = []
+    for c in PERCEPTION_CATEGORIES:
+        if c in model and c in blind:
+            beats = model[c]["fpe_cm"] < blind[c]["fpe_cm"]
+            rows.append(
+                [
+                    c,
+                    model[c]["fpe_cm"],
+                    blind[c]["fpe_cm"],
+                    model[c]["success_pct"],
+                    blind[c]["success_pct"],
+                    "yes" if beats else "NO",
+                ]
+            )
+    return [
+        "## Perception-dependent categories: model against the blind baseline (test)",
+        "",
+        "The blind baseline replays the mean training expert of the instruction's category and parameters; "
+        "it cannot see where the wall, the opening or the obstacle is. Where the instruction alone fixes the "
+        "motion (forward 2 m, turn left 90 degrees, ...) it is exact, so it is the reference to beat here.",
+        "",
+        _table(
+            ["category", "model FPE cm", "blind FPE cm", "model success %", "blind success %", "model beats blind"],
+            rows,
+        ),
+        "",
+    ]
+
+
+def _sets_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) -> list[str]:
+    out = ["## All open-loop trajectory metrics", ""]
+    for split in ("test", "zs_instructions", "zs_layouts"):
+        named = {_label(n, meta): s[split]["overall"] for n, s in _ordered(trajectory) if split in s}
+        named.update(
+            {
+                f"{_label(n, meta)}, perception categories": s[split]["perception"]
+                for n, s in _ordered(trajectory)
+                if n in ("model", "blind") and split in s
+            }
+        )
+        out += [f"### {split}", "", _metric_rows(named), ""]
+    return out
+
+
+def _protocol_section(trajectory: Mapping[str, Any]) -> list[str]:
+    """History (what a robot has) against future (the paper's protocol) LiDAR, side by side."""
+    if "future_model" not in trajectory:
+        return []
+    rows = []
+    for split in trajectory["model"]:
+        history, future = (
+            trajectory["model"][split]["overall"],
+            trajectory["future_model"].get(split, {}).get("overall", {}),
+        )
+        rows.append([split, *(history.get(k) for k in PAPER), *(future.get(k) for k in PAPER)])
+    header = [
+        "set",
+        "history FPE cm",
+        "history collision-free %",
+        "history success %",
+        "future FPE cm",
+        "future collision-free %",
+        "future success %",
+    ]
+    return [
+        "## LiDAR protocol: history against future",
+        "",
+        "The future protocol feeds the scans along the expert's own future path: it shows the model where it is going.",
+        "",
+        _table(header, rows),
+        "",
+    ]
+
+
+def _calibration_section(trajectory: Mapping[str, Any]) -> list[str]:
+    rows = [
+        [
+            "expected for a calibrated Gaussian",
+            EXPECTED_COVERAGE["within_1sigma_pct"],
+            EXPECTED_COVERAGE["within_2sigma_pct"],
+        ]
+    ]
+    for name in ("model", "future_model"):
+        for split, s in trajectory.get(name, {}).items():
+            rows.append([f"{name}, {split}", s["overall"]["within_1sigma_pct"], s["overall"]["within_2sigma_pct"]])
+    return [
+        "## Calibration of the predicted sigma (v and omega)",
+        "",
+        _table(["", "within 1 sigma %", "within 2 sigma %"], rows),
+        "",
+    ]
+
+
+def _closed_loop_section(summary: Mapping[str, Any]) -> list[str]:
+    closed, meta = summary.get("closed_loop") or {}, summary["meta"]
+    if not closed:
+        return [
+            "## Closed loop",
+            "",
+            f"Not run: {meta.get('closed_loop_note', '')}.",
+            "",
+        ]
+    labels = {
+        "model": "model, closed loop",
+        "model_open_loop": "model, open loop (same samples)",
+        "expert": "expert replayed in closed loop (executor check)",
+    }
+    named = {label: closed[k]["overall"] for k, label in labels.items() if k in closed}
+    named["model, closed loop, perception categories"] = closed["model"]["perception"]
+    named["model, open loop, perception categories"] = closed["model_open_loop"]["perception"]
+    return [
+        "## Closed loop (receding horizon)",
+        "",
+        f"On {closed['model']['overall']['n']} test samples: observe, plan, execute the first "
+        f"{meta['replan_every']} steps, render a fresh depth image and LiDAR history at the new pose, repeat "
+        "until the ground-truth number of steps is executed. Each replan sees the full instruction again, so "
+        "multi-part open-loop instructions (e.g. forward_then_turn) can restart; perception-dependent ones benefit "
+        "from fresh observations.",
+        "",
+        _metric_rows(named),
+        "",
+    ]
+
+
+def _embedding_section(embedding: Mapping[str, Any]) -> list[str]:
+    out = ["## Embedding mode", ""]
+    for split, results in embedding.items():
+        rows = []
+        for direction, sample in results["sample"].items():
+            category = results["category"][direction]
+            rows.append(
+                [
+                    direction.replace("_to_", " -> "),
+                    sample["recall_at_1_pct"],
+                    sample["recall_at_5_pct"],
+                    sample["recall_at_10_pct"],
+                    sample["median_rank"],
+                    category["recall_at_1_pct"],
+                    category["median_rank"],
+                ]
+            )
+        out += [
+            f"### {split} ({results['n']} samples)",
+            "",
+            _table(
+                ["direction", "R@1 %", "R@5 %", "R@10 %", "median rank", "category R@1 %", "category median rank"], rows
+            ),
+            "",
+        ]
+        cosine = [[pair.replace("_", "-"), v["positive"], v["negative"]] for pair, v in results["cosine"].items()]
+        out += [_table(["pair", "mean cosine, positives", "mean cosine, negatives"], cosine), ""]
+        zero_shot = results["zero_shot_accuracy_pct"]
+        out += [
+            "Zero-shot 11-way category classification, nearest averaged text embedding of each category's seen phrasings "
+            "(chance 9.1%): " + ", ".join(f"{m} {v:.1f}%" for m, v in zero_shot.items()) + ".",
+            "",
+        ]
+    return out
+
+
+def _latency_section(latency: Mapping[str, Any]) -> list[str]:
+    rows = [[name, v["p50_ms"], v["p95_ms"], v["mean_ms"]] for name, v in latency.items() if isinstance(v, dict)]
+    return [
+        "## Latency",
+        "",
+        f"Batch 1, {latency.get('device', 'cpu')}, {latency.get('threads', '?')} threads, {latency.get('runs', '?')} runs.",
+        "",
+        _table(["", "p50 ms", "p95 ms", "mean ms"], rows),
+        "",
+    ]
+
+
+def _data_section(data: Mapping[str, Any]) -> list[str]:
+    split, generate = data.get("split", {}), data.get("generate", {})
+    facts = [f"{k} {v}" for k, v in split.items()] + [
+        f"generated at {generate['samples_per_second']} samples/s" for _ in [0] if "samples_per_second" in generate
+    ]
+    return ["## Data", "", "Split sizes: " + ", ".join(facts) + ".", ""] if facts else []
+
+
+def report_markdown(summary: Mapping[str, Any], figures: Mapping[str, str]) -> str:
+    """The report: metrics tables against the paper's numbers, and every figure (paths relative to the report)."""
+    trajectory, meta = summary["trajectory"], summary["meta"]
+    parts = [
+        "# zstl evaluation report",
+        "",
+        f"Open loop executes each plan for the ground-truth number of steps (the mask). Success: final position "
+        f"error below {meta['success_threshold_cm']:g} cm. Collision-free: the robot disc (radius {meta['robot_radius']:g} m) "
+        f"never overlaps an obstacle along the path, checked at {meta['collision_substeps']} points per step.",
+        "",
+    ]
+    parts += _data_section(summary.get("data", {}))
+    parts += _headline(summary)
+    parts += _perception_section(trajectory)
+    parts += _protocol_section(trajectory)
+    parts += _sets_section(trajectory, meta)
+    parts += _closed_loop_section(summary)
+    parts += _calibration_section(trajectory)
+    if summary.get("embedding"):
+        parts += _embedding_section(summary["embedding"])
+    parts += _latency_section(summary["latency"])
+    parts += ["## Figures", ""]
+    parts += [f"### {caption}\n\n![{caption}]({path})\n" for caption, path in figures.items()]
+    return "\n".join(parts) + "\n"
+
+
+def figure_jobs(
+    summary: Mapping[str, Any],
+    predictions: Mapping[str, Mapping[str, np.ndarray]],
+    logs: Mapping[str, pd.DataFrame | None],
+    k: int,
+) -> dict[str, tuple[str, Callable[[], Figure]]]:
+    """File name -> (caption, function drawing the figure) for everything the report shows."""
+    meta, test = summary["meta"], predictions["test"]
+    radius, trajectory_log = meta["robot_radius"], {"train-trajectory": logs.get("trajectory")}
+    jobs: dict[str, tuple[str, Callable[[], Figure]]] = {
+        "fig3_trajectory_nll.png": (
+            "Fig. 3: trajectory NLL per epoch",
+            lambda: loss_curves(trajectory_log, "nll", "Fig. 3: trajectory NLL"),
+        ),
+        "fig4_total_loss.png": (
+            "Fig. 4: total loss per epoch",
+            lambda: loss_curves(
+                {"train-trajectory": logs.get("trajectory"), "train-embedding": logs.get("embedding")},
+                "total",
+                "Fig. 4: total loss",
+            ),
+        ),
+        "fig5_collision_loss.png": (
+            "Fig. 5: collision loss per epoch",
+            lambda: loss_curves(trajectory_log, "collision", "Fig. 5: collision loss"),
+        ),
+        "fig6_fpe_histogram.png": (
+            "Fig. 6: final position errors",
+            lambda: fpe_histogram({s: p["fpe_cm"] for s, p in predictions.items()}, meta["success_threshold_cm"]),
+        ),
+    }
+    for number, (case, title) in CASES.items():
+        jobs[f"fig{number}_{case}.png"] = (
+            f"Fig. {number}: {title}",
+            lambda case=case, title=title, n=number: case_gallery(test, case, f"Fig. {n}: {title}", k, radius),
+        )
+    jobs["gallery_by_category.png"] = (
+        "Best, median and worst plans per category",
+        lambda: category_gallery(test, k, radius),
+    )
+    jobs["per_category.png"] = ("Per-category metrics", lambda: category_bars(summary["trajectory"]))
+    for split, matrices in summary.get("similarity", {}).items():
+        jobs[f"embedding_similarity_{split}.png"] = (
+            f"Embedding similarity between categories ({split})",
+            lambda m=matrices, s=split: similarity_figure(m, s),
+        )
+    if summary.get("embedding"):
+        jobs["embedding_recall.png"] = ("Embedding retrieval recall", lambda: recall_figure(summary["embedding"]))
+    return jobs

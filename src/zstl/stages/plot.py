@@ -1,0 +1,61 @@
+"""Stage ``plot``: the paper's figures and the Markdown report, from evaluate's outputs and the training logs.
+
+Writes ``--out``/figures/*.png (declared as DVC plots), ``--out``/per_category.csv (the
+model's per-category test metrics, also a DVC plot) and ``--out``/report.md, which
+shows every figure and the metrics against the paper's numbers. Each file is written
+atomically; figures of an earlier run that this run does not draw are removed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from zstl import keys, plots
+from zstl.config import load_params
+from zstl.data import atomic_write_bytes
+from zstl.errors import UserError
+
+SETS = ("test", keys.ZS_INSTRUCTIONS, keys.ZS_LAYOUTS)
+LOGS = {"trajectory": "train_trajectory.csv", "embedding": "train_embedding.csv"}
+
+
+def _read_eval(directory: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    summary_path = directory / "summary.json"
+    if not summary_path.is_file():
+        raise UserError(f"{summary_path} not found: run `zstl evaluate` (or `dvc repro evaluate`) first")
+    missing = [s for s in SETS if not (directory / f"{s}.npz").is_file()]
+    if missing:
+        raise UserError(f"{directory} has no {', '.join(f'{s}.npz' for s in missing)}: rerun `zstl evaluate`")
+    return json.loads(summary_path.read_text()), {s: plots.load_predictions(directory / f"{s}.npz") for s in SETS}
+
+
+def _data_section(metrics_dir: Path) -> dict[str, Any]:
+    """Split sizes and generation throughput from the earlier stages' metrics, where present."""
+    found = {}
+    for name in ("split", "generate"):
+        path = metrics_dir / f"{name}.json"
+        if path.is_file():
+            found[name] = json.loads(path.read_text())
+    return found
+
+
+def run(params_path: Path, eval: Path, metrics_dir: Path, logs: Path, out: Path) -> dict[str, str]:
+    params = load_params(params_path)
+    summary, predictions = _read_eval(eval)
+    summary["data"] = _data_section(metrics_dir)
+    training_logs = {name: plots.read_log(logs / file) for name, file in LOGS.items()}
+    jobs = plots.figure_jobs(summary, predictions, training_logs, params.plot.gallery_per_category)
+    figures_dir = out / "figures"
+    for name, (_, draw) in jobs.items():
+        plots.save_png(draw(), figures_dir / name, params.plot.dpi)
+    for stale in set(p.name for p in figures_dir.glob("*.png")) - set(jobs):
+        (figures_dir / stale).unlink()
+    atomic_write_bytes(
+        out / "per_category.csv", plots.per_category_table(summary["trajectory"]).to_csv(index=False).encode()
+    )
+    report = plots.report_markdown(summary, {caption: f"figures/{name}" for name, (caption, _) in jobs.items()})
+    atomic_write_bytes(out / "report.md", report.encode())
+    print(f"plot: {len(jobs)} figures and {out / 'report.md'}")
+    return {name: str(figures_dir / name) for name in jobs}

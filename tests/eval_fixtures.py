@@ -1,0 +1,59 @@
+"""Fixtures shared by the evaluation, plot and predict tests (import them into a test module).
+
+``tiny_models``: untrained tiny checkpoints of both kinds (and a future-protocol one), saved with ``checkpoint.save``
+as the training stages save them, so that these tests do not depend on training.
+``evaluated``: one run of the evaluate stage on the tiny dataset with those models.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from zstl import checkpoint
+from zstl.config import Params, load_params
+from zstl.stages import evaluate as evaluate_stage
+
+
+def _save_untrained(kind: str, params: Params, directory: Path) -> Path:
+    state = {
+        "kind": kind,
+        "params": checkpoint.params_json(params),
+        "model": checkpoint.build_model(kind, params).state_dict(),
+    }
+    checkpoint.save(directory / checkpoint.BEST, state)
+    return directory
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tiny_dataset: dict[str, Path]) -> dict[str, Path]:
+    """Untrained checkpoints: ``trajectory`` and ``embedding``, and ``future`` (a trajectory
+    model whose params say ``lidar.context: future``)."""
+    params = load_params(tiny_dataset["params"])
+    root = tiny_dataset["root"] / "models"
+    torch.manual_seed(0)
+    models = {kind: _save_untrained(kind, params, root / kind) for kind in checkpoint.KINDS}
+    future = dataclasses.replace(params, lidar=dataclasses.replace(params.lidar, context="future"))
+    models["future"] = _save_untrained("trajectory", future, root / "future")
+    return models
+
+
+@pytest.fixture(scope="session")
+def evaluated(tiny_dataset: dict[str, Path], tiny_models: dict[str, Path]) -> dict[str, Any]:
+    """Paths of the evaluate stage's outputs: ``metrics`` (dir), ``eval`` (dir) and the summary it returned."""
+    root = tiny_dataset["root"] / "evaluated"
+    summary = evaluate_stage.run(
+        tiny_dataset["params"],
+        tiny_dataset["split"],
+        tiny_dataset["generated"],
+        tiny_models["trajectory"],
+        tiny_models["embedding"],
+        None,
+        root / "metrics",
+        root / "eval",
+    )
+    return {"metrics": root / "metrics", "eval": root / "eval", "summary": summary}

@@ -1,0 +1,67 @@
+"""End to end: a tiny ``dvc repro`` of all six stages in a temporary git + DVC repository."""
+
+from __future__ import annotations
+
+import copy
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from conftest import tiny_params_dict
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+STAGES = ("generate", "split", "train-embedding", "train-trajectory", "evaluate", "plot")
+
+
+def _tiny_pipeline_params() -> dict:
+    raw = copy.deepcopy(tiny_params_dict())
+    raw["data"].update(num_samples=22, zs_instructions_samples=11, zs_layouts_samples=11)
+    for section in ("embedding", "trajectory"):
+        raw[section].update(epochs=1, batch_size=8, warmup_epochs=0)
+    raw["evaluate"].update(latency_runs=3, closed_loop_samples=3)
+    raw["plot"].update(dpi=40, gallery_per_category=2)
+    return raw
+
+
+def _run(repo: Path, *args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "DVC_NO_ANALYTICS": "1"}
+    env.pop("MLFLOW_TRACKING_URI", None)  # the default store lands under the temporary repo
+    return subprocess.run(args, cwd=repo, env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
+    repo = tmp_path / "repo"
+    shutil.copytree(REPO / "src", repo / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    shutil.copy(REPO / "dvc.yaml", repo / "dvc.yaml")
+    (repo / "params.yaml").write_text(yaml.safe_dump(_tiny_pipeline_params()))
+    for command in (
+        ("git", "init", "-q"),
+        (str(BIN / "dvc"), "init", "-q"),
+        (str(BIN / "dvc"), "config", "core.analytics", "false"),
+    ):
+        assert _run(repo, *command).returncode == 0
+
+    repro = _run(repo, str(BIN / "dvc"), "repro")
+    assert repro.returncode == 0, repro.stdout[-3000:] + repro.stderr[-3000:]
+    lock = yaml.safe_load((repo / "dvc.lock").read_text())
+    assert set(STAGES) <= set(lock["stages"])
+
+    for name in ("trajectory", "closed_loop", "embedding", "latency"):
+        assert (repo / "metrics" / f"{name}.json").is_file()
+    assert (repo / "plots" / "report.md").read_text().count("![") >= 14
+    assert len(list((repo / "plots" / "figures").glob("*.png"))) >= 14
+
+    shown = _run(repo, str(BIN / "dvc"), "metrics", "show")
+    assert (
+        shown.returncode == 0 and "metrics/trajectory.json" in shown.stdout and "model.test.success_pct" in shown.stdout
+    )
+    rendered = _run(repo, str(BIN / "dvc"), "plots", "show", "-o", str(tmp_path / "dvc_plots"))
+    assert rendered.returncode == 0, rendered.stderr[-2000:]
+    assert len(list((tmp_path / "dvc_plots" / "static").glob("*fig6_fpe_histogram.png"))) == 1
+    status = _run(repo, str(BIN / "dvc"), "status")
+    assert status.returncode == 0 and "up to date" in status.stdout
