@@ -88,6 +88,11 @@ stages:
       - w_coll
       - w_c
       - tau
+      - data.robot_radius
+      - data.dt
+      - data.v_max
+      - data.w_max
+      - embedding.action_hidden
     outs:
       - models/trajectory
     plots:

@@ -71,6 +71,9 @@ embedding:
   epochs: 50
   warmup_epochs: 5
   grad_clip: 1.0
+  early_stopping_patience: null
+  device: auto               # auto | cpu | cuda
+  num_threads: null          # null: the cores this process may use
 
 trajectory:
   dim: 256
@@ -85,9 +88,15 @@ trajectory:
   epochs: 50
   warmup_epochs: 0
   grad_clip: null
+  early_stopping_patience: null
+  device: auto
+  num_threads: null
   amp: true                  # CUDA only
-  freeze_vision: false
-  init_from_embedding: true
+  freeze_vision: false       # true: freeze ResNet-18 and cache its feature maps once
+  init_from_embedding: true  # encoders start from models/embedding
+  collision_margin: 0.05     # m added to the robot radius by the soft collision loss
+  collision_epsilon: 0.05    # m, softness of the collision hinge
+  contrastive_pairs: {text-action: 1.0}
 
 evaluate:
   success_threshold_cm: 10.0
@@ -95,6 +104,7 @@ evaluate:
   replan_every: 10
   latency_runs: 50
   batch_size: 64
+  closed_loop_samples: 200
 
 plot:
   dpi: 110
