@@ -15,8 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from zstl.kinematics import interpolate_positions, rollout
-from zstl.sim.geometry import SceneBatch, sdf
+from zstl.kinematics import rollout
+from zstl.sim.geometry import SceneBatch, swept_sdf
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -50,11 +50,10 @@ def _path_sdf(
     """
     # float32: half-precision cumulative sums would drift along the path
     poses = rollout(mu.float(), start.float(), dt=dt, v_max=v_max, w_max=w_max, mask=mask)  # (B, T+1, 3)
-    points = interpolate_positions(poses, substeps)  # (B, T*S+1, 2)
     # point j >= 1 lies on step (j - 1) // S
-    step_mask = mask.to(points.dtype).repeat_interleave(substeps, dim=-1)  # (B, T*S)
+    step_mask = mask.to(poses.dtype).repeat_interleave(substeps, dim=-1)  # (B, T*S)
     weights = torch.cat([torch.zeros_like(step_mask[:, :1]), step_mask], dim=-1)
-    return sdf(scene, points), weights
+    return swept_sdf(scene, poses, substeps), weights  # (B, T*S+1) each
 
 
 def _weighted_mean(values: Tensor, weights: Tensor) -> Tensor:

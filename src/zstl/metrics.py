@@ -6,7 +6,7 @@ Trajectory metrics are per sample, so that they can be grouped by category:
   omega (channel 1 of ``[v, 0, omega]`` is always 0 and would only dilute them);
 * mean and final position error in cm, on poses from ``kinematics.rollout``;
 * minimum clearance along the path swept between poses
-  (``kinematics.interpolate_positions`` + ``geometry.sdf``), hence collision-free
+  (``geometry.swept_sdf``), hence collision-free
   (no point with ``sdf < robot radius``) and success (final error under a threshold);
 * the NLL of ``losses.gaussian_nll`` and the calibration of the predicted sigma: the
   fraction of true velocities inside the 1-sigma and 2-sigma intervals.
@@ -23,9 +23,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from zstl.kinematics import interpolate_positions
 from zstl.losses import gaussian_nll
-from zstl.sim.geometry import SceneBatch, sdf
+from zstl.sim.geometry import SceneBatch, swept_sdf
 
 VELOCITY_CHANNELS = [0, 2]  # v and omega of [v, 0, omega]
 RECALL_KS = (1, 5, 10)
@@ -79,8 +78,7 @@ def path_clearance(poses: Tensor, scene: SceneBatch, substeps: int) -> Tensor:
     Returns:
         (N,) metres; the robot disc collides where this is below its radius.
     """
-    points = interpolate_positions(poses, substeps)  # (N, T * substeps + 1, 2)
-    return sdf(scene, points.to(scene.segments.dtype)).min(dim=-1).values
+    return swept_sdf(scene, poses, substeps).min(dim=-1).values
 
 
 def per_sample_nll(mu: Tensor, log_var: Tensor, target: Tensor, mask: Tensor) -> Tensor:

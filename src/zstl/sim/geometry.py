@@ -21,6 +21,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from zstl.kinematics import interpolate_positions
+
 FAR = 1.0e6  # distance reported for padded primitives and rays that hit nothing
 
 
@@ -126,6 +128,19 @@ def sdf(scene: SceneBatch, points: Tensor) -> Tensor:
     d_cir = _circle_sdf(pts, scene.circles).masked_fill(~scene.circle_mask[:, None], FAR)
     d = torch.cat([d_seg, d_box, d_cir], dim=-1).min(dim=-1).values
     return d.reshape(shape)
+
+
+def swept_sdf(scene: SceneBatch, poses: Tensor, substeps: int) -> Tensor:
+    """Signed distance along the path the robot centre sweeps between consecutive poses.
+
+    Args:
+        poses: (B, T + 1, 3) from ``kinematics.rollout``; each step is a straight
+            segment, checked at ``substeps`` points.
+
+    Returns:
+        (B, T * substeps + 1) metres; the robot disc collides where this is below its radius.
+    """
+    return sdf(scene, interpolate_positions(poses, substeps).to(scene.segments.dtype))
 
 
 def _ray_segments(o: Tensor, d: Tensor, segments: Tensor) -> Tensor:

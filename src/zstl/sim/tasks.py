@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from zstl.config import DataConfig
-from zstl.kinematics import interpolate_positions, rollout
-from zstl.sim.geometry import raycast, sdf
+from zstl.kinematics import rollout
+from zstl.sim.geometry import raycast, sdf, swept_sdf
 from zstl.sim.scene import Scene
 
 FORWARD_DISTANCES = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -63,8 +63,7 @@ def expert_poses(actions: np.ndarray, start: np.ndarray, cfg: DataConfig) -> np.
 
 def path_clearance(scene: Scene, poses: np.ndarray) -> float:
     """Minimum signed distance from the swept centre path of ``poses`` (T + 1, 3) to the scene, m."""
-    pts = interpolate_positions(_t(poses), SUBSTEPS)[None]
-    return float(sdf(scene.batch, pts.float()).min())
+    return float(swept_sdf(scene.batch, _t(poses)[None].float(), SUBSTEPS).min())
 
 
 def is_clear(scene: Scene, poses: np.ndarray, cfg: DataConfig) -> bool:
