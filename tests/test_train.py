@@ -83,7 +83,9 @@ def test_both_stages_train_log_and_load(trained):
         assert best["epoch"] == 1 + min(range(3), key=lambda i: rows[i]["val_total"])
         model, params = checkpoint.load_model(trained[kind], kind=kind)
         assert not model.training and params.text.model == "tiny-random-bert"
-        assert all(torch.equal(v, best["model"][k]) for k, v in model.state_dict().items())
+        saved = checkpoint.model_state(model, params)
+        assert saved.keys() == best["model"].keys() and not any(k.startswith("text.backbone.") for k in saved)
+        assert all(torch.equal(v, best["model"][k]) for k, v in saved.items())
     with open(trained["trajectory_csv"]) as f:
         header = next(csv.reader(f))
     terms = ["nll", "collision", "contrastive", "total"]

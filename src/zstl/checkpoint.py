@@ -104,6 +104,27 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+FROZEN_TEXT_PREFIX = "text.backbone."
+
+
+def model_state(model: nn.Module, params: Params) -> dict[str, Any]:
+    """The state dict to save: without a frozen text backbone, which ``text.model``
+    rebuilds exactly (pretrained weights, or the seeded tiny model). This keeps the
+    ~90 MB MiniLM (~440 MB bert-base) out of every checkpoint."""
+    state = model.state_dict()
+    if params.text.freeze:
+        state = {k: v for k, v in state.items() if not k.startswith(FROZEN_TEXT_PREFIX)}
+    return state
+
+
+def restore_model(model: nn.Module, state: dict[str, Any], params: Params) -> None:
+    """Load a ``model_state`` into ``model``; only a frozen text backbone may be absent."""
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    missing = [k for k in missing if not (params.text.freeze and k.startswith(FROZEN_TEXT_PREFIX))]
+    if missing or unexpected:
+        raise CheckpointError(f"checkpoint does not match the model: missing {missing[:5]}, unexpected {unexpected[:5]}")
+
+
 def build_model(kind: str, params: Params) -> nn.Module:
     """A freshly initialised model of ``kind`` (``embedding`` or ``trajectory``)."""
     if kind not in KINDS:
@@ -140,5 +161,5 @@ def load_model(
         raise CheckpointError(f"{path} holds a {state.get('kind')!r} model, expected {kind!r}")
     params = params_of(state)
     model = build_model(kind, params)
-    model.load_state_dict(state["model"])
+    restore_model(model, state["model"], params)
     return model.to(device).eval(), params

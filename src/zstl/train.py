@@ -306,7 +306,7 @@ def _resume(job: Job, trainer: Trainer, ctx: Context) -> TrainState | None:
     if saved.get("fingerprint") != job.fingerprint:
         _say(ctx, f"{job.stage}: {path} is from other params or data; starting afresh")
         return None
-    trainer.module.load_state_dict(saved["model"])
+    checkpoint.restore_model(trainer.module, saved["model"], job.params)
     trainer.optimizer.load_state_dict(saved["optimizer"])
     trainer.scheduler.load_state_dict(saved["scheduler"])
     trainer.scaler.load_state_dict(saved["scaler"])
@@ -322,7 +322,7 @@ def _save(job: Job, trainer: Trainer, state: TrainState, improved: bool, ctx: Co
     if not ctx.is_main:
         return
     common = {"kind": job.kind, "params": checkpoint.params_json(job.params), "fingerprint": job.fingerprint}
-    model_state = trainer.module.state_dict()
+    model_state = checkpoint.model_state(trainer.module, job.params)
     if improved:
         best = {**common, "epoch": state.epoch, "metrics": state.history[-1], "model": model_state}
         checkpoint.save(job.out / checkpoint.BEST, best)
