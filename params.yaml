@@ -68,7 +68,7 @@ embedding:
   batch_size: 32
   lr: 0.001
   weight_decay: 0.0001
-  epochs: 50
+  epochs: 6                  # paper: 50 (CPU budget; see README)
   warmup_epochs: 5
   grad_clip: 1.0
   early_stopping_patience: null
@@ -85,14 +85,14 @@ trajectory:
   batch_size: 16
   lr: 0.0001
   weight_decay: 0.00001
-  epochs: 50
+  epochs: 40                 # paper: 50 (CPU budget; see README)
   warmup_epochs: 0
   grad_clip: null
   early_stopping_patience: null
   device: auto
   num_threads: null
   amp: true                  # CUDA only
-  freeze_vision: false       # true: freeze ResNet-18 and cache its feature maps once
+  freeze_vision: true        # freeze ResNet-18 (from train-embedding) and cache its feature maps once
   init_from_embedding: true  # encoders start from models/embedding
   collision_margin: 0.05     # m added to the robot radius by the soft collision loss
   collision_epsilon: 0.05    # m, softness of the collision hinge
