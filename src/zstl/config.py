@@ -270,16 +270,21 @@ class EmbeddingConfig(OptimConfig):
         _at_least("embedding.action_hidden", self.action_hidden, 1)
         _in_range("embedding.dropout", self.dropout, 0.0, 0.9)
         _check(bool(self.pairs), "embedding.pairs must name at least one pair")
-        for key, weight in self.pairs.items():
-            parts = key.split("-")
-            _check(
-                len(parts) == 2 and all(p in MODALITIES for p in parts) and parts[0] != parts[1],
-                f"embedding.pairs key {key!r} must be two of {list(MODALITIES)} joined by '-'",
-            )
-            _at_least(f"embedding.pairs.{key}", weight, 0.0)
+        _check_pairs("embedding.pairs", self.pairs)
 
 
 MODALITIES = ("text", "depth", "lidar", "action")
+
+
+def _check_pairs(name: str, pairs: dict[str, float]) -> None:
+    """Keys ``a-b`` of two different modalities, non-negative weights."""
+    for key, weight in pairs.items():
+        parts = key.split("-")
+        _check(
+            len(parts) == 2 and all(p in MODALITIES for p in parts) and parts[0] != parts[1],
+            f"{name} key {key!r} must be two of {list(MODALITIES)} joined by '-'",
+        )
+        _at_least(f"{name}.{key}", weight, 0.0)
 
 
 @dataclass(frozen=True)
@@ -320,13 +325,7 @@ class TrajectoryConfig(OptimConfig):
         _one_of("trajectory.decoder", self.decoder, ("transformer", "lstm"))
         _at_least("trajectory.collision_margin", self.collision_margin, 0.0)
         _positive("trajectory.collision_epsilon", self.collision_epsilon)
-        for key, weight in self.contrastive_pairs.items():
-            parts = key.split("-")
-            _check(
-                len(parts) == 2 and all(p in MODALITIES for p in parts) and parts[0] != parts[1],
-                f"trajectory.contrastive_pairs key {key!r} must be two of {list(MODALITIES)} joined by '-'",
-            )
-            _at_least(f"trajectory.contrastive_pairs.{key}", weight, 0.0)
+        _check_pairs("trajectory.contrastive_pairs", self.contrastive_pairs)
 
 
 @dataclass(frozen=True)
