@@ -15,7 +15,7 @@ data:
   num_samples: 1100          # paper: 5000
   zs_instructions_samples: 220
   zs_layouts_samples: 220
-  shard_size: 200
+  shard_size: 100
   workers: 2
   arena_size: 8.0            # m
   robot_radius: 0.2          # m

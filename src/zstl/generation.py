@@ -12,8 +12,9 @@ import json
 import multiprocessing as mp
 import time
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -40,37 +41,59 @@ def _init_worker() -> None:
 LIGHT_COLUMNS = (keys.CATEGORY, keys.INSTRUCTION, keys.TEMPLATE_ID, keys.FAMILY, keys.MASK)
 
 
-def _make_shard(params: Params, dataset: str, count: int, out_dir: Path, shard: int) -> list[dict]:
-    """Make and write shard ``shard`` of ``dataset``; return its rows' light columns for the stats."""
-    first = shard * params.data.shard_size
-    indices = range(first, min(first + params.data.shard_size, count))
-    rows = [make_sample(params.data, params.lidar, params.seed, dataset, i) for i in indices]
-    write_table(rows_to_table(rows), shard_path(out_dir, shard))
-    return [{c: r[c] for c in LIGHT_COLUMNS} for r in rows]
+@dataclass(frozen=True)
+class ShardTask:
+    """Shard ``shard`` of a dataset of ``count`` samples, written into ``out_dir``."""
+
+    dataset: str
+    count: int
+    out_dir: Path
+    shard: int
 
 
-def iter_shards(params: Params, dataset: str, count: int, out_dir: Path, workers: int) -> Iterator[list[dict]]:
-    """Write the shards of ``dataset`` with ``workers`` processes, yielding each shard's light rows in order.
+def shard_tasks(params: Params, counts: Mapping[str, int], out_dirs: Mapping[str, Path]) -> list[ShardTask]:
+    """Every shard of every dataset, largest datasets' shards first in index order."""
+    size = params.data.shard_size
+    return [ShardTask(name, n, out_dirs[name], k) for name, n in counts.items() for k in range(-(-n // size))]
 
-    Each worker writes whole shards, so no sample crosses a process boundary.
+
+def _make_shard(params: Params, task: ShardTask) -> tuple[str, list[dict]]:
+    """Make and write one shard; return its dataset and its rows' light columns for the stats."""
+    first = task.shard * params.data.shard_size
+    indices = range(first, min(first + params.data.shard_size, task.count))
+    rows = [make_sample(params.data, params.lidar, params.seed, task.dataset, i) for i in indices]
+    write_table(rows_to_table(rows), shard_path(task.out_dir, task.shard))
+    return task.dataset, [{c: r[c] for c in LIGHT_COLUMNS} for r in rows]
+
+
+def iter_shards(params: Params, tasks: Sequence[ShardTask], workers: int) -> Iterator[tuple[str, list[dict]]]:
+    """Write ``tasks`` with ``workers`` processes, yielding each shard's light rows in task order.
+
+    One pool serves all datasets and each worker writes whole shards, so the cores
+    stay busy and no sample crosses a process boundary.
     """
-    make = functools.partial(_make_shard, params, dataset, count, out_dir)
-    shards = range(-(-count // params.data.shard_size))
-    if workers <= 1:
+    make = functools.partial(_make_shard, params)
+    if workers <= 1 or len(tasks) <= 1:
         _init_worker()
-        yield from map(make, shards)
+        yield from map(make, tasks)
         return
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    with ctx.Pool(min(workers, len(shards)), initializer=_init_worker) as pool:
-        yield from pool.imap(make, shards)
+    with ctx.Pool(min(workers, len(tasks)), initializer=_init_worker) as pool:
+        yield from pool.imap(make, tasks)
+
+
+def write_datasets(params: Params, counts: Mapping[str, int], out_dirs: Mapping[str, Path], workers: int) -> dict[str, list[dict]]:
+    """Generate the datasets ``counts`` into their ``out_dirs``; return each one's light rows for the stats."""
+    light: dict[str, list[dict]] = {name: [] for name in counts}
+    shards = iter_shards(params, shard_tasks(params, counts, out_dirs), workers)
+    for name, rows in progress(shards, sum(counts.values()), "generate", "samples", size=lambda item: len(item[1])):
+        light[name].extend(rows)
+    return light
 
 
 def write_dataset(params: Params, dataset: str, count: int, out_dir: Path, workers: int) -> list[dict]:
-    """Generate ``dataset`` into ``out_dir`` shards; return the light columns of every row for stats."""
-    light: list[dict] = []
-    for rows in progress(iter_shards(params, dataset, count, out_dir, workers), count, f"generate {dataset}", "samples", size=len):
-        light.extend(rows)
-    return light
+    """Generate one dataset into ``out_dir`` shards; return its light rows."""
+    return write_datasets(params, {dataset: count}, {dataset: out_dir}, workers)[dataset]
 
 
 def dataset_stats(rows: list[dict]) -> dict[str, Any]:
@@ -117,10 +140,9 @@ def generate(params: Params, out: Path) -> dict[str, Any]:
     ``meta/stats.json``. Returns the throughput figures."""
     start = time.perf_counter()
     sizes = dataset_sizes(params)
-    stats = {}
-    for name in DATASETS:
-        if sizes[name]:
-            stats[name] = dataset_stats(write_dataset(params, name, sizes[name], out / name, params.data.workers))
+    counts = {name: n for name, n in sizes.items() if n}
+    light = write_datasets(params, counts, {name: out / name for name in counts}, params.data.workers)
+    stats = {name: dataset_stats(rows) for name, rows in light.items()}
     seconds = time.perf_counter() - start
     atomic_write_json(out / "meta" / "stats.json", stats)
     atomic_write_json(out / "meta" / "info.json", generation_info(params, sizes))
