@@ -49,28 +49,13 @@ class GaussianHead(nn.Module):
         return self.mu(h), self.log_var(h).clamp(LOG_VAR_MIN, LOG_VAR_MAX)
 
 
-EMBEDDING_INIT_STD = 0.02
-
-
-def small_embedding(num: int, dim: int) -> nn.Embedding:
-    """An embedding table initialised at std 0.02, as BERT and ViT initialise position embeddings.
-
-    At the default N(0, 1) the position and modality embeddings, the same for every
-    sample, would be several times larger than the projected token contents: the
-    single text token's content would be drowned by its modality embedding.
-    """
-    table = nn.Embedding(num, dim)
-    nn.init.normal_(table.weight, std=EMBEDDING_INIT_STD)
-    return table
-
-
 class GridPositionEmbedding(nn.Module):
     """Learned 2-D positions as row + column embeddings: () -> (rows*cols, d), row-major."""
 
     def __init__(self, rows: int, cols: int, dim: int) -> None:
         super().__init__()
-        self.row = small_embedding(rows, dim)
-        self.col = small_embedding(cols, dim)
+        self.row = nn.Embedding(rows, dim)
+        self.col = nn.Embedding(cols, dim)
 
     def forward(self) -> Tensor:
         return (self.row.weight[:, None] + self.col.weight[None, :]).flatten(0, 1)
@@ -82,8 +67,8 @@ class ContextAssembler(nn.Module):
     def __init__(self, dim: int, grid: int, num_scans: int) -> None:
         super().__init__()
         self.depth_pos = GridPositionEmbedding(grid, grid, dim)
-        self.lidar_pos = small_embedding(num_scans, dim)
-        self.modality = small_embedding(3, dim)
+        self.lidar_pos = nn.Embedding(num_scans, dim)
+        self.modality = nn.Embedding(3, dim)
 
     def forward(self, depth: Tensor, lidar: Tensor, text: Tensor) -> Tensor:
         """(B, 49, d), (B, 51, d), (B, 1, d) -> (B, 101, d)."""
