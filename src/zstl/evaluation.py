@@ -124,7 +124,7 @@ def decode_plan(model: torch.nn.Module, batch: Mapping[str, Any]) -> Plan:
     """A ``TrajectoryModel``'s Gaussian plan without its contrastive embeddings, which would
     need the expert's actions: what a deployed robot can compute."""
     tokens = model.tokens(batch)
-    return model.decoder(model.context(tokens["depth"], tokens["lidar"], tokens["text"]))
+    return model.decoder(model.context(tokens["depth"], tokens["lidar"], tokens["text"]), tokens["text"])
 
 
 def replay_policy(mu: np.ndarray, log_var: np.ndarray) -> Policy:

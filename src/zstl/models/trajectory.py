@@ -5,8 +5,12 @@ The context is 49 depth tokens (ResNet-18 map + row/column position embeddings),
 ([CLS] pooling), each plus a learned modality embedding, all at width ``dim``.
 
 The decoder follows DETR (``models/transformer.py`` of facebookresearch/detr):
-``num_steps`` learnable queries decoded from zeros, the query embedding re-added at
-every layer, post-norm layers, and the last layer's output read out. The
+``num_steps`` learnable queries, the query embedding re-added at every layer,
+post-norm layers, and the last layer's output read out. Where DETR decodes from
+zeros, every query here starts from the projected instruction token (which is also
+in the context): decoded from zeros, the one text token among 101 reached the
+queries only through cross-attention, and on the CPU budget the decoder learned to
+ignore it, predicting the same plan for every instruction. The
 alternative is an autoregressive LSTM. Both end in ``GaussianHead``: linear mean
 and log-variance, the log-variance clamped to [-10, 2].
 
@@ -104,9 +108,10 @@ class TransformerDecoder(nn.Module):
         self.layers = nn.ModuleList(DecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(layers))
         self.head = GaussianHead(dim)
 
-    def forward(self, context: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(self, context: Tensor, instruction: Tensor) -> tuple[Tensor, Tensor]:
+        """context (B, N, d), instruction (B, 1, d): the projected text token."""
         query_pos = self.queries.weight.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, T, d)
-        tgt = torch.zeros_like(query_pos)
+        tgt = instruction.expand_as(query_pos)  # every query starts from the instruction
         for layer in self.layers:
             tgt = layer(tgt, query_pos, context)
         return self.head(tgt)
@@ -128,8 +133,9 @@ class LSTMDecoder(nn.Module):
         self.head = GaussianHead(dim)
         self.num_steps = num_steps
 
-    def forward(self, context: Tensor) -> tuple[Tensor, Tensor]:
-        query = context.mean(dim=1, keepdim=True)  # (B, 1, d)
+    def forward(self, context: Tensor, instruction: Tensor) -> tuple[Tensor, Tensor]:
+        """context (B, N, d), instruction (B, 1, d): the projected text token, the first query."""
+        query = instruction  # (B, 1, d)
         prev_mu = context.new_zeros(context.shape[0], 1, 3)
         state = None
         mus, log_vars = [], []
@@ -217,7 +223,8 @@ class TrajectoryModel(nn.Module):
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         tokens = self.tokens(batch)
-        mu, log_var = self.decoder(self.context(tokens["depth"], tokens["lidar"], tokens["text"]))
+        context = self.context(tokens["depth"], tokens["lidar"], tokens["text"])
+        mu, log_var = self.decoder(context, tokens["text"])
         return {"mu": mu, "log_var": log_var, "embeddings": self.embeddings(tokens, batch)}
 
 
