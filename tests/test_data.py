@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from zstl import keys
-from zstl.data import DataError, load, num_rows, scene_at, shard_files
+from zstl.data import DataError, load, scene_at, shard_files
 from zstl.sim.tasks import expert_poses, path_clearance
 from zstl.config import load_params
 
@@ -78,4 +78,3 @@ def test_missing_dataset_and_wrong_schema(tmp_path):
     pq.write_table(pa.table({"sample_id": ["a"]}), tmp_path / "shard-00000.parquet")
     with pytest.raises(DataError, match="has no column"):
         load(tmp_path)
-    assert num_rows(tmp_path) == 1

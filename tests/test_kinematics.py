@@ -2,7 +2,7 @@ import math
 
 import torch
 
-from zstl.kinematics import interpolate_positions, rollout, wrap_angle
+from zstl.kinematics import interpolate_positions, rollout
 
 
 def scalar_rollout(actions, start, dt, v_max, w_max):
@@ -54,7 +54,3 @@ def test_interpolation_is_exact_between_poses():
     torch.testing.assert_close(pts[0, ::5], poses[0, :, :2])
     torch.testing.assert_close(pts[0, 2], poses[0, 0, :2] + 0.4 * (poses[0, 1, :2] - poses[0, 0, :2]))
 
-
-def test_wrap_angle():
-    out = wrap_angle(torch.tensor([2 * math.pi + 0.5, -3 * math.pi / 2, 0.25]))
-    torch.testing.assert_close(out, torch.tensor([0.5, math.pi / 2, 0.25]))

@@ -149,10 +149,6 @@ def load(path: str | Path, columns: Sequence[str] | None = None) -> dict[str, An
     return {name: _decode(table, name) for name in table.column_names}
 
 
-def num_rows(path: str | Path) -> int:
-    return sum(pq.read_metadata(f).num_rows for f in shard_files(path))
-
-
 def scene_at(data: dict[str, Any], i: int, arena_size: float) -> Scene:
     """Rebuild sample ``i``'s ``Scene`` from loaded columns."""
     return Scene(

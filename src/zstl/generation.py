@@ -8,7 +8,6 @@ byte-identical whatever ``data.workers`` is.
 from __future__ import annotations
 
 import functools
-import json
 import multiprocessing as mp
 import time
 from collections import Counter
@@ -154,7 +153,3 @@ def generate(params: Params, out: Path) -> dict[str, Any]:
         "samples_per_second": round(total / max(seconds, 1e-9), 2),
         "diversity_ratio": round(stats[keys.MAIN]["diversity_ratio"], 4) if keys.MAIN in stats else None,
     }
-
-
-def read_info(out: Path) -> dict[str, Any]:
-    return json.loads((Path(out) / "meta" / "info.json").read_text())

@@ -69,7 +69,3 @@ def interpolate_positions(poses: Tensor, substeps: int) -> Tensor:
     pts = pts.flatten(-3, -2)  # (..., T*S, 2)
     return torch.cat([pts, xy[..., -1:, :]], dim=-2)
 
-
-def wrap_angle(theta: Tensor) -> Tensor:
-    """Wrap angles to (-pi, pi]."""
-    return torch.atan2(torch.sin(theta), torch.cos(theta))
