@@ -148,3 +148,22 @@ def test_forward_and_losses_on_a_generated_batch(tiny_dataset):
     assert expert.item() == 0.0
     embeddings = build_embedding_model(params)(batch)
     assert all(e.shape == (4, 16) for e in embeddings.values())
+
+
+@pytest.mark.parametrize("decoder", ["transformer", "lstm"])
+def test_queries_start_from_the_instruction(decoder):
+    """The instruction reaches every query directly: the same scene with another
+    instruction gives another plan, and the decoder receives the text token itself."""
+    torch.manual_seed(0)
+    model = build_trajectory_model(_params(decoder=decoder)).eval()
+    batch = _batch()
+    same_scene = {**batch, "instruction": ["stop", "stop"]}
+    seen = []
+    model.decoder.register_forward_pre_hook(lambda module, args: seen.append(args[1].shape))
+    with torch.no_grad():
+        a, b = model(batch)["mu"], model(same_scene)["mu"]
+    assert seen == [(B, 1, 16), (B, 1, 16)]
+    assert not torch.equal(a[0], b[0])  # "turn left ninety degrees" vs "stop"
+    torch.testing.assert_close(a[1], b[1])  # "stop" in both
+    if decoder == "transformer":  # every query starts from the text token itself
+        assert (a[0] - b[0]).abs().max() > 1e-3

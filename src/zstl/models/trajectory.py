@@ -121,7 +121,8 @@ class LSTMDecoder(nn.Module):
     """Autoregressive LSTM: (B, N, d) -> mu, log_var (B, T, 3).
 
     Step t reads the previous predicted mean (zeros at t = 0) and an attention-pooled
-    context vector whose query is the previous LSTM output (the mean context at t = 0).
+    context vector plus the instruction token; the attention query is the previous
+    LSTM output (the instruction token at t = 0).
     """
 
     def __init__(self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int) -> None:
@@ -134,14 +135,16 @@ class LSTMDecoder(nn.Module):
         self.num_steps = num_steps
 
     def forward(self, context: Tensor, instruction: Tensor) -> tuple[Tensor, Tensor]:
-        """context (B, N, d), instruction (B, 1, d): the projected text token, the first query."""
+        """context (B, N, d), instruction (B, 1, d): the projected text token, the first
+        attention query and part of every step's input."""
         query = instruction  # (B, 1, d)
         prev_mu = context.new_zeros(context.shape[0], 1, 3)
         state = None
         mus, log_vars = [], []
         for _ in range(self.num_steps):
             pooled = self.attend(query, context, context, need_weights=False)[0]  # (B, 1, d)
-            query, state = self.lstm(self.inp(torch.cat([pooled, prev_mu], dim=-1)), state)
+            step_input = torch.cat([pooled + instruction, prev_mu], dim=-1)  # the instruction at every step
+            query, state = self.lstm(self.inp(step_input), state)
             prev_mu, log_var = self.head(self.dropout(query))
             mus.append(prev_mu)
             log_vars.append(log_var)
