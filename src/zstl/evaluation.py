@@ -123,8 +123,7 @@ def model_policy(model: torch.nn.Module) -> Policy:
 def decode_plan(model: torch.nn.Module, batch: Mapping[str, Any]) -> Plan:
     """A ``TrajectoryModel``'s Gaussian plan without its contrastive embeddings, which would
     need the expert's actions: what a deployed robot can compute."""
-    tokens = model.tokens(batch)
-    return model.decoder(model.context(tokens["depth"], tokens["lidar"], tokens["text"]), tokens["text"])
+    return model.plan(batch)
 
 
 def replay_policy(mu: np.ndarray, log_var: np.ndarray) -> Policy:

@@ -224,10 +224,18 @@ class TrajectoryModel(nn.Module):
             out[m] = F.normalize(pooled, dim=-1)
         return out
 
+    def decode(self, tokens: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """Projected tokens -> mu, log_var (B, T, 3)."""
+        context = self.context(tokens["depth"], tokens["lidar"], tokens["text"])  # (B, 101, d)
+        return self.decoder(context, tokens["text"])
+
+    def plan(self, batch: Mapping[str, Any]) -> tuple[Tensor, Tensor]:
+        """The Gaussian plan alone: no contrastive embeddings, so no expert actions needed."""
+        return self.decode(self.tokens(batch))
+
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         tokens = self.tokens(batch)
-        context = self.context(tokens["depth"], tokens["lidar"], tokens["text"])
-        mu, log_var = self.decoder(context, tokens["text"])
+        mu, log_var = self.decode(tokens)
         return {"mu": mu, "log_var": log_var, "embeddings": self.embeddings(tokens, batch)}
 
 
