@@ -87,6 +87,7 @@ stages:
       - w_t
       - w_coll
       - w_c
+      - w_pose
       - tau
       - data.robot_radius
       - data.dt
@@ -105,6 +106,7 @@ stages:
       zstl evaluate --params params.yaml --splits data/split --generated data/generated
       --trajectory models/trajectory --embedding models/embedding --metrics-dir metrics --out eval
     deps:
+      - data/split/val
       - data/split/test
       - data/split/train
       - data/generated/zs_instructions
@@ -165,6 +167,6 @@ stages:
       - plots/figures
       - plots/per_category.csv:
           template: bar_horizontal
-          x: success_pct
+          x: pose_success_pct
           y: category
-          title: Test success rate per category (%)
+          title: Test pose success per category (%)

@@ -9,6 +9,7 @@ seed: 0
 w_t: 1.0
 w_coll: 2.1
 w_c: 0.1
+w_pose: 0.0        # pose loss: executed poses against the expert's, through the differentiable rollout
 tau: 0.07
 
 data:
@@ -97,9 +98,15 @@ trajectory:
   collision_margin: 0.05     # m added to the robot radius by the soft collision loss
   collision_epsilon: 0.05    # m, softness of the collision hinge
   contrastive_pairs: {text-action: 1.0}
+  text_pathway: cls          # cls (the paper's one [CLS] token) | adapter (trainable, over the token states)
+  text_tokens: 1             # instruction tokens in the context (adapter only)
+  text_layers: 1             # adapter Transformer layers
+  film: false                # the instruction modulates the decoder queries after every layer
+  nll_beta: 0.0              # beta-NLL (0: the paper's NLL)
 
 evaluate:
   success_threshold_cm: 10.0
+  heading_threshold_deg: 10.0  # pose success: FPE below the threshold and heading error below this
   collision_substeps: 5
   replan_every: 10
   latency_runs: 50

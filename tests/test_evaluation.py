@@ -182,12 +182,14 @@ def test_zero_shot_prompts_never_use_held_out_phrasings(tiny_dataset: dict[str, 
 def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
     trajectory = json.loads((evaluated["metrics"] / "trajectory.json").read_text())
     assert set(trajectory) == {"model", "expert", "blind"}
-    assert set(trajectory["model"]) == {"test", "test_perception", "zs_instructions", "zs_layouts"}
+    assert set(trajectory["model"]) == {"val", "test", "test_perception", "zs_instructions", "zs_layouts"}
     assert set(trajectory["blind"]) == set(trajectory["expert"]) == {"test", "test_perception"}
-    assert {"fpe_cm", "collision_free_pct", "success_pct", "nll", "within_2sigma_pct"} <= set(
+    assert {"fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct", "heading_error_deg", "nll"} <= set(
         trajectory["model"]["test"]
     )
-    assert trajectory["expert"]["test"]["success_pct"] == 100.0 and trajectory["expert"]["test"]["fpe_cm"] < 1e-3
+    expert = trajectory["expert"]["test"]
+    assert expert["success_pct"] == expert["pose_success_pct"] == 100.0
+    assert expert["fpe_cm"] < 1e-3 and expert["heading_error_deg"] < 1e-3
     closed = json.loads((evaluated["metrics"] / "closed_loop.json").read_text())["closed_loop"]
     assert (
         set(closed) == {"model", "model_perception", "expert", "model_open_loop"} and closed["expert"]["fpe_cm"] < 1e-3

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from zstl.kinematics import interpolate_positions, rollout
-from zstl.losses import collision_loss, collision_rate, contrastive_loss, gaussian_nll, info_nce, total_loss
+from zstl.losses import collision_loss, collision_rate, contrastive_loss, gaussian_nll, info_nce, pose_loss, total_loss
 from zstl.sim.geometry import SceneBatch, sdf
 
 KIN = {"dt": 0.1, "v_max": 1.0, "w_max": math.pi / 2}
@@ -18,6 +18,21 @@ SOFT = {"robot_radius": 0.2, "margin": 0.05, "epsilon": 0.05}
 
 
 # ---------------------------------------------------------------- Gaussian NLL
+
+
+def test_beta_nll_weights_each_term_by_its_detached_variance():
+    g = torch.Generator().manual_seed(2)
+    mu, target = torch.randn(2, 50, 3, generator=g), torch.randn(2, 50, 3, generator=g)
+    log_var = torch.randn(2, 50, 3, generator=g)
+    mask = torch.ones(2, 50)
+    assert gaussian_nll(mu, log_var, target, mask, beta=0.0) == gaussian_nll(mu, log_var, target, mask)
+    per_dim = 0.5 * (log_var + math.log(2 * math.pi) + (target - mu) ** 2 * torch.exp(-log_var))
+    expected = (per_dim * torch.exp(0.5 * log_var)).mean()
+    torch.testing.assert_close(gaussian_nll(mu, log_var, target, mask, beta=0.5), expected)
+    # beta = 1: the mean's gradient is that of half the squared error, whatever the variance
+    mu1 = mu.clone().requires_grad_(True)
+    gaussian_nll(mu1, log_var, target, mask, beta=1.0).backward()
+    torch.testing.assert_close(mu1.grad, (mu - target) / mu.numel())
 
 
 def test_nll_equals_torch_gaussian_nll_unmasked():
@@ -130,6 +145,56 @@ def test_substeps_catch_a_thin_wall_between_poses():
 
 
 # ---------------------------------------------------------------- InfoNCE
+
+
+# ---------------------------------------------------------------- pose loss
+
+
+def _expert(actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return rollout(actions, torch.zeros(actions.shape[0], 3, dtype=actions.dtype), mask=mask, **KIN)
+
+
+def test_pose_loss_is_zero_for_the_expert_and_ignores_padded_steps():
+    g = torch.Generator().manual_seed(3)
+    actions = torch.rand(2, 50, 3, generator=g, dtype=torch.float64) * 2 - 1
+    mask = (torch.arange(50) < torch.tensor([[50], [12]])).double()
+    expert = _expert(actions, mask)
+    start = torch.zeros(2, 3, dtype=torch.float64)
+    assert pose_loss(actions, start, expert, mask, **KIN).item() == pytest.approx(0.0, abs=1e-7)
+    noisy_padding = actions.clone()
+    noisy_padding[1, 12:] = 5.0
+    assert pose_loss(noisy_padding, start, expert, mask, **KIN).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_pose_loss_penalises_a_turn_of_the_wrong_direction():
+    mask = (torch.arange(50) < 10).double()[None]
+    left = torch.zeros(1, 50, 3, dtype=torch.float64)
+    left[0, :10, 2] = 1.0  # 90 degrees to the left, in place
+    expert, start = _expert(left, mask), torch.zeros(1, 3, dtype=torch.float64)
+    right = pose_loss(-left, start, expert, mask, **KIN)
+    half = pose_loss(0.5 * left, start, expert, mask, **KIN)
+    assert right > half > pose_loss(left, start, expert, mask, **KIN)
+
+
+def test_pose_loss_gradient_matches_finite_differences():
+    g = torch.Generator().manual_seed(4)
+    mu = (torch.rand(2, 50, 3, generator=g, dtype=torch.float64) * 2 - 1).requires_grad_(True)
+    target = torch.rand(2, 50, 3, generator=g, dtype=torch.float64) * 2 - 1
+    mask = (torch.arange(50) < torch.tensor([[50], [20]])).double()
+    start = torch.tensor([[0.5, -1.0, 0.3], [0.0, 0.0, -2.0]], dtype=torch.float64)
+    expert = rollout(target, start, mask=mask, **KIN)
+
+    def loss(m: torch.Tensor) -> torch.Tensor:
+        return pose_loss(m, start, expert, mask, **KIN).double()
+
+    # the loss rolls out in float32; compare against finite differences in that precision
+    loss(mu).backward()
+    for b, t, c in ((0, 0, 0), (0, 25, 2), (1, 5, 0), (1, 19, 2)):
+        step = torch.zeros_like(mu)
+        step[b, t, c] = 1e-3
+        numeric = (loss(mu.detach() + step) - loss(mu.detach() - step)) / 2e-3
+        assert mu.grad[b, t, c].item() == pytest.approx(numeric.item(), rel=0.05, abs=1e-4)
+    assert mu.grad[1, 20:].abs().max() == 0  # padded steps get no gradient
 
 
 def test_info_nce_is_zero_for_matching_orthogonal_embeddings():

@@ -45,6 +45,42 @@ def test_expert_against_itself_is_zero() -> None:
     assert mean.abs().max() == 0 and final.abs().max() == 0
 
 
+def _turn(angle_deg: float, steps: int = 50) -> tuple[torch.Tensor, torch.Tensor]:
+    """Commands of an in-place turn of ``angle_deg`` (positive: left) at full speed, and its mask."""
+    per_step = W_MAX * DT
+    n = int(np.ceil(np.radians(abs(angle_deg)) / per_step - 1e-9))
+    omega = torch.zeros(1, steps, 3, dtype=torch.float64)
+    omega[0, :n, 2] = np.sign(angle_deg)
+    omega[0, n - 1, 2] *= np.radians(abs(angle_deg)) / per_step - (n - 1)  # fractional last step: exact angle
+    mask = (torch.arange(steps) < n).double()[None]
+    return omega, mask
+
+
+def test_heading_error_is_wrapped_and_in_degrees() -> None:
+    left_90, mask = _turn(90.0)
+    expert = _poses(left_90, mask)
+    for executed, expected in ((left_90, 0.0), (left_90 * 0.5, 45.0), (-left_90, 180.0), (torch.zeros_like(left_90), 90.0)):
+        error = metrics.heading_errors_deg(_poses(executed, mask), expert, mask)
+        assert error.item() == pytest.approx(expected, abs=1e-6)
+    # 350 degrees to the left ends 10 degrees from 0: wrapped, not 350
+    wrapped = expert.clone()
+    wrapped[..., 2] += np.radians(350.0)
+    assert metrics.heading_errors_deg(wrapped, expert, mask).item() == pytest.approx(10.0, abs=1e-6)
+
+
+def test_pose_success_fails_a_turn_of_the_wrong_angle_or_direction_and_passes_the_expert() -> None:
+    """An in-place turn ends at its start position whatever it turns: only the heading tells."""
+    right_135, mask = _turn(-135.0)
+    expert = _poses(right_135, mask)
+    for executed in (right_135, -right_135, right_135 * 45 / 135):
+        poses = _poses(executed, mask)
+        _, fpe = metrics.position_errors_cm(poses, expert, mask)
+        heading = metrics.heading_errors_deg(poses, expert, mask)
+        assert fpe.item() == pytest.approx(0.0, abs=1e-9)  # position-only success passes all three
+        pose_success = bool((fpe < 10.0) & (heading < 10.0))
+        assert pose_success == (executed is right_135)
+
+
 def _wall_scene() -> SceneBatch:
     """A thin solid box across x = 1 (0.02 m thick), nothing else."""
     return SceneBatch.from_arrays([np.zeros((0, 4))], [np.array([[1.0, 0.0, 0.01, 2.0, 0.0]])], [np.zeros((0, 3))])

@@ -71,7 +71,7 @@ def test_report_compares_with_the_paper_and_links_every_figure(plotted: Path) ->
         assert row in report
     links = [line.split("](")[1].rstrip(")") for line in report.splitlines() if line.startswith("![")]
     assert links and all((plotted / link).is_file() for link in links)
-    assert (plotted / "per_category.csv").read_text().startswith("category,n,success_pct")
+    assert (plotted / "per_category.csv").read_text().startswith("category,n,pose_success_pct,success_pct")
 
 
 def test_read_log_tolerates_missing_files_and_columns(tmp_path: Path) -> None:

@@ -12,6 +12,7 @@ A batch is a dict:
   split carries cached ResNet-18 maps (``with_depth_features``);
 * ``lidar`` (B, 51, 360): the column named by ``lidar.context``;
 * ``instruction`` list[str]; ``actions`` (B, 50, 3); ``mask`` (B, 50); ``start`` (B, 3);
+  ``expert_poses`` (B, 51, 3): the expert's rollout from ``start``;
 * ``scene`` ``SceneBatch`` of the B scenes; ``category_id`` (B,) long;
 * ``group`` (B,) long: one id per (category, task params JSON), the InfoNCE positives;
 * ``index`` (B,) long: row indices into the split.
@@ -46,6 +47,7 @@ _COLUMNS = (
     keys.ACTIONS,
     keys.MASK,
     keys.START,
+    keys.EXPERT_POSES,
     *keys.PRIMITIVE_WIDTHS,
 )
 
@@ -61,6 +63,7 @@ class SplitData:
     actions: Tensor  # (N, 50, 3)
     mask: Tensor  # (N, 50)
     start: Tensor  # (N, 3)
+    expert_poses: Tensor  # (N, 51, 3)
     category_id: Tensor  # (N,) long
     group: Tensor  # (N,) long
     scene: SceneBatch  # N scenes, padded to the split's largest
@@ -77,6 +80,7 @@ class SplitData:
             "actions": self.actions[index],
             "mask": self.mask[index],
             "start": self.start[index],
+            "expert_poses": self.expert_poses[index],
             "scene": self.scene.index(index),
             "category_id": self.category_id[index],
             "group": self.group[index],
@@ -122,6 +126,7 @@ def load_split(path: str | Path, lidar_context: str) -> SplitData:
         actions=_tensor(data[keys.ACTIONS]),
         mask=_tensor(data[keys.MASK]),
         start=_tensor(data[keys.START]),
+        expert_poses=_tensor(data[keys.EXPERT_POSES]),
         category_id=_tensor(data[keys.CATEGORY_ID], torch.long),
         group=torch.from_numpy(group_ids(data[keys.CATEGORY], data[keys.TASK_PARAMS])),
         scene=scene_batch(data, range(n)),

@@ -299,6 +299,13 @@ class TrajectoryConfig(OptimConfig):
         amp: mixed precision, used on CUDA only.
         collision_margin / collision_epsilon: soft collision loss shape, m.
         contrastive_pairs: InfoNCE pairs of the contrastive regulariser.
+        text_pathway: ``cls`` (the paper: one token, the frozen backbone's [CLS]
+            state) or ``adapter`` (``text_tokens`` tokens pooled by a trainable
+            adapter of ``text_layers`` layers over the backbone's token states).
+        film: the instruction modulates the decoder queries after every layer.
+        nll_beta: beta of the beta-NLL (0: the plain NLL); each step's NLL is weighted
+            by its detached predicted variance to the power beta, so a large learned
+            variance does not stall the mean.
     """
 
     dim: int = 256
@@ -313,9 +320,22 @@ class TrajectoryConfig(OptimConfig):
     collision_margin: float = 0.05
     collision_epsilon: float = 0.05
     contrastive_pairs: dict[str, float] = field(default_factory=lambda: {"text-action": 1.0})
+    text_pathway: str = "cls"
+    text_tokens: int = 1
+    text_layers: int = 1
+    film: bool = False
+    nll_beta: float = 0.0
 
     def __post_init__(self) -> None:
         self._validate("trajectory")
+        _one_of("trajectory.text_pathway", self.text_pathway, ("cls", "adapter"))
+        _at_least("trajectory.text_tokens", self.text_tokens, 1)
+        _at_least("trajectory.text_layers", self.text_layers, 0)
+        _in_range("trajectory.nll_beta", self.nll_beta, 0.0, 1.0)
+        _check(
+            self.text_pathway == "adapter" or self.text_tokens == 1,
+            f"trajectory.text_tokens must be 1 with text_pathway 'cls', got {self.text_tokens}",
+        )
         _at_least("trajectory.dim", self.dim, 8)
         _at_least("trajectory.layers", self.layers, 1)
         _at_least("trajectory.heads", self.heads, 1)
@@ -334,6 +354,7 @@ class EvaluateConfig:
 
     Args:
         success_threshold_cm: final position error below which a plan succeeds (10).
+        heading_threshold_deg: pose success also needs the final heading error below this (10).
         collision_substeps: sub-steps per control step for the collision check.
         replan_every: closed loop executes this many steps before observing again.
         closed_loop_samples: closed loop runs on this many test samples, evenly
@@ -343,6 +364,7 @@ class EvaluateConfig:
     """
 
     success_threshold_cm: float = 10.0
+    heading_threshold_deg: float = 10.0
     collision_substeps: int = 5
     replan_every: int = 10
     closed_loop_samples: int = 200
@@ -351,6 +373,7 @@ class EvaluateConfig:
 
     def __post_init__(self) -> None:
         _positive("evaluate.success_threshold_cm", self.success_threshold_cm)
+        _in_range("evaluate.heading_threshold_deg", self.heading_threshold_deg, 0.0, 180.0)
         _at_least("evaluate.collision_substeps", self.collision_substeps, 1)
         _at_least("evaluate.replan_every", self.replan_every, 1)
         _at_least("evaluate.closed_loop_samples", self.closed_loop_samples, 0)
@@ -378,6 +401,7 @@ class Params:
     w_t: float = 1.0
     w_coll: float = 2.1
     w_c: float = 0.1
+    w_pose: float = 0.0
     tau: float = 0.07
     data: DataConfig = field(default_factory=DataConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
@@ -393,7 +417,7 @@ class Params:
 
     def __post_init__(self) -> None:
         _at_least("seed", self.seed, 0)
-        for name in ("w_t", "w_coll", "w_c"):
+        for name in ("w_t", "w_coll", "w_c", "w_pose"):
             _at_least(name, getattr(self, name), 0.0)
         _positive("tau", self.tau)
 

@@ -41,7 +41,7 @@ from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES, phrasings, 
 from zstl.sim.scene import Scene
 from zstl.sim.sensors import depth_image, lidar_scans
 
-RATES = ("collision_free", "success", "within_1sigma", "within_2sigma")
+RATES = ("collision_free", "success", "pose_success", "within_1sigma", "within_2sigma")
 PAIRS = (("text", "depth"), ("text", "lidar"), ("text", "action"), ("depth", "lidar"))
 EMBEDDING_MODALITIES = ("text", "depth", "lidar", "action")
 
@@ -276,7 +276,9 @@ def score(
     commands = mu.clamp(-1.0, 1.0)
     poses = rollout(commands, _t(data[keys.START]), dt=world.dt, v_max=world.v_max, w_max=world.w_max, mask=mask)
     mse, mae = metrics.velocity_errors(commands, target, mask)
-    mpe, fpe = metrics.position_errors_cm(poses, _t(data[keys.EXPERT_POSES]), mask)
+    expert = _t(data[keys.EXPERT_POSES])
+    mpe, fpe = metrics.position_errors_cm(poses, expert, mask)
+    heading = metrics.heading_errors_deg(poses, expert, mask)
     clearance = metrics.path_clearance(poses, scene_batch(data, range(num_samples(data))), cfg.collision_substeps)
     per_sample = {
         "vel_mse": mse,
@@ -285,7 +287,9 @@ def score(
         "fpe_cm": fpe,
         "min_clearance_m": clearance,
         "collision_free": clearance >= world.robot_radius,
+        "heading_error_deg": heading,
         "success": fpe < cfg.success_threshold_cm,
+        "pose_success": (fpe < cfg.success_threshold_cm) & (heading < cfg.heading_threshold_deg),
         "nll": metrics.per_sample_nll(mu, log_var, target, mask),
         "within_1sigma": metrics.sigma_coverage(mu, log_var, target, mask, 1.0),
         "within_2sigma": metrics.sigma_coverage(mu, log_var, target, mask, 2.0),

@@ -21,7 +21,7 @@ from zstl.sim.geometry import SceneBatch, swept_sdf
 LOG_2PI = math.log(2.0 * math.pi)
 
 
-def gaussian_nll(mu: Tensor, log_var: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+def gaussian_nll(mu: Tensor, log_var: Tensor, target: Tensor, mask: Tensor, beta: float = 0.0) -> Tensor:
     """The paper's trajectory NLL with per-dimension variances.
 
     ``sum_i m_i * 0.5 * (log sigma_i^2 + log 2 pi + (y_i - mu_i)^2 / sigma_i^2)``, summed
@@ -31,11 +31,17 @@ def gaussian_nll(mu: Tensor, log_var: Tensor, target: Tensor, mask: Tensor) -> T
 
     Computed in float32, so it is safe under autocast.
 
+    With ``beta`` > 0 it is the beta-NLL of Seitzer et al. (2022): each term is weighted
+    by the detached ``sigma_i^(2 beta)``, so that a dimension the model calls uncertain
+    still pulls its mean (beta = 1 gives the mean's gradient of a squared error).
+
     Args:
-        mu, log_var, target: (B, T, 3). mask: (B, T) 0/1.
+        mu, log_var, target: (B, T, 3). mask: (B, T) 0/1. beta: in [0, 1].
     """
     mu, log_var, target = mu.float(), log_var.float(), target.float()
     per_dim = 0.5 * (log_var + LOG_2PI + (target - mu) ** 2 * torch.exp(-log_var))  # (B, T, 3)
+    if beta > 0.0:
+        per_dim = per_dim * torch.exp(beta * log_var.detach())
     m = mask.to(per_dim.dtype)
     return (per_dim.sum(-1) * m).sum() / (m.sum() * per_dim.shape[-1]).clamp_min(1.0)
 
@@ -107,6 +113,32 @@ def collision_rate(
     return _weighted_mean((distance < robot_radius).to(weights.dtype), weights)
 
 
+def pose_loss(
+    mu: Tensor, start: Tensor, expert_poses: Tensor, mask: Tensor, *, dt: float, v_max: float, w_max: float
+) -> Tensor:
+    """Error of the poses reached by executing ``mu`` against the expert's, over the valid steps.
+
+    The commands go through ``kinematics.rollout`` (differentiable), so every step is
+    pulled towards where its whole prefix leads. Per pose: the position error in
+    metres plus the heading error ``sqrt(2 (1 - cos dtheta))`` (the chord, equal to
+    ``|dtheta|`` for small angles and smooth everywhere but 0), each made smooth at 0
+    with a 1 cm / 0.01 rad floor; the final pose is counted once more, since it is
+    what success measures.
+
+    Args:
+        mu: (B, T, 3) normalised commands. start: (B, 3). expert_poses: (B, T + 1, 3).
+        mask: (B, T) 0/1 valid steps, a prefix.
+    """
+    poses = rollout(mu.float(), start.float(), dt=dt, v_max=v_max, w_max=w_max, mask=mask)  # (B, T+1, 3)
+    expert = expert_poses.float()
+    position = ((poses[..., :2] - expert[..., :2]).square().sum(-1) + 1e-4).sqrt() - 1e-2  # (B, T+1)
+    heading = (2.0 * (1.0 - torch.cos(poses[..., 2] - expert[..., 2])) + 1e-4).sqrt() - 1e-2  # (B, T+1)
+    error = (position + heading)[:, 1:]  # (B, T): the pose after each step
+    m = mask.to(error.dtype)
+    last = F.one_hot(m.sum(1).round().long().clamp_min(1) - 1, m.shape[1]).to(error.dtype)  # (B, T)
+    return _weighted_mean(error, m + last * (m.sum(1, keepdim=True) > 0))
+
+
 def info_nce(a: Tensor, b: Tensor, logit_scale: Tensor | float, groups: Tensor | None = None) -> Tensor:
     """Symmetric InfoNCE, ``0.5 * (CE(a -> b) + CE(b -> a))``, logits ``scale * a @ b.T``.
 
@@ -146,12 +178,25 @@ def contrastive_loss(
 
 
 def total_loss(
-    nll: Tensor, collision: Tensor, contrastive: Tensor, *, w_t: float, w_coll: float, w_c: float
+    nll: Tensor,
+    collision: Tensor,
+    contrastive: Tensor,
+    pose: Tensor | None = None,
+    *,
+    w_t: float,
+    w_coll: float,
+    w_c: float,
+    w_pose: float = 0.0,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """``w_t * nll + w_coll * collision + w_c * contrastive``, and the terms, detached, for logging.
+    """``w_t * nll + w_coll * collision + w_c * contrastive + w_pose * pose``, and the terms,
+    detached, for logging (``pose`` only when given).
 
     The logged terms stay tensors (unweighted, on the device), so logging forces no sync.
     """
     total = w_t * nll + w_coll * collision + w_c * contrastive
-    terms = {"nll": nll, "collision": collision, "contrastive": contrastive, "total": total}
+    terms = {"nll": nll, "collision": collision, "contrastive": contrastive}
+    if pose is not None:
+        total = total + w_pose * pose
+        terms["pose"] = pose
+    terms["total"] = total
     return total, {k: v.detach() for k, v in terms.items()}

@@ -5,6 +5,9 @@ Trajectory metrics are per sample, so that they can be grouped by category:
 * velocity MSE / MAE over the valid steps of the two commanded velocities, v and
   omega (channel 1 of ``[v, 0, omega]`` is always 0 and would only dilute them);
 * mean and final position error in cm, on poses from ``kinematics.rollout``;
+* final heading error in degrees, the wrapped angle between the final headings, so
+  that a turn of the wrong angle or direction counts against a plan even where its
+  position is right (*pose success* asks for both);
 * minimum clearance along the path swept between poses
   (``geometry.swept_sdf``), hence collision-free
   (no point with ``sdf < robot radius``) and success (final error under a threshold);
@@ -62,9 +65,30 @@ def position_errors_cm(poses: Tensor, reference: Tensor, mask: Tensor) -> tuple[
     dist = (poses[..., :2] - reference[..., :2]).norm(dim=-1) * 100.0  # (N, T + 1)
     m = mask.to(dist.dtype)
     mean = (dist[:, 1:] * m).sum(1) / m.sum(1).clamp_min(1.0)
-    last = m.sum(1).long()  # index of the pose after the last valid step
+    last = final_index(mask)
     final = dist.gather(1, last[:, None]).squeeze(1)
     return mean, final
+
+
+def final_index(mask: Tensor) -> Tensor:
+    """Index of the pose after the last valid step of a prefix mask (N, T) -> (N,) long."""
+    return mask.sum(1).round().long()
+
+
+def heading_errors_deg(poses: Tensor, reference: Tensor, mask: Tensor) -> Tensor:
+    """Absolute final heading error in degrees, wrapped to [0, 180].
+
+    Args:
+        poses, reference: (N, T + 1, 3) poses ``[x, y, theta]``, the start pose first.
+        mask: (N, T) 0/1 valid steps, a prefix.
+
+    Returns:
+        (N,) degrees.
+    """
+    last = final_index(mask)[:, None]  # (N, 1)
+    delta = poses[..., 2].gather(1, last) - reference[..., 2].gather(1, last)  # (N, 1)
+    wrapped = torch.atan2(torch.sin(delta), torch.cos(delta)).abs()
+    return torch.rad2deg(wrapped.squeeze(1))
 
 
 def path_clearance(poses: Tensor, scene: SceneBatch, substeps: int) -> Tensor:
@@ -172,7 +196,8 @@ def latency_ms(seconds: Sequence[float]) -> dict[str, float]:
 def summarize(per_sample: Mapping[str, np.ndarray], rates: Sequence[str]) -> dict[str, float]:
     """Means of per-sample metrics; the 0/1 or fractional ``rates`` become ``<name>_pct``.
 
-    Also the sample count ``n`` (alone when it is 0) and the median final position error.
+    Also the sample count ``n`` (alone when it is 0) and the medians of the final position
+    and heading errors.
     """
     n = len(next(iter(per_sample.values())))
     out: dict[str, float] = {"n": n}
@@ -184,6 +209,7 @@ def summarize(per_sample: Mapping[str, np.ndarray], rates: Sequence[str]) -> dic
             out[f"{name}_pct"] = float(100.0 * values.mean())
         else:
             out[name] = float(values.mean())
-    if "fpe_cm" in per_sample:
-        out["fpe_cm_median"] = float(np.median(per_sample["fpe_cm"]))
+    for name in ("fpe_cm", "heading_error_deg"):
+        if name in per_sample:
+            out[f"{name}_median"] = float(np.median(per_sample[name]))
     return out

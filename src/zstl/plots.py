@@ -32,6 +32,8 @@ from zstl.sim.scene import Scene
 Figure = Any  # matplotlib.figure.Figure
 
 PAPER = {"fpe_cm": 9.97, "collision_free_pct": 65.9, "success_pct": 59.2}
+PROTOCOL_KEYS = ("fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct")
+PROTOCOL_NAMES = ("FPE cm", "collision-free %", "success %", "pose success %")
 EXPECTED_COVERAGE = {"within_1sigma_pct": 68.3, "within_2sigma_pct": 95.4}
 PREDICTED, EXPERT = "tab:blue", "tab:green"
 ROW_COLORS = {
@@ -253,7 +255,7 @@ def plan_figure(
 
 
 def category_bars(trajectory: Mapping[str, Any], split: str = "test") -> Figure:
-    """Success, collision-free and FPE per category for the model(s) and the blind baseline."""
+    """Pose success, the paper's success and FPE per category for the model(s) and the blind baseline."""
     rows = {
         name: trajectory[name][split]["per_category"]
         for name in ROW_COLORS
@@ -263,7 +265,7 @@ def category_bars(trajectory: Mapping[str, Any], split: str = "test") -> Figure:
     fig, axes = plt.subplots(3, 1, figsize=(12, 9), sharex=True)
     width = 0.8 / max(len(rows), 1)
     x = np.arange(len(present))
-    for ax, metric in zip(axes, ("success_pct", "collision_free_pct", "fpe_cm")):
+    for ax, metric in zip(axes, ("pose_success_pct", "success_pct", "fpe_cm")):
         for j, (name, per_category) in enumerate(rows.items()):
             values = [per_category.get(c, {}).get(metric, np.nan) for c in present]
             ax.bar(x + (j - (len(rows) - 1) / 2) * width, values, width, label=name, color=ROW_COLORS.get(name))
@@ -321,7 +323,7 @@ def recall_figure(embedding: Mapping[str, Any]) -> Figure:
 def per_category_table(trajectory: Mapping[str, Any], row: str = "model", split: str = "test") -> pd.DataFrame:
     """Per-category metrics of one row as a table (the CSV that ``dvc plots`` draws as bars)."""
     per_category = trajectory[row][split]["per_category"]
-    columns = ("n", "success_pct", "collision_free_pct", "fpe_cm", "mpe_cm", "nll")
+    columns = ("n", "pose_success_pct", "success_pct", "collision_free_pct", "fpe_cm", "heading_error_deg", "mpe_cm", "nll")
     return pd.DataFrame([{"category": c, **{k: per_category[c][k] for k in columns}} for c in per_category])
 
 
@@ -345,7 +347,9 @@ TRAJECTORY_COLUMNS = (
     ("fpe_cm", "FPE cm"),
     ("fpe_cm_median", "FPE median cm"),
     ("mpe_cm", "MPE cm"),
+    ("heading_error_deg", "heading error deg"),
     ("collision_free_pct", "collision-free %"),
+    ("pose_success_pct", "pose success %"),
     ("success_pct", "success %"),
     ("vel_mse", "vel MSE"),
     ("vel_mae", "vel MAE"),
@@ -381,10 +385,12 @@ def _label(row: str, meta: Mapping[str, Any]) -> str:
 
 def _headline(summary: Mapping[str, Any]) -> list[str]:
     meta, trajectory = summary["meta"], summary["trajectory"]
-    rows = [["paper (ZSTL)", PAPER["fpe_cm"], PAPER["collision_free_pct"], PAPER["success_pct"]]]
+    rows = [["paper (ZSTL)", PAPER["fpe_cm"], PAPER["collision_free_pct"], PAPER["success_pct"], None, None]]
     for name, sets in _ordered(trajectory):
         o = sets["test"]["overall"]
-        rows.append([_label(name, meta), o["fpe_cm"], o["collision_free_pct"], o["success_pct"]])
+        rows.append(
+            [_label(name, meta), o["fpe_cm"], o["collision_free_pct"], o["success_pct"], o.get("pose_success_pct"), o.get("heading_error_deg")]
+        )
     model = trajectory["model"]["test"]["overall"]
     checks = [
         ("success", model["success_pct"] >= PAPER["success_pct"]),
@@ -395,9 +401,14 @@ def _headline(summary: Mapping[str, Any]) -> list[str]:
     return [
         "## Headline: test set, open loop, against the paper",
         "",
-        _table(["", "mean FPE (cm)", "collision-free (%)", "success (%)"], rows),
+        _table(["", "mean FPE (cm)", "collision-free (%)", "success (%)", "pose success (%)", "heading error (deg)"], rows),
         "",
         f"Targets (at least the paper's numbers, with the history protocol): {verdict}.",
+        "",
+        f"Success is the paper's: final position error below {meta['success_threshold_cm']:g} cm, whatever the "
+        f"heading. Pose success also needs the final heading within {meta.get('heading_threshold_deg', 10.0):g} "
+        "degrees of the expert's, so an in-place turn of the wrong angle or direction fails it. The paper "
+        "reports no heading, so its pose success is unknown.",
         "",
     ]
 
@@ -413,6 +424,8 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
                     c,
                     model[c]["fpe_cm"],
                     blind[c]["fpe_cm"],
+                    model[c]["pose_success_pct"],
+                    blind[c]["pose_success_pct"],
                     model[c]["success_pct"],
                     blind[c]["success_pct"],
                     "yes" if beats else "NO",
@@ -426,7 +439,16 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
         "motion (forward 2 m, turn left 90 degrees, ...) it is exact, so it is the reference to beat here.",
         "",
         _table(
-            ["category", "model FPE cm", "blind FPE cm", "model success %", "blind success %", "model beats blind"],
+            [
+                "category",
+                "model FPE cm",
+                "blind FPE cm",
+                "model pose success %",
+                "blind pose success %",
+                "model success %",
+                "blind success %",
+                "model beats blind",
+            ],
             rows,
         ),
         "",
@@ -458,16 +480,8 @@ def _protocol_section(trajectory: Mapping[str, Any]) -> list[str]:
             trajectory["model"][split]["overall"],
             trajectory["future_model"].get(split, {}).get("overall", {}),
         )
-        rows.append([split, *(history.get(k) for k in PAPER), *(future.get(k) for k in PAPER)])
-    header = [
-        "set",
-        "history FPE cm",
-        "history collision-free %",
-        "history success %",
-        "future FPE cm",
-        "future collision-free %",
-        "future success %",
-    ]
+        rows.append([split, *(history.get(k) for k in PROTOCOL_KEYS), *(future.get(k) for k in PROTOCOL_KEYS)])
+    header = ["set"] + [f"{protocol} {name}" for protocol in ("history", "future") for name in PROTOCOL_NAMES]
     return [
         "## LiDAR protocol: history against future",
         "",

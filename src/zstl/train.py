@@ -52,7 +52,7 @@ from zstl.data import atomic_write_bytes
 from zstl.distributed import Context
 from zstl.errors import UserError
 from zstl.info import parameter_counts
-from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, total_loss
+from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, total_loss
 from zstl.models.text import TextEncoder
 from zstl.progress import is_terminal, progress
 
@@ -100,17 +100,21 @@ class TrajectoryObjective:
     w_t: float
     w_coll: float
     w_c: float
+    w_pose: float
+    nll_beta: float
     pairs: Mapping[str, float]
     collision: Mapping[str, float]  # keyword arguments of ``losses.collision_loss``
-    terms: tuple[str, ...] = ("nll", "collision", "contrastive", "total")
+    terms: tuple[str, ...] = ("nll", "collision", "contrastive", "pose", "total")
 
     def __call__(self, outputs: Mapping[str, Any], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         mu, log_var = outputs["mu"].float(), outputs["log_var"].float()  # (B, T, 3)
-        nll = gaussian_nll(mu, log_var, batch["actions"], batch["mask"])
+        nll = gaussian_nll(mu, log_var, batch["actions"], batch["mask"], beta=self.nll_beta)
         collision = collision_loss(mu, batch["start"], batch["scene"], batch["mask"], **self.collision)
         embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs["embeddings"].items()}
         contrastive = contrastive_loss(embeddings, self.pairs, logit_scale, distributed.gather(batch["group"]))
-        return total_loss(nll, collision, contrastive, w_t=self.w_t, w_coll=self.w_coll, w_c=self.w_c)
+        kinematic = {k: self.collision[k] for k in ("dt", "v_max", "w_max")}
+        pose = pose_loss(mu, batch["start"], batch["expert_poses"], batch["mask"], **kinematic) if self.w_pose else mu.new_zeros(())
+        return total_loss(nll, collision, contrastive, pose, w_t=self.w_t, w_coll=self.w_coll, w_c=self.w_c, w_pose=self.w_pose)
 
 
 def build_embedding_objective(params: Params) -> EmbeddingObjective:
@@ -127,7 +131,9 @@ def build_trajectory_objective(params: Params) -> TrajectoryObjective:
         "margin": cfg.collision_margin,
         "epsilon": cfg.collision_epsilon,
     }
-    return TrajectoryObjective(params.w_t, params.w_coll, params.w_c, dict(cfg.contrastive_pairs), collision)
+    return TrajectoryObjective(
+        params.w_t, params.w_coll, params.w_c, params.w_pose, cfg.nll_beta, dict(cfg.contrastive_pairs), collision
+    )
 
 
 def seed_everything(seed: int) -> None:
@@ -149,11 +155,13 @@ def configure_threads(num_threads: int | None, local_world_size: int = 1) -> int
 
 
 def warm_text_cache(text: TextEncoder, instructions: Sequence[str], batch_size: int = 64) -> None:
-    """Fill a frozen text encoder's feature cache, in a fixed order (no-op when trained)."""
+    """Fill a frozen text encoder's pooled and per-token caches, in a fixed order (no-op when trained)."""
     if not text.freeze:
         return
-    for start in range(0, len(instructions), batch_size):
-        text.features(instructions[start : start + batch_size])
+    with torch.no_grad():
+        for start in range(0, len(instructions), batch_size):
+            text.features(instructions[start : start + batch_size])
+            text.token_states(instructions[start : start + batch_size])
 
 
 def warmup_cosine(step: int, *, warmup_steps: int, total_steps: int) -> float:

@@ -167,3 +167,69 @@ def test_queries_start_from_the_instruction(decoder):
     torch.testing.assert_close(a[1], b[1])  # "stop" in both
     if decoder == "transformer":  # every query starts from the text token itself
         assert (a[0] - b[0]).abs().max() > 1e-3
+
+
+def _turn_batch(angles: list[int], g: torch.Generator) -> dict:
+    """In-place turn samples (positive angle: left) over random perception, with the expert's commands."""
+    from zstl.kinematics import rollout
+    from zstl.sim.instructions import angle_phrase
+
+    import numpy as np
+
+    rng = np.random.default_rng(int(torch.randint(0, 2**31, (1,), generator=g)))
+    b, per_step = len(angles), (torch.pi / 2) * 0.1
+    actions, mask = torch.zeros(b, 50, 3), torch.zeros(b, 50)
+    for i, a in enumerate(angles):
+        n = round(abs(a) * torch.pi / 180 / per_step + 0.5)  # steps, the last one fractional
+        actions[i, :n, 2] = 1.0 if a > 0 else -1.0
+        actions[i, n - 1, 2] *= abs(a) * torch.pi / 180 / per_step - (n - 1)
+        mask[i, :n] = 1.0
+    start = torch.zeros(b, 3)
+    words = ["turn {} {}".format("left" if a > 0 else "right", angle_phrase(abs(a), rng)) for a in angles]
+    return {
+        "depth_features": torch.rand(b, 512, 7, 7, generator=g),
+        "lidar": torch.rand(b, 51, 360, generator=g) * 2 - 1,
+        "instruction": words,
+        "actions": actions,
+        "mask": mask,
+        "start": start,
+        "expert_poses": rollout(actions, start, dt=0.1, v_max=1.0, w_max=torch.pi / 2, mask=mask),
+    }
+
+
+def test_a_tiny_trained_model_turns_the_way_the_words_say():
+    """Trained for seconds on turn samples, the model plans "turn left 90 degrees" and
+    "turn right 90 degrees" on one scene as heading changes of opposite signs, left positive."""
+    from zstl.kinematics import rollout
+    from zstl.losses import pose_loss
+
+    torch.manual_seed(0)
+    params = Params(
+        text=TextConfig(model="tiny-random-bert"),
+        lidar=LidarConfig(channels=4),
+        trajectory=TrajectoryConfig(
+            dim=32, heads=2, layers=2, ffn_dim=64, dropout=0.0, text_pathway="adapter", text_tokens=2, film=True,
+            contrastive_pairs={},
+        ),
+    )  # fmt: skip
+    model = build_trajectory_model(params)
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    kin = {"dt": 0.1, "v_max": 1.0, "w_max": torch.pi / 2}
+    for _ in range(120):
+        angles = (torch.randint(1, 4, (12,), generator=g) * 45 * (torch.randint(0, 2, (12,), generator=g) * 2 - 1)).tolist()
+        batch = _turn_batch(angles, g)
+        mu, log_var = model.plan(batch)
+        nll = gaussian_nll(mu, log_var, batch["actions"], batch["mask"], beta=0.5)
+        loss = nll + pose_loss(mu, batch["start"], batch["expert_poses"], batch["mask"], **kin)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    scene = _turn_batch([90, 90], g)  # one scene, both instructions
+    scene = {**scene, "depth_features": scene["depth_features"][:1].expand(2, -1, -1, -1), "lidar": scene["lidar"][:1].expand(2, -1, -1)}
+    scene["instruction"] = ["turn left 90 degrees", "turn right 90 degrees"]
+    with torch.no_grad():
+        mu, _ = model.eval().plan(scene)
+    heading = rollout(mu.clamp(-1, 1), scene["start"], mask=scene["mask"], **kin)[:, -1, 2]
+    left, right = torch.rad2deg(heading).tolist()
+    assert left > 45 and right < -45, (left, right)

@@ -14,7 +14,9 @@ like every encoder here; the projection into the shared space is the model's.
 * a Hugging Face id (e.g. ``bert-base-uncased``), looked up in the local cache only.
 
 A frozen encoder computes each instruction's pooled features once and keeps them in a
-CPU cache keyed by the instruction string.
+CPU cache keyed by the instruction string. ``token_states`` gives the per-token
+features instead (the input of a trainable adapter in trajectory mode), cached the
+same way.
 """
 
 from __future__ import annotations
@@ -153,6 +155,7 @@ class TextEncoder(nn.Module):
         self.out_dim: int = backbone.config.hidden_size
         self.norm = nn.LayerNorm(self.out_dim)
         self.cache: dict[str, Tensor] = {}
+        self.token_cache: dict[str, Tensor] = {}
         if freeze:
             backbone.requires_grad_(False)
             backbone.eval()
@@ -166,6 +169,7 @@ class TextEncoder(nn.Module):
     def clear_cache(self) -> None:
         """Forget cached features (call after changing the backbone's weights)."""
         self.cache.clear()
+        self.token_cache.clear()
 
     def features(self, instructions: Sequence[str]) -> Tensor:
         """Pooled backbone features before the LayerNorm, (B, H); from the cache when frozen."""
@@ -174,7 +178,20 @@ class TextEncoder(nn.Module):
     def forward(self, instructions: Sequence[str]) -> Tensor:
         return self.norm(self.features(instructions).to(self.norm.weight.dtype))  # (B, H)
 
-    def _encode(self, instructions: Sequence[str]) -> Tensor:
+    def token_states(self, instructions: Sequence[str]) -> tuple[Tensor, Tensor]:
+        """Per-token features after the LayerNorm, (B, L, H), and the valid-token mask (B, L) bool.
+
+        L is the longest instruction of the batch; padded positions are zeros.
+        """
+        if self.freeze:
+            hidden, mask = self._cached_tokens(instructions)
+        else:
+            hidden, mask = self._hidden(instructions)
+        states = self.norm(hidden.to(self.norm.weight.dtype)) * mask.unsqueeze(-1)
+        return states, mask
+
+    def _hidden(self, instructions: Sequence[str]) -> tuple[Tensor, Tensor]:
+        """Last-layer token states (B, L, H) and the attention mask (B, L) bool."""
         device = self.norm.weight.device
         tokens = self.tokenizer(
             list(instructions), padding=True, truncation=True, max_length=self.max_length, return_tensors="pt"
@@ -182,7 +199,28 @@ class TextEncoder(nn.Module):
         input_ids = tokens["input_ids"].to(device)
         attention_mask = tokens["attention_mask"].to(device)
         hidden = self.backbone(input_ids=input_ids, attention_mask=attention_mask).last_hidden_state  # (B, L, H)
-        return pool(hidden, attention_mask, self.pooling)
+        return hidden, attention_mask.bool()
+
+    def _encode(self, instructions: Sequence[str]) -> Tensor:
+        hidden, mask = self._hidden(instructions)
+        return pool(hidden, mask, self.pooling)
+
+    def _cached_tokens(self, instructions: Sequence[str]) -> tuple[Tensor, Tensor]:
+        missing = [s for s in dict.fromkeys(instructions) if s not in self.token_cache]
+        if missing:
+            with torch.no_grad():
+                hidden, mask = self._hidden(missing)
+            for s, h, m in zip(missing, hidden.float().cpu(), mask.cpu()):
+                self.token_cache[s] = h[m]  # (L_s, H): the valid tokens only
+        rows = [self.token_cache[s] for s in instructions]
+        length = max(len(r) for r in rows)
+        hidden = rows[0].new_zeros(len(rows), length, self.out_dim)
+        mask = torch.zeros(len(rows), length, dtype=torch.bool)
+        for i, r in enumerate(rows):
+            hidden[i, : len(r)] = r
+            mask[i, : len(r)] = True
+        device = self.norm.weight.device
+        return hidden.to(device), mask.to(device)
 
     def _cached(self, instructions: Sequence[str]) -> Tensor:
         missing = [s for s in dict.fromkeys(instructions) if s not in self.cache]

@@ -26,7 +26,7 @@ tokens, and the projected ``ActionEncoder`` output for the ground-truth actions.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -99,22 +99,76 @@ class DecoderLayer(nn.Module):
         return self.norms[2](tgt + self.dropout(self.ffn(tgt)))
 
 
-class TransformerDecoder(nn.Module):
-    """Learnable queries attending to the context: (B, N, d) -> mu, log_var (B, T, 3)."""
+class FiLM(nn.Module):
+    """Feature-wise affine modulation by the instruction: ``x * (1 + gamma) + beta``.
 
-    def __init__(self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int, ffn_dim: int = 2048) -> None:
+    Zero-initialised, so it starts as the identity and the instruction's say grows
+    with training; applied after every decoder layer, it cannot be routed around.
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(dim, 2 * dim)
+        nn.init.zeros_(self.linear.weight)
+        nn.init.zeros_(self.linear.bias)
+
+    def forward(self, x: Tensor, condition: Tensor) -> Tensor:
+        """x (B, T, d), condition (B, 1, d) -> (B, T, d)."""
+        gamma, beta = self.linear(condition).chunk(2, dim=-1)
+        return x * (1.0 + gamma) + beta
+
+
+class TransformerDecoder(nn.Module):
+    """Learnable queries attending to the context: (B, N, d) -> mu, log_var (B, T, 3).
+
+    With ``film``, the instruction modulates the queries after every layer.
+    """
+
+    def __init__(
+        self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int, ffn_dim: int = 2048, film: bool = False
+    ) -> None:
         super().__init__()
         self.queries = nn.Embedding(num_steps, dim)
         self.layers = nn.ModuleList(DecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(layers))
+        self.film = nn.ModuleList(FiLM(dim) for _ in range(layers)) if film else None
         self.head = GaussianHead(dim)
 
     def forward(self, context: Tensor, instruction: Tensor) -> tuple[Tensor, Tensor]:
         """context (B, N, d), instruction (B, 1, d): the projected text token."""
         query_pos = self.queries.weight.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, T, d)
         tgt = instruction.expand_as(query_pos)  # every query starts from the instruction
-        for layer in self.layers:
+        for i, layer in enumerate(self.layers):
             tgt = layer(tgt, query_pos, context)
+            if self.film is not None:
+                tgt = self.film[i](tgt, instruction)
         return self.head(tgt)
+
+
+class TextAdapter(nn.Module):
+    """Trainable pathway from frozen per-token text features to ``num_tokens`` context tokens.
+
+    A linear map to the model width, ``layers`` Transformer encoder layers over the
+    instruction's tokens (padding masked), then attention pooling by ``num_tokens``
+    learned queries: (B, L, H), mask (B, L) -> (B, num_tokens, d). Where [CLS] pooling
+    keeps one fixed summary, the adapter learns which words carry the task (the
+    direction, the distance, the angle) from the backbone's contextual token states.
+    """
+
+    def __init__(self, in_dim: int, dim: int, *, heads: int, layers: int, num_tokens: int, dropout: float) -> None:
+        super().__init__()
+        self.inp = Projection(in_dim, dim, dropout)
+        layer = nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout, batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.queries = nn.Parameter(torch.randn(num_tokens, dim) * dim**-0.5)
+        self.pool = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, states: Tensor, mask: Tensor) -> Tensor:
+        pad = ~mask  # (B, L) True where padded
+        h = self.encoder(self.inp(states), src_key_padding_mask=pad)  # (B, L, d)
+        queries = self.queries.unsqueeze(0).expand(len(states), -1, -1)  # (B, K, d)
+        pooled = self.pool(queries, h, h, key_padding_mask=pad, need_weights=False)[0]
+        return self.norm(pooled + queries)  # (B, K, d)
 
 
 class LSTMDecoder(nn.Module):
@@ -154,7 +208,13 @@ class LSTMDecoder(nn.Module):
 def build_decoder(cfg: TrajectoryConfig, num_steps: int = keys.HORIZON) -> nn.Module:
     if cfg.decoder == "transformer":
         return TransformerDecoder(
-            dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps, ffn_dim=cfg.ffn_dim
+            dim=cfg.dim,
+            heads=cfg.heads,
+            layers=cfg.layers,
+            dropout=cfg.dropout,
+            num_steps=num_steps,
+            ffn_dim=cfg.ffn_dim,
+            film=cfg.film,
         )
     return LSTMDecoder(dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps)
 
@@ -184,6 +244,7 @@ class TrajectoryModel(nn.Module):
         action: ActionEncoder | None = None,
         contrastive_modalities: tuple[str, ...] = (),
         dropout: float = 0.1,
+        text_adapter: TextAdapter | None = None,
         image_size: int = keys.IMAGE_SIZE,
         num_scans: int = keys.NUM_SCANS,
     ) -> None:
@@ -191,7 +252,10 @@ class TrajectoryModel(nn.Module):
         if "action" in contrastive_modalities and action is None:
             raise ValueError("an ActionEncoder is needed for an 'action' contrastive modality")
         self.text, self.depth, self.lidar, self.action = text, depth, lidar, action
-        in_dims = {"text": text.out_dim, "depth": depth.out_dim, "lidar": lidar.out_dim}
+        self.text_adapter = text_adapter
+        in_dims = {"depth": depth.out_dim, "lidar": lidar.out_dim}
+        if text_adapter is None:
+            in_dims["text"] = text.out_dim
         if action is not None:
             in_dims["action"] = action.out_dim
         self.proj = nn.ModuleDict({m: Projection(d, dim, dropout) for m, d in in_dims.items()})
@@ -210,8 +274,14 @@ class TrajectoryModel(nn.Module):
         return {
             "depth": self.proj["depth"](self.depth.tokens(fmap)),  # (B, 49, d)
             "lidar": self.proj["lidar"](self.lidar(batch["lidar"])),  # (B, 51, d)
-            "text": self.proj["text"](self.text(batch["instruction"])).unsqueeze(1),  # (B, 1, d)
+            "text": self.text_tokens(batch["instruction"]),  # (B, K, d)
         }
+
+    def text_tokens(self, instructions: Sequence[str]) -> Tensor:
+        """The instruction's context tokens: (B, K, d), K = 1 for [CLS] pooling."""
+        if self.text_adapter is None:
+            return self.proj["text"](self.text(instructions)).unsqueeze(1)
+        return self.text_adapter(*self.text.token_states(instructions))
 
     def embeddings(self, tokens: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """Unit embeddings of the contrastive modalities, (B, d) each."""
@@ -226,8 +296,8 @@ class TrajectoryModel(nn.Module):
 
     def decode(self, tokens: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         """Projected tokens -> mu, log_var (B, T, 3)."""
-        context = self.context(tokens["depth"], tokens["lidar"], tokens["text"])  # (B, 101, d)
-        return self.decoder(context, tokens["text"])
+        context = self.context(tokens["depth"], tokens["lidar"], tokens["text"])  # (B, 100 + K, d)
+        return self.decoder(context, tokens["text"].mean(dim=1, keepdim=True))
 
     def plan(self, batch: Mapping[str, Any]) -> tuple[Tensor, Tensor]:
         """The Gaussian plan alone: no contrastive embeddings, so no expert actions needed."""
@@ -246,8 +316,9 @@ def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -
     """
     cfg = params.trajectory
     modalities = pair_modalities(cfg.contrastive_pairs)
+    text = text if text is not None else build_text_encoder(params.text, pooling="cls")
     return TrajectoryModel(
-        text if text is not None else build_text_encoder(params.text, pooling="cls"),
+        text,
         build_depth_encoder(params.vision, freeze=cfg.freeze_vision),
         build_lidar_encoder(params.lidar),
         build_decoder(cfg),
@@ -256,6 +327,16 @@ def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -
         action=ActionEncoder(params.embedding.action_hidden) if "action" in modalities else None,
         contrastive_modalities=modalities,
         dropout=cfg.dropout,
+        text_adapter=build_text_adapter(cfg, text.out_dim),
+    )
+
+
+def build_text_adapter(cfg: TrajectoryConfig, in_dim: int) -> TextAdapter | None:
+    """The adapter of ``trajectory.text_pathway: adapter``; None for the paper's [CLS] token."""
+    if cfg.text_pathway != "adapter":
+        return None
+    return TextAdapter(
+        in_dim, cfg.dim, heads=cfg.heads, layers=cfg.text_layers, num_tokens=cfg.text_tokens, dropout=cfg.dropout
     )
 
 

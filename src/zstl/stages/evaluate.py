@@ -24,7 +24,7 @@ from zstl.config import Params, load_params
 from zstl.data import atomic_write_bytes, atomic_write_json, load
 from zstl.errors import UserError
 
-SETS = ("test", keys.ZS_INSTRUCTIONS, keys.ZS_LAYOUTS)
+SETS = ("val", "test", keys.ZS_INSTRUCTIONS, keys.ZS_LAYOUTS)  # val: for choosing configurations
 EMBEDDING_SETS = ("test", keys.ZS_INSTRUCTIONS)
 
 
@@ -41,7 +41,7 @@ def _models(trajectory: Path, future_trajectory: Path | None) -> dict[str, tuple
     return models
 
 
-HEADLINE = ("fpe_cm", "collision_free_pct", "success_pct")
+HEADLINE = ("pose_success_pct", "success_pct", "fpe_cm", "heading_error_deg", "collision_free_pct")
 DETAIL = ("mpe_cm", "vel_mse", "vel_mae", "nll", "within_1sigma_pct", "within_2sigma_pct")
 REFERENCE_ROWS = ("expert", "blind")
 
@@ -123,6 +123,7 @@ def _closed_loop(
 def _meta(params: Params, contexts: dict[str, str], closed_loop_note: str | None) -> dict[str, Any]:
     meta = {
         "success_threshold_cm": params.evaluate.success_threshold_cm,
+        "heading_threshold_deg": params.evaluate.heading_threshold_deg,
         "collision_substeps": params.evaluate.collision_substeps,
         "replan_every": params.evaluate.replan_every,
         "robot_radius": params.data.robot_radius,
@@ -147,7 +148,7 @@ def run(
 ) -> dict[str, Any]:
     params = load_params(params_path)
     cfg, world = params.evaluate, params.data
-    sets = {s: load(splits / s if s == "test" else generated / s) for s in SETS}
+    sets = {s: load(splits / s if s in ("val", "test") else generated / s) for s in SETS}
     train = load(splits / "train", columns=[keys.CATEGORY, keys.TASK_PARAMS, keys.ACTIONS])
     models = _models(trajectory, future_trajectory)
     model, context = models["model"]
@@ -177,6 +178,8 @@ def run(
     _write_out(out, summary, arrays)
     test = results["model"]["test"]["overall"]
     print(
-        f"evaluate: test FPE {test['fpe_cm']:.2f} cm, collision-free {test['collision_free_pct']:.1f}%, success {test['success_pct']:.1f}%"
+        f"evaluate: test pose success {test['pose_success_pct']:.1f}%, success {test['success_pct']:.1f}%, "
+        f"FPE {test['fpe_cm']:.2f} cm, heading error {test['heading_error_deg']:.1f} deg, "
+        f"collision-free {test['collision_free_pct']:.1f}%"
     )
     return summary
