@@ -9,7 +9,7 @@ seed: 0
 w_t: 1.0
 w_coll: 2.1
 w_c: 0.1
-w_pose: 0.0        # pose loss: executed poses against the expert's, through the differentiable rollout
+w_pose: 1.0        # pose loss: executed poses against the expert's, through the differentiable rollout
 tau: 0.07
 
 data:
@@ -84,11 +84,11 @@ trajectory:
   dropout: 0.1
   decoder: transformer       # transformer | lstm
   batch_size: 16
-  lr: 0.0001
+  lr: 0.0005                 # paper: 1e-4; 40 epochs at 1e-4 underfit (see README, the ablation)
   weight_decay: 0.00001
   epochs: 40                 # paper: 50 (CPU budget; see README)
-  warmup_epochs: 0
-  grad_clip: null
+  warmup_epochs: 2
+  grad_clip: 1.0
   early_stopping_patience: null
   device: auto
   num_threads: null
@@ -98,11 +98,11 @@ trajectory:
   collision_margin: 0.05     # m added to the robot radius by the soft collision loss
   collision_epsilon: 0.05    # m, softness of the collision hinge
   contrastive_pairs: {text-action: 1.0}
-  text_pathway: cls          # cls (the paper's one [CLS] token) | adapter (trainable, over the token states)
-  text_tokens: 1             # instruction tokens in the context (adapter only)
+  text_pathway: adapter      # cls (the paper's one [CLS] token) | adapter (trainable, over the token states)
+  text_tokens: 4             # instruction tokens in the context (adapter only)
   text_layers: 1             # adapter Transformer layers
-  film: false                # the instruction modulates the decoder queries after every layer
-  nll_beta: 0.0              # beta-NLL (0: the paper's NLL)
+  film: true                 # the instruction modulates the decoder queries after every layer
+  nll_beta: 0.5              # beta-NLL (0: the paper's NLL)
 
 evaluate:
   success_threshold_cm: 10.0

@@ -182,8 +182,8 @@ def test_zero_shot_prompts_never_use_held_out_phrasings(tiny_dataset: dict[str, 
 def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
     trajectory = json.loads((evaluated["metrics"] / "trajectory.json").read_text())
     assert set(trajectory) == {"model", "expert", "blind"}
-    assert set(trajectory["model"]) == {"val", "test", "test_perception", "zs_instructions", "zs_layouts"}
-    assert set(trajectory["blind"]) == set(trajectory["expert"]) == {"test", "test_perception"}
+    assert set(trajectory["model"]) == {"val", "test", "test_word", "test_perception", "zs_instructions", "zs_layouts"}
+    assert set(trajectory["blind"]) == set(trajectory["expert"]) == {"test", "test_word", "test_perception"}
     assert {"fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct", "heading_error_deg", "nll"} <= set(
         trajectory["model"]["test"]
     )
@@ -203,7 +203,7 @@ def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
     assert 0 < latency["plan_p50_ms"] <= latency["plan_p95_ms"]
     summary = json.loads((evaluated["eval"] / "summary.json").read_text())
     assert summary["meta"]["model_lidar_context"] == "history"
-    assert set(summary["trajectory"]["model"]["test"]) == {"overall", "perception", "per_category"}
+    assert set(summary["trajectory"]["model"]["test"]) == {"overall", "word", "perception", "per_category"}
     with np.load(evaluated["eval"] / "test.npz") as npz:
         n = len(npz["sample_id"])
         assert npz["pred_poses"].shape == (n, keys.HORIZON + 1, 3) and npz["position_cov"].shape == (

@@ -298,7 +298,7 @@ def score(
 
 
 def aggregate(per_sample: Mapping[str, np.ndarray], categories: np.ndarray) -> dict[str, Any]:
-    """Overall, perception-dependent and per-category means of per-sample metrics."""
+    """Overall, word-determined, perception-dependent and per-category means of per-sample metrics."""
     categories = np.asarray(categories)
 
     def rows(selected: np.ndarray) -> dict[str, float]:
@@ -306,6 +306,7 @@ def aggregate(per_sample: Mapping[str, np.ndarray], categories: np.ndarray) -> d
 
     return {
         "overall": rows(np.ones(len(categories), dtype=bool)),
+        "word": rows(~np.isin(categories, PERCEPTION_CATEGORIES)),
         "perception": rows(np.isin(categories, PERCEPTION_CATEGORIES)),
         "per_category": {c: rows(categories == c) for c in CATEGORIES if np.any(categories == c)},
     }

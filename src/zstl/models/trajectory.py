@@ -1,8 +1,11 @@
-"""Trajectory mode: a 101-token context decoded into 50 Gaussian velocity commands.
+"""Trajectory mode: a 100 + K token context decoded into 50 Gaussian velocity commands.
 
 The context is 49 depth tokens (ResNet-18 map + row/column position embeddings),
-51 LiDAR tokens (one per scan + temporal position embeddings) and one text token
-([CLS] pooling), each plus a learned modality embedding, all at width ``dim``.
+51 LiDAR tokens (one per scan + temporal position embeddings) and K instruction
+tokens, each plus a learned modality embedding, all at width ``dim``. The paper's
+instruction token is one, the frozen backbone's [CLS] state (``text_pathway: cls``,
+the 101-token context); ``text_pathway: adapter`` makes it ``text_tokens`` tokens,
+attention-pooled by a trainable ``TextAdapter`` from the backbone's token states.
 
 The decoder follows DETR (``models/transformer.py`` of facebookresearch/detr):
 ``num_steps`` learnable queries, the query embedding re-added at every layer,
@@ -10,8 +13,9 @@ post-norm layers, and the last layer's output read out. Where DETR decodes from
 zeros, every query here starts from the projected instruction token (which is also
 in the context): decoded from zeros, the one text token among 101 reached the
 queries only through cross-attention, and on the CPU budget the decoder learned to
-ignore it, predicting the same plan for every instruction. The
-alternative is an autoregressive LSTM. Both end in ``GaussianHead``: linear mean
+ignore it, predicting the same plan for every instruction. With ``film``, the
+instruction (the mean of its tokens) also modulates the queries after every layer
+(``FiLM``). The alternative is an autoregressive LSTM. Both end in ``GaussianHead``: linear mean
 and log-variance, the log-variance clamped to [-10, 2].
 
 The mean is not squashed with tanh: expert commands sit exactly at the bounds +-1

@@ -56,7 +56,8 @@ def _trajectory_metrics(trajectory: dict[str, Any]) -> dict[str, Any]:
     out = {}
     for row, sets in trajectory.items():
         model = row not in REFERENCE_ROWS
-        chosen = {"test": sets["test"]["overall"], "test_perception": sets["test"]["perception"]}
+        test = sets["test"]
+        chosen = {"test": test["overall"], "test_word": test["word"], "test_perception": test["perception"]}
         chosen.update({s: r["overall"] for s, r in sets.items() if model and s != "test"})
         out[row] = {s: _pick(m, HEADLINE + (DETAIL if model and s == "test" else ())) for s, m in chosen.items()}
     return out

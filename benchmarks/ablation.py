@@ -1,0 +1,195 @@
+"""The planner ablation: one real ``dvc exp run`` per row, then the table of their metrics.
+
+    dvc repro                                     # the committed config: the `final` row
+    python benchmarks/ablation.py run [ROW ...]   # queue the other rows and run them, 2 at a time
+    python benchmarks/ablation.py table           # print the Markdown table of what ran
+
+Each row is the committed ``params.yaml`` with the ``-S`` overrides listed in ``ROWS``,
+queued as ``dvc exp run --queue -n abl-<row> -S ...`` and run by ``dvc queue start``,
+each in its own temporary copy of the repository; stages whose inputs did not change
+(generate, split and, but for ``lidar.context``, train-embedding) come from DVC's run
+cache. Every row's training is an MLflow run tagged ``dvc_exp_name=abl-<row>``.
+Two rows run at once with one thread each: on a 2-core CPU that trains about a third
+faster than one row at a time on two threads.
+
+``table`` reads the metrics of every experiment from ``dvc exp show --json``
+(``metrics/trajectory.json``; the ``final`` row is the workspace) and the
+train-trajectory time from MLflow (the sum of the per-epoch ``seconds``; for ``final``,
+``logs/train_trajectory.csv``). Select on the ``val`` column; the test and zero-shot
+columns are reported, not tuned on.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+
+# The paper's planner as committed before the planner work: [CLS] token, no FiLM, plain NLL, no pose loss.
+PREVIOUS = {
+    "trajectory.text_pathway": "cls",
+    "trajectory.text_tokens": "1",
+    "trajectory.film": "false",
+    "trajectory.nll_beta": "0.0",
+    "w_pose": "0.0",
+    "trajectory.lr": "0.0001",
+    "trajectory.warmup_epochs": "0",
+    "trajectory.grad_clip": "null",
+}
+
+ROWS: dict[str, dict[str, str]] = {
+    "previous": PREVIOUS,
+    "previous+adapter": {**PREVIOUS, "trajectory.text_pathway": "adapter", "trajectory.text_tokens": "4"},
+    "previous+film": {**PREVIOUS, "trajectory.film": "true"},
+    "previous+pose": {**PREVIOUS, "w_pose": "1.0"},
+    "previous+beta_nll": {**PREVIOUS, "trajectory.nll_beta": "0.5"},
+    "previous+lr": {**PREVIOUS, "trajectory.lr": "0.0005", "trajectory.warmup_epochs": "2", "trajectory.grad_clip": "1.0"},
+    "final": {},  # the committed params.yaml: `dvc repro`, the workspace
+    "final,w_coll=0": {"w_coll": "0.0"},
+    "final,lidar=future": {"lidar.context": "future"},
+}
+
+
+
+def _name(row: str) -> str:
+    return "abl-" + "".join(c if c.isalnum() or c == "-" else "-" for c in row)
+
+
+def queue_and_run(rows: list[str], jobs: int) -> None:
+    for row in rows:
+        command = ["dvc", "exp", "run", "--queue", "-n", _name(row), "-S", "trajectory.num_threads=1"]
+        for key, value in ROWS[row].items():
+            command += ["-S", f"{key}={value}"]
+        print("+", " ".join(command), flush=True)
+        subprocess.run(command, cwd=REPO, check=True)
+    subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], cwd=REPO, check=True)
+    while True:  # `dvc queue start` returns at once; wait for the workers
+        status = subprocess.run(["dvc", "queue", "status"], cwd=REPO, capture_output=True, text=True).stdout
+        if not any(word in status for word in ("Running", "Queued")):
+            break
+        time.sleep(30)
+    print(status)
+
+
+def _experiments() -> dict[str, dict[str, Any]]:
+    """Experiment name (``workspace`` for the workspace) -> its metrics files' contents."""
+    shown = json.loads(
+        subprocess.run(["dvc", "exp", "show", "--json"], cwd=REPO, capture_output=True, text=True, check=True).stdout
+    )
+    found: dict[str, dict[str, Any]] = {}
+
+    def visit(node: Any) -> None:
+        if isinstance(node, dict):
+            data, name = node.get("data"), node.get("name") or node.get("rev")
+            if isinstance(data, dict) and name and "metrics" in data:
+                found.setdefault(name, {k: v.get("data", {}) for k, v in (data.get("metrics") or {}).items()})
+            for value in node.values():
+                visit(value)
+        elif isinstance(node, list):
+            for value in node:
+                visit(value)
+
+    visit(shown)
+    return found
+
+
+def _mlflow_train_seconds(name: str) -> float | None:
+    """Sum of the per-epoch ``seconds`` of the latest train-trajectory run tagged ``name``."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    from zstl.tracking import tracking_uri
+
+    client = MlflowClient(tracking_uri=tracking_uri(REPO))
+    runs = mlflow.search_runs(
+        experiment_names=["zstl"],
+        filter_string=f"tags.dvc_exp_name = '{name}' and tags.stage = 'train-trajectory'",
+        order_by=["start_time DESC"],
+        output_format="list",
+    ) if client.get_experiment_by_name("zstl") else []
+    if not runs:
+        return None
+    return sum(m.value for m in client.get_metric_history(runs[0].info.run_id, "seconds"))
+
+
+def _csv_train_seconds() -> float:
+    with open(REPO / "logs" / "train_trajectory.csv") as f:
+        return sum(float(r["seconds"]) for r in csv.DictReader(f))
+
+
+def _cell(value: Any) -> str:
+    return "-" if value is None else (value if isinstance(value, str) else f"{value:.1f}")
+
+
+HEADER = (
+    "row",
+    "val pose %",
+    "test pose %",
+    "test success %",
+    "word pose %",
+    "word success %",
+    "perception pose %",
+    "perception success %",
+    "FPE cm",
+    "heading deg",
+    "collision-free %",
+    "zs_instructions pose %",
+    "zs_layouts pose %",
+    "train-trajectory s",
+)
+
+
+def table() -> str:
+    import mlflow
+
+    mlflow.set_tracking_uri(__import__("zstl.tracking", fromlist=["tracking_uri"]).tracking_uri(REPO))
+    experiments = _experiments()
+    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    for row in ROWS:
+        name = "workspace" if row == "final" else _name(row)
+        metrics = experiments.get(name, {}).get("metrics/trajectory.json", {}).get("model")
+        if not metrics:
+            continue
+        seconds = _csv_train_seconds() if row == "final" else _mlflow_train_seconds(name)
+        t, w, p = metrics["test"], metrics["test_word"], metrics["test_perception"]
+        cells = [
+            row,
+            metrics["val"]["pose_success_pct"],
+            t["pose_success_pct"],
+            t["success_pct"],
+            w["pose_success_pct"],
+            w["success_pct"],
+            p["pose_success_pct"],
+            p["success_pct"],
+            t["fpe_cm"],
+            t["heading_error_deg"],
+            t["collision_free_pct"],
+            metrics["zs_instructions"]["pose_success_pct"],
+            metrics["zs_layouts"]["pose_success_pct"],
+            seconds,
+        ]
+        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> None:
+    if not argv or argv[0] not in ("run", "table"):
+        sys.exit("usage: python benchmarks/ablation.py run [ROW ...] | table")
+    if argv[0] == "table":
+        print(table())
+        return
+    unknown = [r for r in argv[1:] if r not in ROWS]
+    if unknown:
+        sys.exit(f"error: unknown rows {unknown}; rows are {list(ROWS)}")
+    queue_and_run([r for r in (argv[1:] or list(ROWS)) if r != "final"], jobs=2)
+    print(table())
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
