@@ -1,0 +1,64 @@
+"""Hand-written paraphrases that no template produces, planned on the first val scenes.
+
+    python benchmarks/paraphrases.py [--checkpoint models/trajectory] [--scenes 3]
+
+Prints, for each instruction, the heading change (degrees, left positive) and the
+forward displacement (m, in the start frame) of the executed plan after the number
+of steps the words ask for, beside what they ask for. The planner never saw these
+phrasings; they are a check by eye, not a set to tune on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from zstl import evaluation
+from zstl.checkpoint import load_model
+from zstl.data import load
+from zstl.kinematics import rollout
+
+# instruction, heading change (deg), forward displacement (m; None: not fixed), steps executed
+CASES = (
+    ("spin to the left by ninety degrees", 90, 0.0, 10),
+    ("make a quarter turn to your right", -90, 0.0, 10),
+    ("rotate clockwise forty five degrees", -45, 0.0, 5),
+    ("turn one hundred thirty five degrees left", 135, 0.0, 15),
+    ("please drive straight ahead for two meters", 0, 2.0, 20),
+    ("move back by one meter", 0, -1.0, 10),
+    ("go three meters forwards", 0, 3.0, 30),
+    ("don't move at all", 0, 0.0, 10),
+    ("head forward 1 m and then make a left", 90, None, 20),
+    ("turn yourself around", 180, 0.0, 20),
+)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", type=Path, default=Path("models/trajectory"))
+    parser.add_argument("--data", type=Path, default=Path("data/split/val"))
+    parser.add_argument("--scenes", type=int, default=3)
+    args = parser.parse_args()
+    model, params = load_model(args.checkpoint, "trajectory")
+    data, world = load(args.data), params.data
+    policy = evaluation.model_policy(model)
+    rows = np.arange(args.scenes)
+    stored = evaluation.stored_observation(data, rows, params.lidar.context)
+    for text, heading, forward, steps in CASES:
+        obs = evaluation.Observation(stored.rows, stored.steps, [text] * len(rows), stored.depth, stored.lidar)
+        mu, _ = policy(obs)
+        mask = (torch.arange(mu.shape[1]) < steps).to(mu.dtype).expand(len(rows), -1)
+        start = torch.zeros(len(rows), 3, dtype=mu.dtype)
+        end = rollout(mu.clamp(-1, 1), start, dt=world.dt, v_max=world.v_max, w_max=world.w_max, mask=mask)[:, steps]
+        got_heading = ", ".join(f"{math.degrees(h):+.0f}" for h in end[:, 2].tolist())
+        got_forward = ", ".join(f"{x:+.2f}" for x in end[:, 0].tolist())
+        wanted = f"{heading:+d} deg" + ("" if forward is None else f", {forward:+.2f} m")
+        print(f"{text:44s} asks {wanted:18s} plans {got_heading} deg, {got_forward} m")
+
+
+if __name__ == "__main__":
+    main()
