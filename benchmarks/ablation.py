@@ -80,7 +80,7 @@ def queue_and_run(rows: list[str], jobs: int) -> None:
 def _experiments() -> dict[str, dict[str, Any]]:
     """Experiment name (``workspace`` for the workspace) -> its metrics files' contents."""
     shown = json.loads(
-        subprocess.run(["dvc", "exp", "show", "--json"], cwd=REPO, capture_output=True, text=True, check=True).stdout
+        subprocess.run(["dvc", "exp", "show", "--json", "--all-commits"], cwd=REPO, capture_output=True, text=True, check=True).stdout
     )
     found: dict[str, dict[str, Any]] = {}
 
@@ -97,6 +97,12 @@ def _experiments() -> dict[str, dict[str, Any]]:
 
     visit(shown)
     return found
+
+
+def _succeeded() -> set[str]:
+    """Names of the queued experiments that ran to the end (queued and running ones show the baseline's metrics)."""
+    status = subprocess.run(["dvc", "queue", "status"], cwd=REPO, capture_output=True, text=True).stdout
+    return {line.split()[1] for line in status.splitlines() if line.split()[-1:] == ["Success"]}
 
 
 def _mlflow_train_seconds(name: str) -> float | None:
@@ -149,10 +155,12 @@ def table() -> str:
     import mlflow
 
     mlflow.set_tracking_uri(__import__("zstl.tracking", fromlist=["tracking_uri"]).tracking_uri(REPO))
-    experiments = _experiments()
+    experiments, done = _experiments(), _succeeded()
     lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
     for row in ROWS:
         name = "workspace" if row == "final" else _name(row)
+        if name != "workspace" and name not in done:
+            continue
         metrics = experiments.get(name, {}).get("metrics/trajectory.json", {}).get("model")
         if not metrics:
             continue
