@@ -5,11 +5,15 @@ from zstl.config import ConfigError, load_params, params_from_dict
 from conftest import REPO
 
 
-def test_committed_params_load_with_the_paper_values():
+def test_committed_params_load_with_the_paper_values_and_the_measured_departures():
     p = load_params(REPO / "params.yaml")
     assert (p.w_t, p.w_coll, p.w_c, p.tau) == (1.0, 2.1, 0.1, 0.07)
     assert (p.embedding.batch_size, p.embedding.lr, p.embedding.dim, p.embedding.warmup_epochs) == (32, 1e-3, 512, 5)
-    assert (p.trajectory.batch_size, p.trajectory.lr, p.trajectory.dim, p.trajectory.grad_clip) == (16, 1e-4, 256, None)
+    assert (p.trajectory.batch_size, p.trajectory.dim, p.trajectory.layers, p.trajectory.heads) == (16, 256, 2, 8)
+    # departures from the paper, each a row of the README's ablation
+    assert (p.trajectory.lr, p.trajectory.warmup_epochs, p.trajectory.grad_clip) == (5e-4, 2, 1.0)
+    assert (p.trajectory.text_pathway, p.trajectory.text_tokens, p.trajectory.film) == ("adapter", 4, True)
+    assert (p.trajectory.nll_beta, p.w_pose) == (0.5, 1.0)
     assert p.lidar.context == "history"
 
 

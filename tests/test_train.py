@@ -88,7 +88,7 @@ def test_both_stages_train_log_and_load(trained):
         assert all(torch.equal(v, best["model"][k]) for k, v in saved.items())
     with open(trained["trajectory_csv"]) as f:
         header = next(csv.reader(f))
-    terms = ["nll", "collision", "contrastive", "total"]
+    terms = ["nll", "collision", "contrastive", "pose", "total"]
     assert header == ["epoch", "lr", *[f"train_{t}" for t in terms], *[f"val_{t}" for t in terms], "samples_per_s", "seconds"]
 
 
@@ -118,7 +118,9 @@ def test_trajectory_encoders_start_from_the_embedding_weights(trained):
     own = model.state_dict()
     for name in ("depth.backbone.conv1.weight", "lidar.rays.conv1.weight", "text.norm.weight", "action.inp.weight"):
         assert torch.equal(own[name], embedding[name])
-    assert own["proj.text.linear.weight"].shape != embedding["proj.text.linear.weight"].shape
+    for name in ("proj.depth.linear.weight", "proj.lidar.linear.weight"):  # other widths: not loaded
+        assert own[name].shape != embedding[name].shape
+    assert not any(k.startswith("text_adapter.") for k in embedding)  # the adapter starts fresh
 
 
 def test_rerun_with_other_params_is_not_resumed(trained):

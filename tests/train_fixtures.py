@@ -21,10 +21,11 @@ from zstl.stages import train_embedding, train_trajectory
 
 
 def tiny_train_params(**sections: dict) -> dict:
-    """Tiny params with 3 quick epochs per stage; ``sections`` update single sections."""
+    """Tiny params with 3 quick epochs per stage (no trajectory warm-up, which would take
+    2 of the 3); ``sections`` update single sections."""
     raw = tiny_params_dict()
     raw["embedding"].update(epochs=3, batch_size=8, warmup_epochs=1)
-    raw["trajectory"].update(epochs=3, batch_size=8)
+    raw["trajectory"].update(epochs=3, batch_size=8, warmup_epochs=0)
     for name, values in sections.items():
         raw[name].update(values)
     return raw

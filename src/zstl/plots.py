@@ -605,7 +605,8 @@ def report_markdown(summary: Mapping[str, Any], figures: Mapping[str, str]) -> s
         "# zstl evaluation report",
         "",
         f"Open loop executes each plan for the ground-truth number of steps (the mask). Success: final position "
-        f"error below {meta['success_threshold_cm']:g} cm. Collision-free: the robot disc (radius {meta['robot_radius']:g} m) "
+        f"error below {meta['success_threshold_cm']:g} cm. Pose success: success and a final heading error below "
+        f"{meta.get('heading_threshold_deg', 10.0):g} degrees. Collision-free: the robot disc (radius {meta['robot_radius']:g} m) "
         f"never overlaps an obstacle along the path, checked at {meta['collision_substeps']} points per step.",
         "",
     ]
