@@ -51,7 +51,6 @@ ROWS: dict[str, dict[str, str]] = {
     "previous+beta_nll": {**PREVIOUS, "trajectory.nll_beta": "0.5"},
     "previous+lr": {**PREVIOUS, "trajectory.lr": "0.0005", "trajectory.warmup_epochs": "2", "trajectory.grad_clip": "1.0"},
     "final": {},  # the committed params.yaml: `dvc repro`, the workspace
-    "final-film": {"trajectory.film": "false"},
     "final,w_coll=0": {"w_coll": "0.0"},
     "final,lidar=future": {"lidar.context": "future"},
 }
