@@ -114,8 +114,10 @@ stages:
       - models/trajectory
       - models/embedding
       - src/zstl/metrics.py
-      - src/zstl/evaluation.py
-      - src/zstl/predict.py
+      - src/zstl/evaluation
+      - src/zstl/policy.py
+      - src/zstl/safety.py
+      - src/zstl/names.py
       - src/zstl/stages/evaluate.py
       - src/zstl/checkpoint.py
       - src/zstl/models
@@ -135,12 +137,15 @@ stages:
       - data.held_out_phrasings
       - lidar.num_rays
       - lidar.max_range
+      - safety
     outs:
       - eval
     metrics:
       - metrics/trajectory.json:
           cache: false
       - metrics/closed_loop.json:
+          cache: false
+      - metrics/safety.json:
           cache: false
       - metrics/embedding.json:
           cache: false

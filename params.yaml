@@ -116,3 +116,17 @@ evaluate:
 plot:
   dpi: 110
   gallery_per_category: 3
+
+safety:                      # LiDAR-only filter over the Gaussian plans (evaluate reports with and without)
+  enabled: true              # zstl predict's default (--safety on|off)
+  samples: 32                # K candidates: mu and K - 1 smooth draws from N(mu, sigma^2)
+  margin_m: 0.05             # m kept beyond data.robot_radius from every LiDAR point
+  fallback: stop             # stop (at the last clear step) | slow (speed x slow_scale, then stop)
+  slow_scale: 0.5
+  correlation: 0.9           # step-to-step correlation of the candidates' noise
+  scans: 3                   # the latest scans screened against
+  seed: 0
+
+predict:
+  max_primitives: 500        # segments + walls + boxes + circles of a scene
+  max_instruction_chars: 300

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zstl import evaluation
+from zstl import policy
 from zstl.checkpoint import load_model
 from zstl.data import load
 from zstl.kinematics import rollout
@@ -45,11 +45,11 @@ def main() -> None:
     args = parser.parse_args()
     model, params = load_model(args.checkpoint, "trajectory")
     data, world = load(args.data), params.data
-    policy = evaluation.model_policy(model)
+    policy = policy.model_policy(model)
     rows = np.arange(args.scenes)
-    stored = evaluation.stored_observation(data, rows, params.lidar.context)
+    stored = policy.stored_observation(data, rows, params.lidar.context)
     for text, heading, forward, steps in CASES:
-        obs = evaluation.Observation(stored.rows, stored.steps, [text] * len(rows), stored.depth, stored.lidar)
+        obs = policy.Observation(stored.rows, stored.steps, [text] * len(rows), stored.depth, stored.lidar)
         mu, _ = policy(obs)
         mask = (torch.arange(mu.shape[1]) < steps).to(mu.dtype).expand(len(rows), -1)
         start = torch.zeros(len(rows), 3, dtype=mu.dtype)

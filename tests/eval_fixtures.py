@@ -3,6 +3,7 @@
 ``tiny_models``: untrained tiny checkpoints of both kinds (and a future-protocol one), saved with ``checkpoint.save``
 as the training stages save them, so that these tests do not depend on training.
 ``evaluated``: one run of the evaluate stage on the tiny dataset with those models.
+``params`` and ``zs``: the tiny dataset's params and its zs_instructions set (one sample per category).
 """
 
 from __future__ import annotations
@@ -14,8 +15,10 @@ from typing import Any
 import pytest
 import torch
 
-from zstl import checkpoint
+from zstl import checkpoint, keys
 from zstl.config import Params, load_params
+from zstl.data import load
+from zstl.sim.instructions import CATEGORIES
 from zstl.stages import evaluate as evaluate_stage
 
 
@@ -57,3 +60,17 @@ def evaluated(tiny_dataset: dict[str, Path], tiny_models: dict[str, Path]) -> di
         root / "eval",
     )
     return {"metrics": root / "metrics", "eval": root / "eval", "summary": summary}
+
+
+@pytest.fixture(scope="session")
+def params(tiny_dataset: dict[str, Path]) -> Params:
+    """The tiny dataset's params."""
+    return load_params(tiny_dataset["params"])
+
+
+@pytest.fixture(scope="session")
+def zs(tiny_dataset: dict[str, Path]) -> dict:
+    """The zs_instructions set: one sample of each category, in ``CATEGORIES`` order."""
+    data = load(tiny_dataset["generated"] / keys.ZS_INSTRUCTIONS)
+    assert list(data[keys.CATEGORY]) == list(CATEGORIES)
+    return data

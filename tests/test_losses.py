@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
-from zstl.kinematics import interpolate_positions, rollout
-from zstl.losses import collision_loss, collision_rate, contrastive_loss, gaussian_nll, info_nce, pose_loss, total_loss
-from zstl.sim.geometry import SceneBatch, sdf
+from zstl.kinematics import execute, interpolate_positions, rollout
+from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, total_loss
+from zstl.sim.geometry import SceneBatch, collision_free, path_clearance, sdf
 
 KIN = {"dt": 0.1, "v_max": 1.0, "w_max": math.pi / 2}
 SOFT = {"robot_radius": 0.2, "margin": 0.05, "epsilon": 0.05}
@@ -85,6 +86,12 @@ FAR_BOX = [[40.0, 40.0, 1.0, 1.0, 0.0]]
 START = torch.zeros(1, 3)
 
 
+def _collides(mu: torch.Tensor, scene: SceneBatch, mask: torch.Tensor, radius: float = 0.2, substeps: int = 1, **kin: float) -> bool:
+    """The evaluator's hard check: the executed path's clearance below the robot radius."""
+    poses = execute(mu, START, SimpleNamespace(**(kin or KIN)), mask=mask)
+    return not bool(collision_free(path_clearance(poses, scene, substeps), radius).item())
+
+
 def _straight(speed: float = 1.0) -> torch.Tensor:
     mu = torch.zeros(1, 50, 3)
     mu[..., 0] = speed
@@ -95,15 +102,14 @@ def test_collision_is_zero_far_from_obstacles():
     mu, mask = _straight(), torch.ones(1, 50)
     loss = collision_loss(mu, START, _scene(FAR_BOX), mask, **KIN, **SOFT)
     assert 0.0 <= loss.item() < 1e-10
-    assert collision_rate(mu, START, _scene(FAR_BOX), mask, **KIN, robot_radius=0.2).item() == 0.0
+    assert not _collides(mu, _scene(FAR_BOX), mask)
 
 
 def test_collision_is_positive_through_a_wall():
     mu, mask = _straight(), torch.ones(1, 50)
     loss = collision_loss(mu, START, _scene(WALL), mask, **KIN, **SOFT)
-    rate = collision_rate(mu, START, _scene(WALL), mask, **KIN, robot_radius=0.2)
     # poses every 0.1 m from 0.1 to 5.0 m; the disc overlaps the wall for centres in (1.25, 1.85)
-    assert rate.item() == pytest.approx(6 / 50)
+    assert _collides(mu, _scene(WALL), mask)
     assert loss.item() > 0.01
 
 
@@ -114,7 +120,7 @@ def test_padded_steps_do_not_collide():
     loss = collision_loss(mu, START, _scene(WALL), mask, **KIN, **SOFT)
     torch.testing.assert_close(loss, collision_loss(stopped, START, _scene(WALL), mask, **KIN, **SOFT))
     assert loss.item() < 1e-4
-    assert collision_rate(mu, START, _scene(WALL), mask, **KIN, robot_radius=0.2).item() == 0.0
+    assert not _collides(mu, _scene(WALL), mask)
 
 
 def test_collision_gradient_pushes_the_path_out_of_the_wall():
@@ -137,10 +143,10 @@ def test_substeps_catch_a_thin_wall_between_poses():
     scene, mask = _scene([[0.5, 0.0, 0.02, 2.0, 0.0]]), torch.ones(1, 3)
     mu = torch.tensor([[[1.0, 0.0, 0.0]] * 3])
     kin = {"dt": 1.0, "v_max": 1.0, "w_max": 1.0}
-    assert collision_rate(mu, START, scene, mask, **kin, robot_radius=0.05, substeps=1).item() == 0.0
+    assert not _collides(mu, scene, mask, radius=0.05, substeps=1, **kin)
     points = interpolate_positions(rollout(mu, START, **kin), 10)
     assert points.shape == (1, 31, 2)
-    assert collision_rate(mu, START, scene, mask, **kin, robot_radius=0.05, substeps=10).item() > 0.0
+    assert _collides(mu, scene, mask, radius=0.05, substeps=10, **kin)
     assert collision_loss(mu, START, scene, mask, **kin, robot_radius=0.05, margin=0.0, epsilon=0.01, substeps=10) > 0.0
 
 

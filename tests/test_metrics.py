@@ -9,7 +9,7 @@ import torch
 from zstl import metrics
 from zstl.kinematics import rollout
 from zstl.losses import gaussian_nll
-from zstl.sim.geometry import SceneBatch
+from zstl.sim.geometry import SceneBatch, path_clearance
 
 DT, V_MAX, W_MAX = 0.1, 1.0, np.pi / 2
 
@@ -90,13 +90,13 @@ def test_collision_between_poses_needs_substeps() -> None:
     """Two poses 0.6 m apart straddle the wall; only the sub-stepped path sees the crossing."""
     poses = torch.tensor([[[0.7, 3.0, 0.0], [0.7, 0.0, 0.0], [1.3, 0.0, 0.0]]])  # far above, then across the wall
     scene, radius = _wall_scene(), 0.2
-    assert metrics.path_clearance(poses, scene, substeps=1).item() >= 0.2  # both poses 0.29 m from the wall
-    assert metrics.path_clearance(poses, scene, substeps=5).item() < radius
+    assert path_clearance(poses, scene, substeps=1).item() >= 0.2  # both poses 0.29 m from the wall
+    assert path_clearance(poses, scene, substeps=5).item() < radius
 
 
 def test_a_path_clear_of_the_wall_is_collision_free() -> None:
     poses = _poses(torch.tensor([[[1.0, 0.0, 0.0]] * 5]))  # 0.5 m: stops 0.49 m from the wall
-    assert metrics.path_clearance(poses, _wall_scene(), substeps=5).item() == pytest.approx(0.49, abs=1e-5)
+    assert path_clearance(poses, _wall_scene(), substeps=5).item() == pytest.approx(0.49, abs=1e-5)
 
 
 def test_per_sample_nll_is_gaussian_nll_of_each_sample() -> None:

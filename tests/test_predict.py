@@ -13,8 +13,9 @@ from zstl import keys
 from zstl.cli import main
 from zstl.config import load_params
 from zstl.data import load, scene_at
-from zstl.evaluation import sense
-from zstl.predict import read_scene_file, scene_from_dict, scene_to_dict
+from zstl.policy import sense
+from zstl.predict import read_scene_file
+from zstl.sim.scene_json import scene_from_dict, scene_to_dict
 
 SCENE = {
     "walls": [[0.0, -3.0, 4.0, 0.5, 0.0]],
@@ -40,7 +41,8 @@ def _scene_file(tmp_path: Path, content: object) -> Path:
 
 
 def _check_plan(result: dict) -> None:
-    assert np.asarray(result["mu"]).shape == (keys.HORIZON, 3)
+    assert np.asarray(result["mu"]).shape == np.asarray(result["commands"]).shape == (keys.HORIZON, 3)
+    assert {"filtered", "candidates_clear", "fallback"} <= set(result)
     assert np.asarray(result["sigma"]).shape == (keys.HORIZON, 3) and np.all(np.asarray(result["sigma"]) > 0)
     assert np.asarray(result["poses"]).shape == (keys.HORIZON + 1, 3)
     assert isinstance(result["collision_free"], bool)
@@ -88,7 +90,7 @@ def test_a_dataset_scene_round_trips_through_the_json_schema(tiny_dataset: dict,
             "approach": data[keys.APPROACH_POSES][i][:-1].tolist(),
         },
     )
-    parsed, start, approach = read_scene_file(path, params.data.arena_size, params.data.robot_radius)
+    parsed, start, approach = read_scene_file(path, params.data.arena_size, params.data.robot_radius, params.predict.max_primitives)
     depth, scans = sense(parsed, approach, params.data.camera, params.lidar)
     assert np.abs(depth - data[keys.DEPTH][i]).max() < 1e-5
     assert np.abs(scans - data[keys.LIDAR_HISTORY][i]).max() < 1e-4
@@ -110,6 +112,8 @@ def test_a_dataset_scene_round_trips_through_the_json_schema(tiny_dataset: dict,
         ({**SCENE, "start": [1.1, 0.0, 0.0]}, "clearance 0.100 m"),
         ({**SCENE, "start": [9.0, 0.0, 0.0]}, "outside the 8 m arena"),
         ({**SCENE, "approach": [[0, 0, 0]] * 51}, "approach has 51 poses"),
+        ({**SCENE, "approach": [[50.0, 50.0, 0.0]]}, "approach[0] (50.000, 50.000) lies outside the 8 m arena"),
+        ({**SCENE, "circles": [[3.0, 3.0, 0.01]] * 499}, "the scene has 501 primitives; predict.max_primitives allows 500"),
     ],
 )
 def test_bad_scene_files_get_one_clear_error(
@@ -127,6 +131,8 @@ def test_bad_scene_files_get_one_clear_error(
         ("   ", "the instruction is empty"),
         (" ".join(["go"] * 31), "has 31 words; the word limit is 30"),
         (" ".join(["antidisestablishmentarianism"] * 5), "the model's token limit text.max_length is 32"),
+        ("a" * 5000, "has 5000 characters; predict.max_instruction_chars allows 300"),
+        ("\U0001f916 \U0001f449 \U0001f6aa", "is in the text model's vocabulary"),
     ],
 )
 def test_bad_instructions_are_refused(
@@ -159,3 +165,37 @@ def test_bad_sources_are_refused(
     assert rc == 2 and "expected 'trajectory'" in err
     rc, _, err = _predict(capsys, tiny_models["future"], "--scene", scene)
     assert rc == 2 and "lidar.context=future" in err
+
+
+def test_bad_input_is_found_before_the_model_is_built(
+    capsys: pytest.CaptureFixture, tiny_models: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def build_model(*args: object) -> None:
+        raise AssertionError("the model was built before the input was checked")
+
+    monkeypatch.setattr("zstl.predict.build_model", build_model)
+    scene = {**SCENE, "start": [1.5, 0.0, 0.0]}
+    rc, _, err = _predict(capsys, tiny_models["trajectory"], "--scene", str(_scene_file(tmp_path, scene)))
+    assert rc == 2 and "inside an obstacle" in err
+    rc, _, err = _predict(capsys, tiny_models["trajectory"], "--scene", str(_scene_file(tmp_path, SCENE)), instruction="\U0001f916")
+    assert rc == 2 and "vocabulary" in err
+
+
+WALL_AHEAD = {"walls": [[0.75, 0.0, 0.05, 2.0, 0.0]], "start": [0.0, 0.0, 0.0]}  # its face 0.7 m ahead
+
+
+def test_the_safety_filter_screens_the_plan(capsys: pytest.CaptureFixture, tiny_models: dict, tmp_path: Path) -> None:
+    """An untrained model plans anything; through the filter, what is executed never meets the wall."""
+    scene = str(_scene_file(tmp_path, WALL_AHEAD))
+    png = tmp_path / "safe.png"
+    rc, out, err = _predict(capsys, tiny_models["trajectory"], "--scene", scene, "--safety", "on", "--png", str(png))
+    assert rc == 0, err
+    on = json.loads(out)
+    _check_plan(on)
+    assert on["collision_free"] and 0 <= on["candidates_clear"] <= 32
+    assert png.read_bytes().startswith(b"\x89PNG")
+    rc, out, err = _predict(capsys, tiny_models["trajectory"], "--scene", scene, "--safety", "off")
+    off = json.loads(out)
+    assert rc == 0 and off["mu"] == on["mu"] and off["commands"] == np.clip(off["mu"], -1, 1).tolist()
+    assert not off["filtered"] and off["candidates_clear"] == 0 and not off["fallback"]
+    assert on["filtered"] == (on["commands"] != off["commands"])

@@ -116,7 +116,10 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sample-id", default=None, help="sample id in --data")
     p.add_argument("--instruction", required=True, help="instruction text")
     p.add_argument("--png", type=Path, default=None, help="optional PNG of the plan")
-    p.set_defaults(func=_stage("predict"), keys=("checkpoint", "scene", "data", "sample_id", "instruction", "png"))
+    p.add_argument("--safety", choices=("on", "off"), default=None, help="screen the plan with the safety filter (default: safety.enabled)")
+    p.set_defaults(
+        func=_stage("predict"), keys=("checkpoint", "scene", "data", "sample_id", "instruction", "png", "safety")
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -394,6 +394,59 @@ class PlotConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """The LiDAR-only safety filter over the planner's Gaussian plans (``zstl.safety``).
+
+    Args:
+        enabled: ``zstl predict`` screens its plan by default (``--safety`` overrides);
+            evaluate always reports the model with and without the filter.
+        samples: K candidates per plan: mu and K - 1 draws from N(mu, sigma^2).
+        margin_m: clearance kept beyond ``data.robot_radius`` from every LiDAR point.
+        fallback: when no candidate is clear: ``stop`` at the last clear step, or
+            ``slow`` (speed scaled by ``slow_scale``, then stopped if still not clear).
+        slow_scale: speed factor of the ``slow`` fallback.
+        correlation: step-to-step correlation of the candidates' noise (smooth, drivable).
+        scans: the latest scans whose points are screened against.
+        seed: seed of the candidates' noise.
+    """
+
+    enabled: bool = True
+    samples: int = 32
+    margin_m: float = 0.05
+    fallback: str = "stop"
+    slow_scale: float = 0.5
+    correlation: float = 0.9
+    scans: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _at_least("safety.samples", self.samples, 1)
+        _at_least("safety.margin_m", self.margin_m, 0.0)
+        _one_of("safety.fallback", self.fallback, ("stop", "slow"))
+        _in_range("safety.slow_scale", self.slow_scale, 0.0, 1.0)
+        _in_range("safety.correlation", self.correlation, 0.0, 0.999)
+        _at_least("safety.scans", self.scans, 1)
+        _at_least("safety.seed", self.seed, 0)
+
+
+@dataclass(frozen=True)
+class PredictConfig:
+    """Limits on what ``zstl predict`` accepts, checked before the model loads.
+
+    Args:
+        max_primitives: segments, walls, boxes and circles of a scene, together.
+        max_instruction_chars: characters of an instruction.
+    """
+
+    max_primitives: int = 500
+    max_instruction_chars: int = 300
+
+    def __post_init__(self) -> None:
+        _at_least("predict.max_primitives", self.max_primitives, 1)
+        _at_least("predict.max_instruction_chars", self.max_instruction_chars, 1)
+
+
+@dataclass(frozen=True)
 class Params:
     """All of params.yaml. Loss weights and the seed are top-level keys."""
 
@@ -414,6 +467,8 @@ class Params:
     )
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     plot: PlotConfig = field(default_factory=PlotConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    predict: PredictConfig = field(default_factory=PredictConfig)
 
     def __post_init__(self) -> None:
         _at_least("seed", self.seed, 0)

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from zstl.config import DataConfig
+
 
 def rollout(
     actions: Tensor,
@@ -46,6 +48,21 @@ def rollout(
     x = torch.cat([start[..., 0:1], start[..., 0:1] + torch.cumsum(dx, dim=-1)], dim=-1)
     y = torch.cat([start[..., 1:2], start[..., 1:2] + torch.cumsum(dy, dim=-1)], dim=-1)
     return torch.stack([x, y, theta], dim=-1)
+
+
+def execute(commands: Tensor, start: Tensor, world: DataConfig, mask: Tensor | None = None) -> Tensor:
+    """Execute a plan as the robot does: its commands clamped to [-1, 1], then ``rollout``.
+
+    Args:
+        commands: (..., T, 3) normalised ``[v, 0, omega]``, e.g. a plan's mean.
+        start: (..., 3) start pose.
+        world: the robot's ``dt``, ``v_max`` and ``w_max``.
+        mask: optional (..., T) 0/1 steps to execute; the others are zero commands.
+
+    Returns:
+        (..., T + 1, 3) poses, the start pose first.
+    """
+    return rollout(commands.clamp(-1.0, 1.0), start, dt=world.dt, v_max=world.v_max, w_max=world.w_max, mask=mask)
 
 
 def interpolate_positions(poses: Tensor, substeps: int) -> Tensor:

@@ -96,23 +96,6 @@ def collision_loss(
     return _weighted_mean(penalty, weights)
 
 
-def collision_rate(
-    mu: Tensor,
-    start: Tensor,
-    scene: SceneBatch,
-    mask: Tensor,
-    *,
-    dt: float,
-    v_max: float,
-    w_max: float,
-    robot_radius: float,
-    substeps: int = 1,
-) -> Tensor:
-    """Fraction of valid path points where the robot disc overlaps an obstacle (sdf < radius)."""
-    distance, weights = _path_sdf(mu, start, scene, mask, dt=dt, v_max=v_max, w_max=w_max, substeps=substeps)
-    return _weighted_mean((distance < robot_radius).to(weights.dtype), weights)
-
-
 def pose_loss(
     mu: Tensor, start: Tensor, expert_poses: Tensor, mask: Tensor, *, dt: float, v_max: float, w_max: float
 ) -> Tensor:

@@ -27,7 +27,6 @@ import torch
 from torch import Tensor
 
 from zstl.losses import gaussian_nll
-from zstl.sim.geometry import SceneBatch, swept_sdf
 
 VELOCITY_CHANNELS = [0, 2]  # v and omega of [v, 0, omega]
 RECALL_KS = (1, 5, 10)
@@ -89,20 +88,6 @@ def heading_errors_deg(poses: Tensor, reference: Tensor, mask: Tensor) -> Tensor
     delta = poses[..., 2].gather(1, last) - reference[..., 2].gather(1, last)  # (N, 1)
     wrapped = torch.atan2(torch.sin(delta), torch.cos(delta)).abs()
     return torch.rad2deg(wrapped.squeeze(1))
-
-
-def path_clearance(poses: Tensor, scene: SceneBatch, substeps: int) -> Tensor:
-    """Minimum signed distance (m) from the swept centre path to the scene.
-
-    Args:
-        poses: (N, T + 1, 3); the path between consecutive poses is checked at
-            ``substeps`` points per step, since a collision can happen between poses.
-        scene: N scenes.
-
-    Returns:
-        (N,) metres; the robot disc collides where this is below its radius.
-    """
-    return swept_sdf(scene, poses, substeps).min(dim=-1).values
 
 
 def per_sample_nll(mu: Tensor, log_var: Tensor, target: Tensor, mask: Tensor) -> Tensor:

@@ -24,7 +24,7 @@ import pandas as pd
 
 from zstl.data import atomic_write_bytes
 from zstl.errors import UserError
-from zstl.predict import scene_from_dict
+from zstl.sim.scene_json import scene_from_dict
 from zstl.render import draw_band, draw_path, draw_robot, draw_scene, plt
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.scene import Scene
@@ -226,6 +226,14 @@ def category_gallery(pred: Mapping[str, np.ndarray], k: int, radius: float) -> F
     return gallery(pred, rows, present, radius, "Best, median and worst test plans per category")
 
 
+def draw_candidates(ax: Axes, paths: np.ndarray, clear: np.ndarray) -> None:
+    """The safety filter's candidate paths (K, T + 1, 3): rejected ones grey, clear ones green."""
+    for path, ok in sorted(zip(paths, clear), key=lambda pc: bool(pc[1])):  # clear ones on top
+        ax.plot(path[:, 0], path[:, 1], color="tab:green" if ok else "0.7", lw=0.7, alpha=0.6 if ok else 0.5)
+    ax.plot([], [], color="tab:green", lw=0.7, label=f"clear candidates ({int(clear.sum())})")
+    ax.plot([], [], color="0.7", lw=0.7, label=f"rejected ({int((~clear.astype(bool)).sum())})")
+
+
 def plan_figure(
     scene: Scene,
     approach: np.ndarray,
@@ -234,10 +242,17 @@ def plan_figure(
     depth: np.ndarray,
     instruction: str,
     radius: float,
+    candidates: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Figure:
-    """``zstl predict --png``: the plan on the scene, beside the depth image the model saw."""
+    """``zstl predict --png``: the plan on the scene, beside the depth image the model saw.
+
+    ``candidates``: the safety filter's candidate paths (K, T + 1, 3) and which were clear
+    (K,), drawn under the plan: clear in green, rejected greyed out.
+    """
     fig, (top, cam) = plt.subplots(1, 2, figsize=(10, 5))
     draw_scene(top, scene)
+    if candidates is not None:
+        draw_candidates(top, *candidates)
     draw_path(top, approach, "tab:gray", "approach")
     draw_band(top, poses, cov, PREDICTED)
     draw_path(top, poses, PREDICTED, "plan", radius=radius)

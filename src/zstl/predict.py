@@ -1,39 +1,36 @@
 """``zstl predict``: plan a trajectory for one scene and one instruction with a trained model.
 
-The scene is a JSON file (schema below) or a sample of a dataset (``--data DIR
---sample-id ID``). The robot's depth image and LiDAR history are rendered from the
-scene with ``sim.sensors``, exactly as the generator renders them; for a dataset
-sample the stored sensors are used. The plan is printed as JSON and optionally drawn.
+The scene is a JSON file (the ``sim.scene_json`` format, plus the robot's poses) or a
+sample of a dataset (``--data DIR --sample-id ID``). The robot's depth image and LiDAR
+history are rendered from the scene with ``sim.sensors``, exactly as the generator
+renders them; for a dataset sample the stored sensors are used. The plan is screened
+by the LiDAR-only safety filter (``zstl.safety``, on by default from ``safety.enabled``)
+and printed as JSON, and optionally drawn.
 
-Scene JSON schema (metres and radians; the arena is centred at the origin)::
+Scene file: the scene fields of ``sim.scene_json`` and::
 
-    {
-      "arena_size": 8.0,                          optional, default: data.arena_size of the model
-      "segments": [[x1, y1, x2, y2], ...],        optional thin walls, default: the arena's 4 outer walls
-      "walls":    [[cx, cy, hx, hy, yaw], ...],   optional solid walls: centre, half sizes, yaw
-      "boxes":    [[cx, cy, hx, hy, yaw], ...],   optional box obstacles (lower than walls in depth)
-      "circles":  [[cx, cy, r], ...],             optional cylinders
       "start":    [x, y, theta],                  required: the robot's pose
       "approach": [[x, y, theta], ...]            optional: up to 50 poses driven through before
                                                   "start", oldest first; default: it stood still
-    }
 
 Output (stdout)::
 
     {"instruction": str, "source": str, "start": [x, y, theta],
-     "mu": [[v, 0, omega]] * 50, "sigma": [[.., .., ..]] * 50,   normalised commands
-     "poses": [[x, y, theta]] * 51,                             rollout(clamp(mu, -1, 1)) from start
-     "min_clearance_m": float, "collision_free": bool}
+     "mu": [[v, 0, omega]] * 50, "sigma": [[.., .., ..]] * 50,   the plan, normalised commands
+     "commands": [[v, 0, omega]] * 50,                          what is executed: mu, or the filter's choice
+     "poses": [[x, y, theta]] * 51,                             execute(commands) from start
+     "min_clearance_m": float, "collision_free": bool,          against the scene's true geometry
+     "filtered": bool, "candidates_clear": int, "fallback": bool}   the filter's decision (false, 0, false when off)
 
-Bad input (invalid JSON, unknown fields, wrong shapes, a start pose inside or within
-the robot radius of an obstacle, an empty or over-long instruction) raises a
-``UserError`` naming the problem.
+Everything the input can get wrong is checked before the model is built, and raises
+a ``UserError`` naming the problem: invalid JSON, unknown fields, wrong shapes, more
+primitives than ``predict.max_primitives``, poses outside the arena, a start pose inside
+or within the robot radius of an obstacle, an empty, over-long or all-unknown instruction.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -41,80 +38,29 @@ import numpy as np
 import torch
 
 from zstl import keys
-from zstl.data import load, scene_at
+from zstl.checkpoint import CheckpointError, build_model, checkpoint_path, load, params_of, restore_model
+from zstl.config import Params, PredictConfig
+from zstl.data import load as load_data
+from zstl.data import scene_at
 from zstl.errors import UserError
-from zstl.sim.geometry import sdf
-from zstl.sim.scene import Scene, outer_walls
+from zstl.evaluation.trajectory import position_spread
+from zstl.kinematics import execute
+from zstl.models.text import load_tokenizer
+from zstl.policy import Observation, history_poses, model_policy, sense
+from zstl.safety import Screened, filter_plan
+from zstl.sim.geometry import collision_free, path_clearance, sdf
+from zstl.sim.scene import Scene
+from zstl.sim.scene_json import SCENE_FIELDS, number_rows, scene_from_dict
 
-SCENE_FIELDS = {"arena_size": None, "segments": 4, "walls": 5, "boxes": 5, "circles": 3}
 INPUT_FIELDS = (*SCENE_FIELDS, "start", "approach")
-MAX_WORDS = 30  # checked before the model loads; the token limit text.max_length after
-CUSTOM_FAMILY = "custom"
+PRIMITIVE_FIELDS = ("segments", "walls", "boxes", "circles")
+MAX_WORDS = 30
 
 
-# ----- the scene format ---------------------------------------------------------------
+# ----- the scene ----------------------------------------------------------------------
 
 
-def scene_to_dict(scene: Scene) -> dict[str, Any]:
-    """A scene in the JSON schema above (without start and approach)."""
-    return {
-        "arena_size": float(scene.arena_size),
-        "segments": np.asarray(scene.segments).tolist(),
-        "walls": np.asarray(scene.boxes[: scene.wall_boxes]).tolist(),
-        "boxes": np.asarray(scene.boxes[scene.wall_boxes :]).tolist(),
-        "circles": np.asarray(scene.circles).tolist(),
-    }
-
-
-def _rows(value: Any, name: str, width: int, what: str) -> np.ndarray:
-    """A list of ``width``-number lists as an (n, width) array, or a ``UserError``."""
-    if not isinstance(value, list):
-        raise UserError(f"{name} must be a list of [{what}] lists, got {type(value).__name__}")
-    for i, row in enumerate(value):
-        numbers = isinstance(row, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in row)
-        if not numbers or len(row) != width or not all(math.isfinite(x) for x in row):
-            raise UserError(f"{name}[{i}] must be {width} finite numbers [{what}], got {json.dumps(row)}")
-    return np.asarray(value, dtype=np.float64).reshape(-1, width)
-
-
-_WHAT = {
-    "segments": "x1, y1, x2, y2",
-    "walls": "cx, cy, hx, hy, yaw",
-    "boxes": "cx, cy, hx, hy, yaw",
-    "circles": "cx, cy, r",
-}
-
-
-def scene_from_dict(obj: dict[str, Any], default_arena: float, where: str = "scene") -> Scene:
-    """Validate and build a ``Scene`` from the scene fields of ``obj``."""
-    arena = obj.get("arena_size", default_arena)
-    if isinstance(arena, bool) or not isinstance(arena, (int, float)) or not 1.0 <= arena <= 100.0:
-        raise UserError(f"{where}: arena_size must be a number of metres in [1, 100], got {json.dumps(arena)}")
-    prim = {name: _rows(obj.get(name, []), f"{where}: {name}", SCENE_FIELDS[name], _WHAT[name]) for name in _WHAT}
-    if "segments" not in obj:
-        prim["segments"] = outer_walls(float(arena))
-    for name in ("walls", "boxes"):
-        if np.any(prim[name][:, 2:4] <= 0):
-            raise UserError(f"{where}: {name} half sizes hx, hy must be > 0")
-    if np.any(prim["circles"][:, 2] <= 0):
-        raise UserError(f"{where}: circles radius r must be > 0")
-    return Scene(
-        family=CUSTOM_FAMILY,
-        segments=prim["segments"],
-        boxes=np.concatenate([prim["walls"], prim["boxes"]]),
-        circles=prim["circles"],
-        wall_boxes=len(prim["walls"]),
-        free=np.ones((1, 1), dtype=bool),
-        arena_size=float(arena),
-    )
-
-
-def read_scene_file(path: Path, default_arena: float, robot_radius: float) -> tuple[Scene, np.ndarray, np.ndarray]:
-    """Parse and check a scene JSON file.
-
-    Returns:
-        the scene, the start pose (3,) and the approach poses (P, 3) ending at the start.
-    """
+def _read_json(path: Path) -> dict[str, Any]:
     try:
         obj = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -130,15 +76,43 @@ def read_scene_file(path: Path, default_arena: float, robot_radius: float) -> tu
         raise UserError(f"{path}: unknown field(s) {', '.join(unknown)}; allowed: {', '.join(INPUT_FIELDS)}")
     if "start" not in obj:
         raise UserError(f"{path}: the field 'start' ([x, y, theta]) is required")
+    return obj
+
+
+def _check_primitive_count(obj: dict[str, Any], limit: int, where: str) -> None:
+    count = sum(len(obj[f]) for f in PRIMITIVE_FIELDS if isinstance(obj.get(f), list))
+    if count > limit:
+        raise UserError(f"{where}: the scene has {count} primitives; predict.max_primitives allows {limit}")
+
+
+def read_scene_file(
+    path: Path, default_arena: float, robot_radius: float, max_primitives: int
+) -> tuple[Scene, np.ndarray, np.ndarray]:
+    """Parse and check a scene JSON file.
+
+    Returns:
+        the scene, the start pose (3,) and the approach poses (P, 3) ending at the start.
+    """
+    obj = _read_json(path)
+    _check_primitive_count(obj, max_primitives, str(path))
     scene = scene_from_dict(obj, default_arena, where=str(path))
-    start = _rows([obj["start"]], f"{path}: start", 3, "x, y, theta")[0]
-    approach = _rows(obj.get("approach", []), f"{path}: approach", 3, "x, y, theta")
+    start = number_rows([obj["start"]], f"{path}: start", 3, "x, y, theta")[0]
+    approach = number_rows(obj.get("approach", []), f"{path}: approach", 3, "x, y, theta")
     if len(approach) > keys.NUM_SCANS - 1:
         raise UserError(
             f"{path}: approach has {len(approach)} poses; at most {keys.NUM_SCANS - 1} are used, give the latest ones"
         )
+    check_inside(scene, approach, f"{path}: approach")
     check_start(scene, start, robot_radius, str(path))
     return scene, start, np.concatenate([approach, start[None]])
+
+
+def check_inside(scene: Scene, poses: np.ndarray, where: str) -> None:
+    """Every pose (P, 3) must lie inside the arena."""
+    outside = np.flatnonzero(np.any(np.abs(poses[:, :2]) > scene.arena_size / 2, axis=1))
+    if len(outside):
+        x, y = poses[outside[0], :2]
+        raise UserError(f"{where}[{outside[0]}] ({x:.3f}, {y:.3f}) lies outside the {scene.arena_size:g} m arena")
 
 
 def check_start(scene: Scene, start: np.ndarray, robot_radius: float, where: str) -> None:
@@ -159,11 +133,15 @@ def check_start(scene: Scene, start: np.ndarray, robot_radius: float, where: str
 # ----- the instruction ----------------------------------------------------------------
 
 
-def check_instruction(text: str) -> str:
-    """The stripped instruction; empty or more than ``MAX_WORDS`` words is a ``UserError``."""
+def check_instruction(text: str, limits: PredictConfig) -> str:
+    """The whitespace-normalised instruction; empty, or over the character or word limit, is a ``UserError``."""
     text = " ".join(text.split())
     if not text:
         raise UserError("the instruction is empty: give one, e.g. --instruction 'turn left 90 degrees'")
+    if len(text) > limits.max_instruction_chars:
+        raise UserError(
+            f"the instruction has {len(text)} characters; predict.max_instruction_chars allows {limits.max_instruction_chars}"
+        )
     words = len(text.split())
     if words > MAX_WORDS:
         raise UserError(f"the instruction has {words} words; the word limit is {MAX_WORDS}")
@@ -171,35 +149,49 @@ def check_instruction(text: str) -> str:
 
 
 def check_tokens(text: str, tokenizer: Any, max_length: int) -> None:
-    """More tokens than ``text.max_length`` would be cut silently by the encoder: refuse instead."""
-    count = len(tokenizer(text)["input_ids"])
-    if count > max_length:
+    """Refuse what the encoder would cut silently (more than ``text.max_length`` tokens) or could
+    not read at all (every token unknown, e.g. emoji only)."""
+    ids = tokenizer(text)["input_ids"]
+    if len(ids) > max_length:
         raise UserError(
-            f"the instruction is {count} tokens long (with [CLS] and [SEP]); the model's token limit "
+            f"the instruction is {len(ids)} tokens long (with [CLS] and [SEP]); the model's token limit "
             f"text.max_length is {max_length}: shorten it"
         )
+    words = [i for i in ids if i not in tokenizer.all_special_ids]
+    if not words or all(i == tokenizer.unk_token_id for i in words):
+        raise UserError(f"no word of the instruction {text!r} is in the text model's vocabulary: give it in English words")
 
 
 # ----- the command --------------------------------------------------------------------
 
 
-def _dataset_sample(
-    data: Path, sample_id: str, lidar_context: str, arena: float
-) -> tuple[Scene, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Scene, start, approach poses, depth and LiDAR scans of one stored sample."""
-    loaded = load(data)
+def _dataset_sample(data: Path, sample_id: str, lidar_context: str, arena: float) -> dict[str, Any]:
+    """Scene, start, approach poses, depth, the model's LiDAR input and the LiDAR history of one stored sample."""
+    loaded = load_data(data)
     ids = [str(s) for s in loaded[keys.SAMPLE_ID]]
     if sample_id not in ids:
         raise UserError(f"sample id {sample_id!r} is not in {data} ({len(ids)} samples, e.g. {', '.join(ids[:3])})")
     i = ids.index(sample_id)
-    lidar = loaded[keys.LIDAR_COLUMN[lidar_context]][i]
-    return (
-        scene_at(loaded, i, arena),
-        loaded[keys.START][i].astype(np.float64),
-        loaded[keys.APPROACH_POSES][i],
-        loaded[keys.DEPTH][i],
-        lidar,
-    )
+    return {
+        "scene": scene_at(loaded, i, arena),
+        "start": loaded[keys.START][i].astype(np.float64),
+        "approach": loaded[keys.APPROACH_POSES][i],
+        "depth": loaded[keys.DEPTH][i],
+        "lidar": loaded[keys.LIDAR_COLUMN[lidar_context]][i],
+        "history": loaded[keys.LIDAR_HISTORY][i],
+        "source": f"{data}:{sample_id}",
+    }
+
+
+def _scene_sample(path: Path, params: Params, checkpoint: Path) -> dict[str, Any]:
+    """A scene file's scene and poses; its sensors are rendered later, once the input is known to be valid."""
+    if params.lidar.context != "history":
+        raise UserError(
+            f"{checkpoint} was trained with lidar.context={params.lidar.context}, which needs the expert's future path: use --data and --sample-id"
+        )
+    world = params.data
+    scene, start, approach = read_scene_file(path, world.arena_size, world.robot_radius, params.predict.max_primitives)
+    return {"scene": scene, "start": start, "approach": approach, "source": str(path)}
 
 
 def _check_sources(scene: Path | None, data: Path | None, sample_id: str | None) -> None:
@@ -211,61 +203,92 @@ def _check_sources(scene: Path | None, data: Path | None, sample_id: str | None)
         raise UserError("--sample-id goes with --data, not with --scene")
 
 
-def run(
-    checkpoint: Path, scene: Path | None, data: Path | None, sample_id: str | None, instruction: str, png: Path | None
-) -> dict:
-    from zstl.checkpoint import load_model  # the model stack loads only once the input is known to be valid
-    from zstl.evaluation import Observation, model_policy, position_spread, sense
-    from zstl.kinematics import rollout
-    from zstl.metrics import path_clearance
+def _read_checkpoint(checkpoint: Path) -> tuple[dict[str, Any], Params]:
+    """The checkpoint's payload and params, without building the model."""
+    path = checkpoint_path(checkpoint)
+    state = load(path)
+    if state.get("kind") != "trajectory":
+        raise CheckpointError(f"{path} holds a {state.get('kind')!r} model, expected 'trajectory'")
+    return state, params_of(state)
 
-    _check_sources(scene, data, sample_id)
-    text = check_instruction(instruction)
-    model, params = load_model(checkpoint, "trajectory")
-    check_tokens(text, model.text.tokenizer, params.text.max_length)
-    world = params.data
-    if scene is not None:
-        if params.lidar.context != "history":
-            raise UserError(
-                f"{checkpoint} was trained with lidar.context={params.lidar.context}, which needs the expert's future path: use --data and --sample-id"
-            )
-        the_scene, start, approach = read_scene_file(scene, world.arena_size, world.robot_radius)
-        depth, scans = sense(the_scene, approach, world.camera, params.lidar)
-        source = str(scene)
-    else:
-        the_scene, start, approach, depth, scans = _dataset_sample(
-            data, sample_id, params.lidar.context, world.arena_size
-        )
-        source = f"{data}:{sample_id}"
-    obs = Observation(
-        rows=np.zeros(1, dtype=int),
-        steps=np.zeros(1, dtype=int),
-        instruction=[text],
-        depth=depth[None],
-        lidar=scans[None],
-    )
-    mu, log_var = model_policy(model)(obs)
-    start_t = torch.as_tensor(start[None], dtype=torch.float64)
-    poses = rollout(mu.clamp(-1.0, 1.0), start_t, dt=world.dt, v_max=world.v_max, w_max=world.w_max)  # (1, T + 1, 3)
-    clearance = float(path_clearance(poses, the_scene.batch, params.evaluate.collision_substeps)[0])
-    result = {
+
+def _safety_flag(safety: str | None, params: Params) -> bool:
+    if safety is None:
+        return params.safety.enabled
+    if safety not in ("on", "off"):
+        raise UserError(f"--safety must be on or off, got {safety!r}")
+    return safety == "on"
+
+
+def _screen(sample: dict[str, Any], mu: torch.Tensor, log_var: torch.Tensor, start: torch.Tensor, params: Params) -> Screened:
+    """The safety filter on the plan, against the latest scans of the robot's LiDAR history."""
+    scans, poses = sample["history"][None], history_poses(sample["approach"])[None]
+    world, substeps = params.data, params.evaluate.collision_substeps
+    return filter_plan(mu, log_var, start, scans, poses, world, params.lidar.max_range, params.safety, substeps)
+
+
+def _result(text: str, sample: dict, mu, log_var, commands, poses, screened: Screened | None, params: Params) -> dict:
+    clearance = path_clearance(poses, sample["scene"].batch, params.evaluate.collision_substeps)
+    return {
         "instruction": text,
-        "source": source,
-        "start": np.round(start, 5).tolist(),
+        "source": sample["source"],
+        "start": np.round(sample["start"], 5).tolist(),
         "mu": np.round(mu[0].numpy(), 5).tolist(),
         "sigma": np.round(torch.exp(0.5 * log_var[0]).numpy(), 5).tolist(),
+        "commands": np.round(commands[0].numpy(), 5).tolist(),
         "poses": np.round(poses[0].numpy(), 5).tolist(),
-        "min_clearance_m": round(clearance, 5),
-        "collision_free": clearance >= world.robot_radius,
+        "min_clearance_m": round(float(clearance[0]), 5),
+        "collision_free": bool(collision_free(clearance, params.data.robot_radius)[0]),
+        "filtered": bool(screened.filtered[0]) if screened is not None else False,
+        "candidates_clear": int(screened.clear[0].sum()) if screened is not None else 0,
+        "fallback": bool(screened.fallback[0]) if screened is not None else False,
     }
-    if png is not None:
-        from zstl.plots import plan_figure, save_png
 
-        cov = position_spread(mu, log_var, start_t, torch.ones(mu.shape[:2], dtype=mu.dtype), world)[0]
-        save_png(
-            plan_figure(the_scene, approach, poses[0].numpy(), cov.numpy(), depth, text, world.robot_radius),
-            png,
-            dpi=110,
-        )
+
+def run(
+    checkpoint: Path,
+    scene: Path | None,
+    data: Path | None,
+    sample_id: str | None,
+    instruction: str,
+    png: Path | None,
+    safety: str | None = None,
+) -> dict:
+    _check_sources(scene, data, sample_id)
+    state, params = _read_checkpoint(checkpoint)
+    text = check_instruction(instruction, params.predict)
+    check_tokens(text, load_tokenizer(params.text.model), params.text.max_length)
+    use_safety = _safety_flag(safety, params)
+    world = params.data
+    if scene is not None:
+        sample = _scene_sample(scene, params, checkpoint)
+        sample["depth"], sample["lidar"] = sense(sample["scene"], sample["approach"], world.camera, params.lidar)
+        sample["history"] = sample["lidar"]
+    else:
+        sample = _dataset_sample(data, sample_id, params.lidar.context, world.arena_size)
+    model = build_model("trajectory", params)
+    restore_model(model, state["model"], params)
+    obs = Observation(np.zeros(1, dtype=int), np.zeros(1, dtype=int), [text], sample["depth"][None], sample["lidar"][None])
+    mu, log_var = model_policy(model.eval())(obs)
+    start = torch.as_tensor(sample["start"][None], dtype=torch.float64)
+    screened = _screen(sample, mu, log_var, start, params) if use_safety else None
+    commands = screened.commands if screened is not None else mu.clamp(-1.0, 1.0)
+    poses = execute(commands, start, world)  # (1, T + 1, 3)
+    result = _result(text, sample, mu, log_var, commands, poses, screened, params)
+    if png is not None:
+        _draw(png, sample, text, mu, log_var, start, poses, screened, params)
     print(json.dumps(result))
     return result
+
+
+def _draw(png: Path, sample: dict, text: str, mu, log_var, start, poses, screened: Screened | None, params: Params) -> None:
+    from zstl.plots import plan_figure, save_png  # matplotlib loads only when a figure is asked for
+
+    world = params.data
+    cov = position_spread(mu, log_var, start, torch.ones(mu.shape[:2], dtype=mu.dtype), world)[0]
+    candidates = None if screened is None else (screened.candidate_poses[0].numpy(), screened.clear[0].numpy())
+    figure = plan_figure(
+        sample["scene"], sample["approach"], poses[0].numpy(), cov.numpy(), sample["depth"], text, world.robot_radius,
+        candidates=candidates,
+    )  # fmt: skip
+    save_png(figure, png, dpi=110)

@@ -8,7 +8,9 @@ import torch
 
 from zstl.batches import BatchLoader, load_split
 from zstl.config import EmbeddingConfig, LidarConfig, Params, TextConfig, TrajectoryConfig
-from zstl.losses import collision_loss, collision_rate, contrastive_loss, gaussian_nll, total_loss
+from zstl.kinematics import execute
+from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, total_loss
+from zstl.sim.geometry import collision_free, path_clearance
 from zstl.models.embedding import build_embedding_model
 from zstl.models.trajectory import LOG_VAR_MAX, build_trajectory_model, load_encoders_from_embedding
 
@@ -141,11 +143,9 @@ def test_forward_and_losses_on_a_generated_batch(tiny_dataset):
     assert all(torch.isfinite(x) for x in (nll, coll, contrastive)) and coll >= 0
     (nll + coll + contrastive).backward()
     # the expert's own commands keep the robot clear of every obstacle
-    expert = collision_rate(
-        batch["actions"], batch["start"], batch["scene"], batch["mask"], **kinematics,
-        robot_radius=d.robot_radius, substeps=params.evaluate.collision_substeps,
-    )
-    assert expert.item() == 0.0
+    expert = execute(batch["actions"], batch["start"], d, mask=batch["mask"])
+    clearance = path_clearance(expert, batch["scene"], params.evaluate.collision_substeps)
+    assert collision_free(clearance, d.robot_radius).all()
     embeddings = build_embedding_model(params)(batch)
     assert all(e.shape == (4, 16) for e in embeddings.values())
 

@@ -7,7 +7,7 @@ from zstl.config import DataConfig, LidarConfig
 from zstl.sim.geometry import raycast
 from zstl.sim.instructions import CATEGORIES
 from zstl.sim.scene import make_scene
-from zstl.sim.tasks import Infeasible, expert_poses, path_clearance, sample_task
+from zstl.sim.tasks import Infeasible, clearance, expert_poses, sample_task
 
 CFG = DataConfig()
 LIDAR = LidarConfig()
@@ -83,7 +83,7 @@ def test_experts_never_collide_and_stay_in_bounds(category):
         assert 1 <= len(exp.actions) <= CFG.horizon
         assert np.all(np.abs(exp.actions) <= 1.0 + 1e-9)
         assert np.all(exp.actions[:, 1] == 0)
-        assert path_clearance(scene, poses) >= CFG.robot_radius
+        assert clearance(scene, poses) >= CFG.robot_radius
 
 
 def test_take_opening_turns_to_the_requested_side():

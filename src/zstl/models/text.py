@@ -102,6 +102,17 @@ def load_text_backbone(name: str) -> tuple[PreTrainedModel, PreTrainedTokenizerB
         raise _not_found(name, exc) from exc
 
 
+def load_tokenizer(name: str) -> PreTrainedTokenizerBase:
+    """The tokenizer named by ``text.model`` alone, without the backbone's weights."""
+    if name == TINY_RANDOM_BERT:
+        return minilm_tokenizer()
+    source, kwargs = _pretrained_source(name)
+    try:
+        return AutoTokenizer.from_pretrained(source, **kwargs)
+    except (OSError, ValueError) as exc:
+        raise _not_found(name, exc) from exc
+
+
 def text_backbone_config(name: str) -> PretrainedConfig:
     """The architecture of ``text.model`` without its weights (for parameter counts).
 

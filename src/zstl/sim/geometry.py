@@ -143,6 +143,20 @@ def swept_sdf(scene: SceneBatch, poses: Tensor, substeps: int) -> Tensor:
     return sdf(scene, interpolate_positions(poses, substeps).to(scene.segments.dtype))
 
 
+def path_clearance(poses: Tensor, scene: SceneBatch, substeps: int) -> Tensor:
+    """Minimum signed distance (B,) from the swept centre path of ``poses`` (B, ..., T + 1, 3) to ``scene``.
+
+    The path is checked at ``substeps`` points per step (``evaluate.collision_substeps``),
+    since a collision can happen between poses; the result has the leading shape of ``poses``.
+    """
+    return swept_sdf(scene, poses, substeps).min(dim=-1).values
+
+
+def collision_free(clearance: Tensor, robot_radius: float) -> Tensor:
+    """True where the robot disc never overlaps an obstacle: its path clearance is at least its radius."""
+    return clearance >= robot_radius
+
+
 def _ray_segments(o: Tensor, d: Tensor, segments: Tensor) -> Tensor:
     """Hit distance of rays (B, R, 2)+(B, R, 2) on segments (B, S, 4) -> (B, R, S), FAR if none."""
     p = segments[:, None, :, 0:2]

@@ -37,6 +37,25 @@ def denormalize_ranges(scan: np.ndarray, max_range: float) -> np.ndarray:
     return (np.asarray(scan) + 1.0) * (max_range / 2.0)
 
 
+def scan_points(scans: np.ndarray, poses: np.ndarray, max_range: float) -> np.ndarray:
+    """The returns of scans taken at ``poses`` as world-frame points: the ray cast read backwards.
+
+    Args:
+        scans: (S, R) normalised scans in [-1, 1], as ``lidar_scans`` gives them.
+        poses: (S, 3) the poses the scans were taken at.
+
+    Returns:
+        (P, 2) points where a ray hit something; rays that reached ``max_range`` saw nothing.
+    """
+    scans, poses = np.asarray(scans, dtype=np.float64), np.asarray(poses, dtype=np.float64)
+    ranges = denormalize_ranges(scans, max_range)  # (S, R) m
+    angles = poses[:, 2:3] + lidar_angles(scans.shape[1])[None, :]
+    hit = ranges < max_range * (1.0 - 1e-4)
+    x = poses[:, 0:1] + ranges * np.cos(angles)
+    y = poses[:, 1:2] + ranges * np.sin(angles)
+    return np.stack([x[hit], y[hit]], axis=-1)
+
+
 def lidar_scans(scene: Scene, poses: np.ndarray, num_rays: int, max_range: float) -> np.ndarray:
     """Normalised scans at each pose.
 

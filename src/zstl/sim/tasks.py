@@ -20,7 +20,7 @@ import torch
 
 from zstl.config import DataConfig
 from zstl.kinematics import rollout
-from zstl.sim.geometry import raycast, sdf, swept_sdf
+from zstl.sim.geometry import collision_free, path_clearance, raycast, sdf
 from zstl.sim.scene import Scene
 
 FORWARD_DISTANCES = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -61,13 +61,13 @@ def expert_poses(actions: np.ndarray, start: np.ndarray, cfg: DataConfig) -> np.
     return rollout(_t(actions), _t(start), dt=cfg.dt, v_max=cfg.v_max, w_max=cfg.w_max).numpy()
 
 
-def path_clearance(scene: Scene, poses: np.ndarray) -> float:
-    """Minimum signed distance from the swept centre path of ``poses`` (T + 1, 3) to the scene, m."""
-    return float(swept_sdf(scene.batch, _t(poses)[None].float(), SUBSTEPS).min())
+def clearance(scene: Scene, poses: np.ndarray) -> float:
+    """``geometry.path_clearance`` of one path ``poses`` (T + 1, 3) in ``scene``, m."""
+    return float(path_clearance(_t(poses)[None].float(), scene.batch, SUBSTEPS)[0])
 
 
 def is_clear(scene: Scene, poses: np.ndarray, cfg: DataConfig) -> bool:
-    return path_clearance(scene, poses) >= cfg.robot_radius + CLEARANCE_SLACK
+    return bool(collision_free(torch.tensor(clearance(scene, poses)), cfg.robot_radius + CLEARANCE_SLACK))
 
 
 def constant_steps(amount: float, per_step: float, sign: float, channel: int) -> np.ndarray:
@@ -300,9 +300,9 @@ def _expert_go_around(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -
         path = np.stack([start[:2], center - 0.6 * heading + sign * offset * normal, side_point,
                          center + 0.8 * heading + sign * offset * 0.5 * normal, center + 2.0 * heading])
         actions = track_path(path, start, cfg)
-        clearance = path_clearance(scene, expert_poses(actions, start, cfg))
-        if best is None or clearance > best[0]:
-            best = (clearance, actions)
+        clearance_m = clearance(scene, expert_poses(actions, start, cfg))
+        if best is None or clearance_m > best[0]:
+            best = (clearance_m, actions)
     if best is None:
         raise Infeasible("no free side")
     return scene, start, Expert(best[1], {})

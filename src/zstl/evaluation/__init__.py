@@ -1,0 +1,12 @@
+"""Evaluation of the planning policies and of the embedding model.
+
+- ``trajectory``: open-loop plans and their per-sample metrics (``score``) and summaries
+  (``aggregate``), for the model, the model through the safety filter, the expert and
+  the blind baseline.
+- ``guards``: the safety filter as the evaluator applies it, from the robot's LiDAR or,
+  privileged, from the true scene.
+- ``closed_loop``: receding-horizon execution with fresh observations.
+- ``embedding``: retrieval, cosine similarity and zero-shot classification.
+- ``latency``: batch-1 CPU timings of planning and of the safety filter.
+- ``summary``: the compact tables of ``metrics/*.json``.
+"""

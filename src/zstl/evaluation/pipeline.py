@@ -1,0 +1,75 @@
+"""Everything the evaluate stage reports, from loaded sets and models: the library side of the stage."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from zstl import keys, names
+from zstl.config import Params
+from zstl.evaluation import closed_loop, embedding, latency, trajectory
+from zstl.evaluation.guards import Guard, lidar_guard, oracle_guard
+from zstl.evaluation.summary import meta
+from zstl.policy import subset
+
+SETS = (names.VAL, names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # val: for choosing configurations
+EMBEDDING_SETS = (names.TEST, names.ZS_INSTRUCTIONS)
+
+
+def _guards(params: Params, data: dict[str, Any]) -> dict[str, Guard]:
+    """The safety rows' guards for one set: the LiDAR filter, and the privileged oracle."""
+    substeps = params.evaluate.collision_substeps
+    return {
+        names.MODEL_SAFETY: lidar_guard(params.data, params.lidar, params.safety, substeps),
+        names.MODEL_ORACLE: oracle_guard(data, params.data, params.safety, substeps),
+    }
+
+
+def _closed_loop(model: Any, context: str, test: dict[str, Any], open_loop: Any, params: Params) -> tuple[dict, str | None]:
+    """Closed-loop results, or none and the reason why."""
+    if not params.evaluate.closed_loop_samples:
+        return {}, "evaluate.closed_loop_samples is 0"
+    if context != "history":
+        return {}, "the model uses lidar.context=future, which a robot cannot sense in closed loop"
+    rows = closed_loop.closed_loop_rows(len(test[keys.SAMPLE_ID]), params.evaluate.closed_loop_samples)
+    guards = _guards(params, subset(test, rows))
+    world, cfg = params.data, params.evaluate
+    return closed_loop.evaluate_closed_loop(model, test, rows, open_loop, guards, world, params.lidar, cfg), None
+
+
+def evaluate(
+    params: Params,
+    sets: dict[str, dict[str, Any]],
+    train: dict[str, Any],
+    models: dict[str, tuple[torch.nn.Module, str]],
+    embedding_model: tuple[torch.nn.Module, str],
+) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]]]:
+    """Every section of evaluate's summary, and the per-set arrays of the figures.
+
+    Args:
+        sets: the evaluated sets by name (``SETS``); train: the training set's categories,
+            task parameters and actions (the blind baseline, the zero-shot prompts).
+        models: row name -> (trajectory model, its lidar.context); embedding_model likewise.
+    """
+    world, cfg, (model, context) = params.data, params.evaluate, models[names.MODEL]
+    guards = {split: _guards(params, data) for split, data in sets.items()}
+    results, scored = trajectory.evaluate_open_loop(models, sets, train, guards, world, cfg)
+    closed, note = _closed_loop(model, context, sets[names.TEST], scored[names.TEST][names.MODEL], params)
+    embedding_results, similarity = embedding.evaluate_embedding(
+        *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, world.held_out_phrasings, params.seed, cfg.batch_size
+    )
+    timings = latency.measure_latency(model, sets[names.TEST], context, cfg.latency_runs)
+    timings["safety"] = latency.measure_safety_latency(
+        model, sets[names.TEST], world, params.lidar, params.safety, cfg.collision_substeps, cfg.latency_runs
+    )
+    result = {
+        "meta": meta(params, {k: c for k, (_, c) in models.items()}, note),
+        "trajectory": results,
+        "closed_loop": closed,
+        "embedding": embedding_results,
+        "similarity": similarity,
+        "latency": timings,
+    }
+    return result, {s: trajectory.prediction_arrays(sets[s], scored[s], world) for s in SETS}

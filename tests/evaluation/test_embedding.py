@@ -1,0 +1,35 @@
+"""Embedding evaluation: retrieval and the zero-shot prompts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eval_fixtures import params, zs  # noqa: F401  (fixtures)
+from zstl import keys
+from zstl.evaluation import embedding
+from zstl.config import Params
+from zstl.data import load
+from zstl.sim.instructions import CATEGORIES, TEMPLATES
+
+
+def test_retrieval_is_perfect_for_identical_embeddings(zs: dict) -> None:
+    rng = np.random.default_rng(0)
+    shared = rng.normal(size=(len(CATEGORIES), 8))
+    shared /= np.linalg.norm(shared, axis=1, keepdims=True)
+    result = embedding.retrieval_metrics({m: shared for m in embedding.EMBEDDING_MODALITIES}, zs)
+    for level in ("sample", "category"):
+        assert all(r["recall_at_1_pct"] == 100.0 and r["median_rank"] == 1.0 for r in result[level].values())
+    assert result["cosine"]["text_depth"]["positive"] == pytest.approx(1.0)
+
+
+def test_zero_shot_prompts_never_use_held_out_phrasings(tiny_dataset: dict[str, Path], params: Params) -> None:
+    train = load(tiny_dataset["split"] / "train", columns=[keys.CATEGORY, keys.TASK_PARAMS])
+    texts, labels = embedding.category_prompts(train, params.data.held_out_phrasings, seed=0)
+    zs = load(tiny_dataset["generated"] / keys.ZS_INSTRUCTIONS, columns=[keys.INSTRUCTION])
+    assert set(texts).isdisjoint(set(zs[keys.INSTRUCTION]))
+    held_out = [t for c in CATEGORIES for t in TEMPLATES[c][-params.data.held_out_phrasings :] if "{" not in t]
+    assert held_out and not any(h in text for h in held_out for text in texts)
+    assert set(labels) <= set(range(len(CATEGORIES)))
