@@ -24,6 +24,20 @@ import pandas as pd
 
 from zstl.data import atomic_write_bytes
 from zstl.errors import UserError
+from zstl.names import (
+    BLIND,
+    EXPERT,
+    FUTURE_MODEL,
+    MODEL,
+    MODEL_OPEN_LOOP,
+    OVERALL,
+    PER_CATEGORY,
+    PERCEPTION,
+    ROWS,
+    TEST,
+    ZS_INSTRUCTIONS,
+    ZS_LAYOUTS,
+)
 from zstl.predict import scene_from_dict
 from zstl.render import draw_band, draw_path, draw_robot, draw_scene, plt
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
@@ -35,13 +49,8 @@ PAPER = {"fpe_cm": 9.97, "collision_free_pct": 65.9, "success_pct": 59.2}
 PROTOCOL_KEYS = ("fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct")
 PROTOCOL_NAMES = ("FPE cm", "collision-free %", "success %", "pose success %")
 EXPECTED_COVERAGE = {"within_1sigma_pct": 68.3, "within_2sigma_pct": 95.4}
-PREDICTED, EXPERT = "tab:blue", "tab:green"
-ROW_COLORS = {
-    "model": "tab:blue",
-    "future_model": "tab:purple",
-    "blind": "tab:gray",
-    "expert": "tab:green",
-}  # also the row order
+PREDICTED_COLOR, EXPERT_COLOR = "tab:blue", "tab:green"
+ROW_COLORS = {MODEL: "tab:blue", FUTURE_MODEL: "tab:purple", BLIND: "tab:gray", EXPERT: "tab:green"}
 CASES = {  # figure number -> (case, title)
     7: ("corridor", "Corridor cases (follow_corridor, take_opening)"),
     8: ("long_horizon", "Long-horizon cases (longest quarter of expert paths)"),
@@ -139,9 +148,9 @@ def plan_panel(
     """Top-down scene with the predicted path, its 1-sigma ellipses and footprint, and the expert's path."""
     draw_scene(ax, scene)
     if expert is not None:
-        draw_path(ax, expert, EXPERT, "expert", radius=radius)
-    draw_band(ax, poses, cov, PREDICTED)
-    draw_path(ax, poses, PREDICTED, "predicted", radius=radius)
+        draw_path(ax, expert, EXPERT_COLOR, "expert", radius=radius)
+    draw_band(ax, poses, cov, PREDICTED_COLOR)
+    draw_path(ax, poses, PREDICTED_COLOR, "predicted", radius=radius)
     draw_robot(ax, poses[0], radius, "black")
     points = np.concatenate([poses[:, :2]] + ([expert[:, :2]] if expert is not None else []))
     centre, half = (points.max(0) + points.min(0)) / 2, max(float((points.max(0) - points.min(0)).max()) / 2 + 1.0, 1.5)
@@ -239,8 +248,8 @@ def plan_figure(
     fig, (top, cam) = plt.subplots(1, 2, figsize=(10, 5))
     draw_scene(top, scene)
     draw_path(top, approach, "tab:gray", "approach")
-    draw_band(top, poses, cov, PREDICTED)
-    draw_path(top, poses, PREDICTED, "plan", radius=radius)
+    draw_band(top, poses, cov, PREDICTED_COLOR)
+    draw_path(top, poses, PREDICTED_COLOR, "plan", radius=radius)
     draw_robot(top, poses[0], radius, "black")
     top.legend(loc="lower left", fontsize=7)
     top.set_title(f'"{instruction}"', fontsize=9)
@@ -254,12 +263,12 @@ def plan_figure(
 # ----- summary figures ----------------------------------------------------------------
 
 
-def category_bars(trajectory: Mapping[str, Any], split: str = "test") -> Figure:
+def category_bars(trajectory: Mapping[str, Any], split: str = TEST) -> Figure:
     """Pose success, the paper's success and FPE per category for the model(s) and the blind baseline."""
     rows = {
-        name: trajectory[name][split]["per_category"]
-        for name in ROW_COLORS
-        if name != "expert" and split in trajectory.get(name, {})
+        name: trajectory[name][split][PER_CATEGORY]
+        for name in ROWS
+        if name != EXPERT and split in trajectory.get(name, {})
     }
     present = [c for c in CATEGORIES if any(c in r for r in rows.values())]
     fig, axes = plt.subplots(3, 1, figsize=(12, 9), sharex=True)
@@ -320,9 +329,9 @@ def recall_figure(embedding: Mapping[str, Any]) -> Figure:
     return fig
 
 
-def per_category_table(trajectory: Mapping[str, Any], row: str = "model", split: str = "test") -> pd.DataFrame:
+def per_category_table(trajectory: Mapping[str, Any], row: str = MODEL, split: str = TEST) -> pd.DataFrame:
     """Per-category metrics of one row as a table (the CSV that ``dvc plots`` draws as bars)."""
-    per_category = trajectory[row][split]["per_category"]
+    per_category = trajectory[row][split][PER_CATEGORY]
     columns = ("n", "pose_success_pct", "success_pct", "collision_free_pct", "fpe_cm", "heading_error_deg", "mpe_cm", "nll")
     return pd.DataFrame([{"category": c, **{k: per_category[c][k] for k in columns}} for c in per_category])
 
@@ -370,16 +379,16 @@ def _ordered(trajectory: Mapping[str, Any]) -> list[tuple[str, Any]]:
     """Rows in the order model, future model, blind, expert (the summary's keys are sorted)."""
     return sorted(
         trajectory.items(),
-        key=lambda item: list(ROW_COLORS).index(item[0]) if item[0] in ROW_COLORS else len(ROW_COLORS),
+        key=lambda item: ROWS.index(item[0]) if item[0] in ROWS else len(ROWS),
     )
 
 
 def _label(row: str, meta: Mapping[str, Any]) -> str:
     return {
-        "model": f"ours: model (lidar {meta.get('model_lidar_context', '?')})",
-        "future_model": "ours: model (lidar future, the paper's protocol)",
-        "expert": "expert (evaluator check)",
-        "blind": "blind baseline (category + params mean)",
+        MODEL: f"ours: model (lidar {meta.get('model_lidar_context', '?')})",
+        FUTURE_MODEL: "ours: model (lidar future, the paper's protocol)",
+        EXPERT: "expert (evaluator check)",
+        BLIND: "blind baseline (category + params mean)",
     }.get(row, row)
 
 
@@ -387,11 +396,11 @@ def _headline(summary: Mapping[str, Any]) -> list[str]:
     meta, trajectory = summary["meta"], summary["trajectory"]
     rows = [["paper (ZSTL)", PAPER["fpe_cm"], PAPER["collision_free_pct"], PAPER["success_pct"], None, None]]
     for name, sets in _ordered(trajectory):
-        o = sets["test"]["overall"]
+        o = sets[TEST][OVERALL]
         rows.append(
             [_label(name, meta), o["fpe_cm"], o["collision_free_pct"], o["success_pct"], o.get("pose_success_pct"), o.get("heading_error_deg")]
         )
-    model = trajectory["model"]["test"]["overall"]
+    model = trajectory[MODEL][TEST][OVERALL]
     checks = [
         ("success", model["success_pct"] >= PAPER["success_pct"]),
         ("collision-free", model["collision_free_pct"] >= PAPER["collision_free_pct"]),
@@ -414,7 +423,7 @@ def _headline(summary: Mapping[str, Any]) -> list[str]:
 
 
 def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
-    model, blind = trajectory["model"]["test"]["per_category"], trajectory["blind"]["test"]["per_category"]
+    model, blind = trajectory[MODEL][TEST][PER_CATEGORY], trajectory[BLIND][TEST][PER_CATEGORY]
     rows = []
     for c in PERCEPTION_CATEGORIES:
         if c in model and c in blind:
@@ -457,13 +466,13 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
 
 def _sets_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) -> list[str]:
     out = ["## All open-loop trajectory metrics", ""]
-    for split in ("test", "zs_instructions", "zs_layouts"):
-        named = {_label(n, meta): s[split]["overall"] for n, s in _ordered(trajectory) if split in s}
+    for split in (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS):
+        named = {_label(n, meta): s[split][OVERALL] for n, s in _ordered(trajectory) if split in s}
         named.update(
             {
-                f"{_label(n, meta)}, perception categories": s[split]["perception"]
+                f"{_label(n, meta)}, perception categories": s[split][PERCEPTION]
                 for n, s in _ordered(trajectory)
-                if n in ("model", "blind") and split in s
+                if n in (MODEL, BLIND) and split in s
             }
         )
         out += [f"### {split}", "", _metric_rows(named), ""]
@@ -472,13 +481,13 @@ def _sets_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) -> lis
 
 def _protocol_section(trajectory: Mapping[str, Any]) -> list[str]:
     """History (what a robot has) against future (the paper's protocol) LiDAR, side by side."""
-    if "future_model" not in trajectory:
+    if FUTURE_MODEL not in trajectory:
         return []
     rows = []
-    for split in trajectory["model"]:
+    for split in trajectory[MODEL]:
         history, future = (
-            trajectory["model"][split]["overall"],
-            trajectory["future_model"].get(split, {}).get("overall", {}),
+            trajectory[MODEL][split][OVERALL],
+            trajectory[FUTURE_MODEL].get(split, {}).get(OVERALL, {}),
         )
         rows.append([split, *(history.get(k) for k in PROTOCOL_KEYS), *(future.get(k) for k in PROTOCOL_KEYS)])
     header = ["set"] + [f"{protocol} {name}" for protocol in ("history", "future") for name in PROTOCOL_NAMES]
@@ -500,9 +509,9 @@ def _calibration_section(trajectory: Mapping[str, Any]) -> list[str]:
             EXPECTED_COVERAGE["within_2sigma_pct"],
         ]
     ]
-    for name in ("model", "future_model"):
+    for name in (MODEL, FUTURE_MODEL):
         for split, s in trajectory.get(name, {}).items():
-            rows.append([f"{name}, {split}", s["overall"]["within_1sigma_pct"], s["overall"]["within_2sigma_pct"]])
+            rows.append([f"{name}, {split}", s[OVERALL]["within_1sigma_pct"], s[OVERALL]["within_2sigma_pct"]])
     return [
         "## Calibration of the predicted sigma (v and omega)",
         "",
@@ -521,17 +530,17 @@ def _closed_loop_section(summary: Mapping[str, Any]) -> list[str]:
             "",
         ]
     labels = {
-        "model": "model, closed loop",
-        "model_open_loop": "model, open loop (same samples)",
-        "expert": "expert replayed in closed loop (executor check)",
+        MODEL: "model, closed loop",
+        MODEL_OPEN_LOOP: "model, open loop (same samples)",
+        EXPERT: "expert replayed in closed loop (executor check)",
     }
-    named = {label: closed[k]["overall"] for k, label in labels.items() if k in closed}
-    named["model, closed loop, perception categories"] = closed["model"]["perception"]
-    named["model, open loop, perception categories"] = closed["model_open_loop"]["perception"]
+    named = {label: closed[k][OVERALL] for k, label in labels.items() if k in closed}
+    named["model, closed loop, perception categories"] = closed[MODEL][PERCEPTION]
+    named["model, open loop, perception categories"] = closed[MODEL_OPEN_LOOP][PERCEPTION]
     return [
         "## Closed loop (receding horizon)",
         "",
-        f"On {closed['model']['overall']['n']} test samples: observe, plan, execute the first "
+        f"On {closed[MODEL][OVERALL]['n']} test samples: observe, plan, execute the first "
         f"{meta['replan_every']} steps, render a fresh depth image and LiDAR history at the new pose, repeat "
         "until the ground-truth number of steps is executed. Each replan sees the full instruction again, so "
         "multi-part open-loop instructions (e.g. forward_then_turn) can restart; perception-dependent ones benefit "
@@ -632,7 +641,7 @@ def figure_jobs(
     k: int,
 ) -> dict[str, tuple[str, Callable[[], Figure]]]:
     """File name -> (caption, function drawing the figure) for everything the report shows."""
-    meta, test = summary["meta"], predictions["test"]
+    meta, test = summary["meta"], predictions[TEST]
     radius, trajectory_log = meta["robot_radius"], {"train-trajectory": logs.get("trajectory")}
     jobs: dict[str, tuple[str, Callable[[], Figure]]] = {
         "fig3_trajectory_nll.png": (

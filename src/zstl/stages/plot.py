@@ -12,12 +12,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-from zstl import keys, plots
+from zstl import plots
 from zstl.config import load_params
 from zstl.data import atomic_write_bytes
 from zstl.errors import UserError
+from zstl.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
 
-SETS = ("test", keys.ZS_INSTRUCTIONS, keys.ZS_LAYOUTS)
+SETS = (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS)
 LOGS = {"trajectory": "train_trajectory.csv", "embedding": "train_embedding.csv"}
 
 

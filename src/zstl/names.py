@@ -1,0 +1,31 @@
+"""Names of the rows, subsets and sets in evaluate's ``summary.json``, shared by its writer and readers.
+
+The trajectory results nest as ``summary["trajectory"][row][set][subset]``:
+
+- a row is what produced the plans: the model, the model trained on future LiDAR
+  (the paper's protocol, when it was trained), the blind baseline, or the expert
+  replayed through the evaluator (a check of the evaluator itself);
+- a set is one of the evaluated datasets;
+- a subset is the metrics over all samples, over the word-only or the
+  perception-dependent categories, or per category (a mapping by category name).
+
+The closed-loop results (``summary["closed_loop"][row][subset]``) add a row: the
+model's open-loop plans on the same samples.
+"""
+
+MODEL = "model"
+FUTURE_MODEL = "future_model"
+BLIND = "blind"
+EXPERT = "expert"
+MODEL_OPEN_LOOP = "model_open_loop"
+ROWS = (MODEL, FUTURE_MODEL, BLIND, EXPERT)  # also the order of the report's tables
+
+OVERALL = "overall"
+WORD = "word"
+PERCEPTION = "perception"
+PER_CATEGORY = "per_category"
+
+VAL = "val"
+TEST = "test"
+ZS_INSTRUCTIONS = "zs_instructions"
+ZS_LAYOUTS = "zs_layouts"
