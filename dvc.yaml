@@ -156,6 +156,7 @@ stages:
       - logs/train_trajectory.csv
       - logs/train_embedding.csv
       - src/zstl/plots.py
+      - src/zstl/report.py
       - src/zstl/names.py
       - src/zstl/render.py
       - src/zstl/predict.py

@@ -1,4 +1,4 @@
-"""Figures and report: non-empty PNGs from the evaluate stage's outputs, robust log reading, case selection."""
+"""Figures: the plot stage writes non-empty PNGs and links each from its report; robust log reading, case selection."""
 
 from __future__ import annotations
 
@@ -55,22 +55,11 @@ def test_plot_stage_writes_nonempty_pngs(plotted: Path) -> None:
         assert content.startswith(PNG_MAGIC) and len(content) > 5000, figure.name
 
 
-def test_report_compares_with_the_paper_and_links_every_figure(plotted: Path) -> None:
+def test_plot_stage_report_links_every_figure_it_wrote(plotted: Path) -> None:
     report = (plotted / "report.md").read_text()
-    for number in ("9.97", "65.90", "59.20"):
-        assert number in report
-    for row in (
-        "expert (evaluator check)",
-        "blind baseline",
-        "Closed loop",
-        "zs_instructions",
-        "zs_layouts",
-        "Latency",
-        "within 1 sigma",
-    ):
-        assert row in report
     links = [line.split("](")[1].rstrip(")") for line in report.splitlines() if line.startswith("![")]
     assert links and all((plotted / link).is_file() for link in links)
+    assert len(links) == len(list((plotted / "figures").glob("*.png")))
     assert (plotted / "per_category.csv").read_text().startswith("category,n,pose_success_pct,success_pct")
 
 
@@ -121,9 +110,3 @@ def test_case_masks() -> None:
     assert masks["corridor"].tolist() == [False, True, True]
     assert masks["cluttered"].tolist() == [False, False, True]
     assert masks["long_horizon"].tolist() == [True, False, False]  # the longest quarter
-
-
-def test_report_says_why_closed_loop_did_not_run(evaluated: dict) -> None:
-    summary = json.loads((evaluated["eval"] / "summary.json").read_text())
-    summary["closed_loop"], summary["meta"]["closed_loop_note"] = {}, "evaluate.closed_loop_samples is 0"
-    assert "Not run: evaluate.closed_loop_samples is 0." in plots.report_markdown(summary, {})

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from zstl import plots
+from zstl import plots, report
 from zstl.config import load_params
 from zstl.data import atomic_write_bytes
 from zstl.errors import UserError
@@ -56,7 +56,7 @@ def run(params_path: Path, eval: Path, metrics_dir: Path, logs: Path, out: Path)
     atomic_write_bytes(
         out / "per_category.csv", plots.per_category_table(summary["trajectory"]).to_csv(index=False).encode()
     )
-    report = plots.report_markdown(summary, {caption: f"figures/{name}" for name, (caption, _) in jobs.items()})
-    atomic_write_bytes(out / "report.md", report.encode())
+    markdown = report.report_markdown(summary, {caption: f"figures/{name}" for name, (caption, _) in jobs.items()})
+    atomic_write_bytes(out / "report.md", markdown.encode())
     print(f"plot: {len(jobs)} figures and {out / 'report.md'}")
     return {name: str(figures_dir / name) for name in jobs}
