@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="dataset directory or shard")
     p.add_argument("--index", type=int, default=0, help="row index in the dataset")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
-    p.set_defaults(func=_stage("render", "show"), keys=("params", "data", "index", "out"))
+    p.set_defaults(func=_stage("stages.show"), keys=("params", "data", "index", "out"))
 
     p = sub.add_parser("bench", help="print throughput figures")
     p.add_argument("what", choices=["generate"], help="what to benchmark")

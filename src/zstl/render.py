@@ -1,4 +1,4 @@
-"""Top-down drawings of scenes and trajectories (matplotlib, headless), and ``zstl show``."""
+"""Top-down drawings of scenes and trajectories (matplotlib, headless)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,7 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Circle, Ellipse, Polygon  # noqa: E402
 
 from zstl import keys  # noqa: E402
-from zstl.config import load_params  # noqa: E402
-from zstl.data import load, scene_at  # noqa: E402
-from zstl.errors import UserError  # noqa: E402
+from zstl.data import scene_at  # noqa: E402
 from zstl.sim.scene import Scene  # noqa: E402
 from zstl.sim.sensors import denormalize_ranges, lidar_angles  # noqa: E402
 
@@ -94,13 +92,3 @@ def render_sample(data: dict, i: int, arena_size: float, radius: float, max_rang
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
-
-
-def show(params_path: Path, data: Path, index: int, out: Path) -> None:
-    params = load_params(params_path)
-    loaded = load(data)
-    n = len(loaded[keys.SAMPLE_ID])
-    if not 0 <= index < n:
-        raise UserError(f"--index {index} is out of range: {data} has {n} samples")
-    render_sample(loaded, index, params.data.arena_size, params.data.robot_radius, params.lidar.max_range, out)
-    print(f"wrote {out}: {loaded[keys.SAMPLE_ID][index]}")
