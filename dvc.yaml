@@ -161,8 +161,10 @@ stages:
       - logs/train_trajectory.csv
       - logs/train_embedding.csv
       - src/zstl/plots.py
+      - src/zstl/report.py
+      - src/zstl/names.py
       - src/zstl/render.py
-      - src/zstl/predict.py
+      - src/zstl/sim/scene_json.py
       - src/zstl/stages/plot.py
     params:
       - plot

@@ -1,4 +1,4 @@
-"""Figures and the Markdown report of the ``plot`` stage (matplotlib, headless).
+"""Figures of the ``plot`` stage (matplotlib, headless); ``zstl.report`` writes the report that shows them.
 
 Figures follow the paper's numbering: Fig. 3-5 are the training curves (trajectory
 NLL, total loss, collision loss) from the per-epoch CSVs, Fig. 6 the histogram of
@@ -24,24 +24,16 @@ import pandas as pd
 
 from zstl.data import atomic_write_bytes
 from zstl.errors import UserError
-from zstl.sim.scene_json import scene_from_dict
+from zstl.names import BLIND, EXPERT, FUTURE_MODEL, MODEL, PER_CATEGORY, ROWS, SAFETY_ROWS, TEST
 from zstl.render import draw_band, draw_path, draw_robot, draw_scene, plt
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.scene import Scene
+from zstl.sim.scene_json import scene_from_dict
 
 Figure = Any  # matplotlib.figure.Figure
 
-PAPER = {"fpe_cm": 9.97, "collision_free_pct": 65.9, "success_pct": 59.2}
-PROTOCOL_KEYS = ("fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct")
-PROTOCOL_NAMES = ("FPE cm", "collision-free %", "success %", "pose success %")
-EXPECTED_COVERAGE = {"within_1sigma_pct": 68.3, "within_2sigma_pct": 95.4}
-PREDICTED, EXPERT = "tab:blue", "tab:green"
-ROW_COLORS = {
-    "model": "tab:blue",
-    "future_model": "tab:purple",
-    "blind": "tab:gray",
-    "expert": "tab:green",
-}  # also the row order
+PREDICTED_COLOR, EXPERT_COLOR = "tab:blue", "tab:green"
+ROW_COLORS = {MODEL: "tab:blue", FUTURE_MODEL: "tab:purple", BLIND: "tab:gray", EXPERT: "tab:green"}
 CASES = {  # figure number -> (case, title)
     7: ("corridor", "Corridor cases (follow_corridor, take_opening)"),
     8: ("long_horizon", "Long-horizon cases (longest quarter of expert paths)"),
@@ -139,9 +131,9 @@ def plan_panel(
     """Top-down scene with the predicted path, its 1-sigma ellipses and footprint, and the expert's path."""
     draw_scene(ax, scene)
     if expert is not None:
-        draw_path(ax, expert, EXPERT, "expert", radius=radius)
-    draw_band(ax, poses, cov, PREDICTED)
-    draw_path(ax, poses, PREDICTED, "predicted", radius=radius)
+        draw_path(ax, expert, EXPERT_COLOR, "expert", radius=radius)
+    draw_band(ax, poses, cov, PREDICTED_COLOR)
+    draw_path(ax, poses, PREDICTED_COLOR, "predicted", radius=radius)
     draw_robot(ax, poses[0], radius, "black")
     points = np.concatenate([poses[:, :2]] + ([expert[:, :2]] if expert is not None else []))
     centre, half = (points.max(0) + points.min(0)) / 2, max(float((points.max(0) - points.min(0)).max()) / 2 + 1.0, 1.5)
@@ -234,6 +226,24 @@ def draw_candidates(ax: Axes, paths: np.ndarray, clear: np.ndarray) -> None:
     ax.plot([], [], color="0.7", lw=0.7, label=f"rejected ({int((~clear.astype(bool)).sum())})")
 
 
+def safety_figure(pred: Mapping[str, np.ndarray], radius: float) -> Figure:
+    """One test scene with the safety filter's candidates: rejected grey, clear green, the chosen one bold."""
+    i = int(pred["safety_example_index"])
+    steps = int(pred["mask"][i].sum())
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    draw_scene(ax, _scene(pred, i))
+    draw_candidates(ax, pred["safety_example_candidate_poses"][:, : steps + 1], pred["safety_example_candidate_clear"])
+    draw_path(ax, pred["expert_poses"][i][: steps + 1], EXPERT_COLOR, "expert")
+    draw_path(ax, pred["pred_poses"][i][: steps + 1], "tab:red", "plan (mu)")
+    draw_path(ax, pred["safety_poses"][i][: steps + 1], PREDICTED_COLOR, "executed (filtered)", radius=radius)
+    draw_robot(ax, pred["expert_poses"][i][0], radius, "black")
+    fallback = " (fallback: no candidate clear)" if pred["model_safety_fallback"][i] else ""
+    ax.set_title(f'"{pred["instruction"][i]}"{fallback}', fontsize=9)
+    ax.legend(loc="lower left", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def plan_figure(
     scene: Scene,
     approach: np.ndarray,
@@ -254,8 +264,8 @@ def plan_figure(
     if candidates is not None:
         draw_candidates(top, *candidates)
     draw_path(top, approach, "tab:gray", "approach")
-    draw_band(top, poses, cov, PREDICTED)
-    draw_path(top, poses, PREDICTED, "plan", radius=radius)
+    draw_band(top, poses, cov, PREDICTED_COLOR)
+    draw_path(top, poses, PREDICTED_COLOR, "plan", radius=radius)
     draw_robot(top, poses[0], radius, "black")
     top.legend(loc="lower left", fontsize=7)
     top.set_title(f'"{instruction}"', fontsize=9)
@@ -269,12 +279,12 @@ def plan_figure(
 # ----- summary figures ----------------------------------------------------------------
 
 
-def category_bars(trajectory: Mapping[str, Any], split: str = "test") -> Figure:
+def category_bars(trajectory: Mapping[str, Any], split: str = TEST) -> Figure:
     """Pose success, the paper's success and FPE per category for the model(s) and the blind baseline."""
     rows = {
-        name: trajectory[name][split]["per_category"]
-        for name in ROW_COLORS
-        if name != "expert" and split in trajectory.get(name, {})
+        name: trajectory[name][split][PER_CATEGORY]
+        for name in ROWS
+        if name not in (EXPERT, *SAFETY_ROWS) and split in trajectory.get(name, {})
     }
     present = [c for c in CATEGORIES if any(c in r for r in rows.values())]
     fig, axes = plt.subplots(3, 1, figsize=(12, 9), sharex=True)
@@ -335,309 +345,11 @@ def recall_figure(embedding: Mapping[str, Any]) -> Figure:
     return fig
 
 
-def per_category_table(trajectory: Mapping[str, Any], row: str = "model", split: str = "test") -> pd.DataFrame:
+def per_category_table(trajectory: Mapping[str, Any], row: str = MODEL, split: str = TEST) -> pd.DataFrame:
     """Per-category metrics of one row as a table (the CSV that ``dvc plots`` draws as bars)."""
-    per_category = trajectory[row][split]["per_category"]
+    per_category = trajectory[row][split][PER_CATEGORY]
     columns = ("n", "pose_success_pct", "success_pct", "collision_free_pct", "fpe_cm", "heading_error_deg", "mpe_cm", "nll")
     return pd.DataFrame([{"category": c, **{k: per_category[c][k] for k in columns}} for c in per_category])
-
-
-# ----- report -------------------------------------------------------------------------
-
-
-def _fmt(value: Any, digits: int = 2) -> str:
-    if value is None or (isinstance(value, float) and not np.isfinite(value)):
-        return "-"
-    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_fmt(v) for v in r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
-TRAJECTORY_COLUMNS = (
-    ("n", "n"),
-    ("fpe_cm", "FPE cm"),
-    ("fpe_cm_median", "FPE median cm"),
-    ("mpe_cm", "MPE cm"),
-    ("heading_error_deg", "heading error deg"),
-    ("collision_free_pct", "collision-free %"),
-    ("pose_success_pct", "pose success %"),
-    ("success_pct", "success %"),
-    ("vel_mse", "vel MSE"),
-    ("vel_mae", "vel MAE"),
-    ("nll", "NLL"),
-    ("within_1sigma_pct", "in 1 sigma %"),
-    ("within_2sigma_pct", "in 2 sigma %"),
-)
-
-
-def _metric_rows(named: Mapping[str, Mapping[str, float]]) -> str:
-    return _table(
-        ["", *(c[1] for c in TRAJECTORY_COLUMNS)],
-        [[name, *(m.get(k) for k, _ in TRAJECTORY_COLUMNS)] for name, m in named.items()],
-    )
-
-
-def _ordered(trajectory: Mapping[str, Any]) -> list[tuple[str, Any]]:
-    """Rows in the order model, future model, blind, expert (the summary's keys are sorted)."""
-    return sorted(
-        trajectory.items(),
-        key=lambda item: list(ROW_COLORS).index(item[0]) if item[0] in ROW_COLORS else len(ROW_COLORS),
-    )
-
-
-def _label(row: str, meta: Mapping[str, Any]) -> str:
-    return {
-        "model": f"ours: model (lidar {meta.get('model_lidar_context', '?')})",
-        "future_model": "ours: model (lidar future, the paper's protocol)",
-        "expert": "expert (evaluator check)",
-        "blind": "blind baseline (category + params mean)",
-    }.get(row, row)
-
-
-def _headline(summary: Mapping[str, Any]) -> list[str]:
-    meta, trajectory = summary["meta"], summary["trajectory"]
-    rows = [["paper (ZSTL)", PAPER["fpe_cm"], PAPER["collision_free_pct"], PAPER["success_pct"], None, None]]
-    for name, sets in _ordered(trajectory):
-        o = sets["test"]["overall"]
-        rows.append(
-            [_label(name, meta), o["fpe_cm"], o["collision_free_pct"], o["success_pct"], o.get("pose_success_pct"), o.get("heading_error_deg")]
-        )
-    model = trajectory["model"]["test"]["overall"]
-    checks = [
-        ("success", model["success_pct"] >= PAPER["success_pct"]),
-        ("collision-free", model["collision_free_pct"] >= PAPER["collision_free_pct"]),
-        ("FPE", model["fpe_cm"] <= PAPER["fpe_cm"]),
-    ]
-    verdict = ", ".join(f"{name} {'met' if ok else 'NOT met'}" for name, ok in checks)
-    return [
-        "## Headline: test set, open loop, against the paper",
-        "",
-        _table(["", "mean FPE (cm)", "collision-free (%)", "success (%)", "pose success (%)", "heading error (deg)"], rows),
-        "",
-        f"Targets (at least the paper's numbers, with the history protocol): {verdict}.",
-        "",
-        f"Success is the paper's: final position error below {meta['success_threshold_cm']:g} cm, whatever the "
-        f"heading. Pose success also needs the final heading within {meta.get('heading_threshold_deg', 10.0):g} "
-        "degrees of the expert's, so an in-place turn of the wrong angle or direction fails it. The paper "
-        "reports no heading, so its pose success is unknown.",
-        "",
-    ]
-
-
-def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
-    model, blind = trajectory["model"]["test"]["per_category"], trajectory["blind"]["test"]["per_category"]
-    rows = []
-    for c in PERCEPTION_CATEGORIES:
-        if c in model and c in blind:
-            beats = model[c]["fpe_cm"] < blind[c]["fpe_cm"]
-            rows.append(
-                [
-                    c,
-                    model[c]["fpe_cm"],
-                    blind[c]["fpe_cm"],
-                    model[c]["pose_success_pct"],
-                    blind[c]["pose_success_pct"],
-                    model[c]["success_pct"],
-                    blind[c]["success_pct"],
-                    "yes" if beats else "NO",
-                ]
-            )
-    return [
-        "## Perception-dependent categories: model against the blind baseline (test)",
-        "",
-        "The blind baseline replays the mean training expert of the instruction's category and parameters; "
-        "it cannot see where the wall, the opening or the obstacle is. Where the instruction alone fixes the "
-        "motion (forward 2 m, turn left 90 degrees, ...) it is exact, so it is the reference to beat here.",
-        "",
-        _table(
-            [
-                "category",
-                "model FPE cm",
-                "blind FPE cm",
-                "model pose success %",
-                "blind pose success %",
-                "model success %",
-                "blind success %",
-                "model beats blind",
-            ],
-            rows,
-        ),
-        "",
-    ]
-
-
-def _sets_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) -> list[str]:
-    out = ["## All open-loop trajectory metrics", ""]
-    for split in ("test", "zs_instructions", "zs_layouts"):
-        named = {_label(n, meta): s[split]["overall"] for n, s in _ordered(trajectory) if split in s}
-        named.update(
-            {
-                f"{_label(n, meta)}, perception categories": s[split]["perception"]
-                for n, s in _ordered(trajectory)
-                if n in ("model", "blind") and split in s
-            }
-        )
-        out += [f"### {split}", "", _metric_rows(named), ""]
-    return out
-
-
-def _protocol_section(trajectory: Mapping[str, Any]) -> list[str]:
-    """History (what a robot has) against future (the paper's protocol) LiDAR, side by side."""
-    if "future_model" not in trajectory:
-        return []
-    rows = []
-    for split in trajectory["model"]:
-        history, future = (
-            trajectory["model"][split]["overall"],
-            trajectory["future_model"].get(split, {}).get("overall", {}),
-        )
-        rows.append([split, *(history.get(k) for k in PROTOCOL_KEYS), *(future.get(k) for k in PROTOCOL_KEYS)])
-    header = ["set"] + [f"{protocol} {name}" for protocol in ("history", "future") for name in PROTOCOL_NAMES]
-    return [
-        "## LiDAR protocol: history against future",
-        "",
-        "The future protocol feeds the scans along the expert's own future path: it shows the model where it is going.",
-        "",
-        _table(header, rows),
-        "",
-    ]
-
-
-def _calibration_section(trajectory: Mapping[str, Any]) -> list[str]:
-    rows = [
-        [
-            "expected for a calibrated Gaussian",
-            EXPECTED_COVERAGE["within_1sigma_pct"],
-            EXPECTED_COVERAGE["within_2sigma_pct"],
-        ]
-    ]
-    for name in ("model", "future_model"):
-        for split, s in trajectory.get(name, {}).items():
-            rows.append([f"{name}, {split}", s["overall"]["within_1sigma_pct"], s["overall"]["within_2sigma_pct"]])
-    return [
-        "## Calibration of the predicted sigma (v and omega)",
-        "",
-        _table(["", "within 1 sigma %", "within 2 sigma %"], rows),
-        "",
-    ]
-
-
-def _closed_loop_section(summary: Mapping[str, Any]) -> list[str]:
-    closed, meta = summary.get("closed_loop") or {}, summary["meta"]
-    if not closed:
-        return [
-            "## Closed loop",
-            "",
-            f"Not run: {meta.get('closed_loop_note', '')}.",
-            "",
-        ]
-    labels = {
-        "model": "model, closed loop",
-        "model_open_loop": "model, open loop (same samples)",
-        "expert": "expert replayed in closed loop (executor check)",
-    }
-    named = {label: closed[k]["overall"] for k, label in labels.items() if k in closed}
-    named["model, closed loop, perception categories"] = closed["model"]["perception"]
-    named["model, open loop, perception categories"] = closed["model_open_loop"]["perception"]
-    return [
-        "## Closed loop (receding horizon)",
-        "",
-        f"On {closed['model']['overall']['n']} test samples: observe, plan, execute the first "
-        f"{meta['replan_every']} steps, render a fresh depth image and LiDAR history at the new pose, repeat "
-        "until the ground-truth number of steps is executed. Each replan sees the full instruction again, so "
-        "multi-part open-loop instructions (e.g. forward_then_turn) can restart; perception-dependent ones benefit "
-        "from fresh observations.",
-        "",
-        _metric_rows(named),
-        "",
-    ]
-
-
-def _embedding_section(embedding: Mapping[str, Any]) -> list[str]:
-    out = ["## Embedding mode", ""]
-    for split, results in embedding.items():
-        rows = []
-        for direction, sample in results["sample"].items():
-            category = results["category"][direction]
-            rows.append(
-                [
-                    direction.replace("_to_", " -> "),
-                    sample["recall_at_1_pct"],
-                    sample["recall_at_5_pct"],
-                    sample["recall_at_10_pct"],
-                    sample["median_rank"],
-                    category["recall_at_1_pct"],
-                    category["median_rank"],
-                ]
-            )
-        out += [
-            f"### {split} ({results['n']} samples)",
-            "",
-            _table(
-                ["direction", "R@1 %", "R@5 %", "R@10 %", "median rank", "category R@1 %", "category median rank"], rows
-            ),
-            "",
-        ]
-        cosine = [[pair.replace("_", "-"), v["positive"], v["negative"]] for pair, v in results["cosine"].items()]
-        out += [_table(["pair", "mean cosine, positives", "mean cosine, negatives"], cosine), ""]
-        zero_shot = results["zero_shot_accuracy_pct"]
-        out += [
-            "Zero-shot 11-way category classification, nearest averaged text embedding of each category's seen phrasings "
-            "(chance 9.1%): " + ", ".join(f"{m} {v:.1f}%" for m, v in zero_shot.items()) + ".",
-            "",
-        ]
-    return out
-
-
-def _latency_section(latency: Mapping[str, Any]) -> list[str]:
-    rows = [[name, v["p50_ms"], v["p95_ms"], v["mean_ms"]] for name, v in latency.items() if isinstance(v, dict)]
-    return [
-        "## Latency",
-        "",
-        f"Batch 1, {latency.get('device', 'cpu')}, {latency.get('threads', '?')} threads, {latency.get('runs', '?')} runs.",
-        "",
-        _table(["", "p50 ms", "p95 ms", "mean ms"], rows),
-        "",
-    ]
-
-
-def _data_section(data: Mapping[str, Any]) -> list[str]:
-    split, generate = data.get("split", {}), data.get("generate", {})
-    facts = [f"{k} {v}" for k, v in split.items()] + [
-        f"generated at {generate['samples_per_second']} samples/s" for _ in [0] if "samples_per_second" in generate
-    ]
-    return ["## Data", "", "Split sizes: " + ", ".join(facts) + ".", ""] if facts else []
-
-
-def report_markdown(summary: Mapping[str, Any], figures: Mapping[str, str]) -> str:
-    """The report: metrics tables against the paper's numbers, and every figure (paths relative to the report)."""
-    trajectory, meta = summary["trajectory"], summary["meta"]
-    parts = [
-        "# zstl evaluation report",
-        "",
-        f"Open loop executes each plan for the ground-truth number of steps (the mask). Success: final position "
-        f"error below {meta['success_threshold_cm']:g} cm. Pose success: success and a final heading error below "
-        f"{meta.get('heading_threshold_deg', 10.0):g} degrees. Collision-free: the robot disc (radius {meta['robot_radius']:g} m) "
-        f"never overlaps an obstacle along the path, checked at {meta['collision_substeps']} points per step.",
-        "",
-    ]
-    parts += _data_section(summary.get("data", {}))
-    parts += _headline(summary)
-    parts += _perception_section(trajectory)
-    parts += _protocol_section(trajectory)
-    parts += _sets_section(trajectory, meta)
-    parts += _closed_loop_section(summary)
-    parts += _calibration_section(trajectory)
-    if summary.get("embedding"):
-        parts += _embedding_section(summary["embedding"])
-    parts += _latency_section(summary["latency"])
-    parts += ["## Figures", ""]
-    parts += [f"### {caption}\n\n![{caption}]({path})\n" for caption, path in figures.items()]
-    return "\n".join(parts) + "\n"
 
 
 def figure_jobs(
@@ -647,7 +359,7 @@ def figure_jobs(
     k: int,
 ) -> dict[str, tuple[str, Callable[[], Figure]]]:
     """File name -> (caption, function drawing the figure) for everything the report shows."""
-    meta, test = summary["meta"], predictions["test"]
+    meta, test = summary["meta"], predictions[TEST]
     radius, trajectory_log = meta["robot_radius"], {"train-trajectory": logs.get("trajectory")}
     jobs: dict[str, tuple[str, Callable[[], Figure]]] = {
         "fig3_trajectory_nll.png": (
@@ -681,6 +393,11 @@ def figure_jobs(
         lambda: category_gallery(test, k, radius),
     )
     jobs["per_category.png"] = ("Per-category metrics", lambda: category_bars(summary["trajectory"]))
+    if "safety_example_index" in predictions[TEST]:
+        jobs["safety_candidates.png"] = (
+            "Safety filter candidates",
+            lambda: safety_figure(predictions[TEST], summary["meta"]["robot_radius"]),
+        )
     for split, matrices in summary.get("similarity", {}).items():
         jobs[f"embedding_similarity_{split}.png"] = (
             f"Embedding similarity between categories ({split})",

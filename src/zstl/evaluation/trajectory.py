@@ -24,6 +24,7 @@ from zstl.config import DataConfig, EvaluateConfig
 from zstl.data import scene_at, scene_batch
 from zstl.evaluation.guards import Guard
 from zstl.kinematics import execute
+from zstl.safety import Screened
 from zstl.policy import Plan, Policy, blind_policy, expert_policy, model_policy, num_samples, stored_observation, to_tensor
 from zstl.sim.geometry import collision_free, path_clearance
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
@@ -107,14 +108,28 @@ def position_spread(
     return torch.einsum("snti,sntj->ntij", xy, xy) / max(samples - 1, 1)
 
 
+def _example(parts: list[Screened]) -> dict[str, np.ndarray]:
+    """The candidates of the first plan the filter changed (the first plan when none), for the figure."""
+    filtered = torch.cat([p.filtered for p in parts])
+    index = int(filtered.nonzero()[0, 0]) if filtered.any() else 0
+    offsets = np.cumsum([0] + [len(p.filtered) for p in parts])
+    part = int(np.searchsorted(offsets, index, side="right") - 1)
+    row = index - offsets[part]
+    return {
+        "index": np.asarray(index),
+        "candidate_poses": parts[part].candidate_poses[row].float().numpy(),  # (K, T + 1, 3)
+        "candidate_clear": parts[part].clear[row].numpy(),  # (K,)
+    }
+
+
 def guard_open_loop(
     guard: Guard, data: Mapping[str, Any], mu: Tensor, log_var: Tensor, batch_size: int
-) -> tuple[Tensor, dict[str, np.ndarray]]:
+) -> tuple[Tensor, dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Plans (N, T, 3) screened at their start poses with the stored scans, for the steps the evaluator executes.
 
     Returns:
-        the executed commands (N, T, 3), and per sample: ``filtered`` (not mu),
-        ``fallback`` (no candidate was clear) and ``candidates_clear`` (a count).
+        the executed commands (N, T, 3); per sample: ``filtered`` (not mu), ``fallback``
+        (no candidate was clear) and ``candidates_clear`` (a count); and one example's candidates.
     """
     n, parts = num_samples(data), []
     for a in range(0, n, batch_size):
@@ -135,7 +150,7 @@ def guard_open_loop(
         "fallback": torch.cat([p.fallback for p in parts]).numpy().astype(np.float64),
         "candidates_clear": torch.cat([p.clear.sum(-1) for p in parts]).numpy().astype(np.float64),
     }
-    return torch.cat([p.commands for p in parts]), extra
+    return torch.cat([p.commands for p in parts]), extra, _example(parts)
 
 
 @dataclass(frozen=True)
@@ -146,6 +161,7 @@ class Scored:
     mu: Tensor  # (N, T, 3)
     log_var: Tensor  # (N, T, 3)
     poses: Tensor  # (N, T + 1, 3)
+    example: dict[str, np.ndarray] | None = None  # a guarded row's example candidates
 
 
 def _policies(
@@ -163,9 +179,9 @@ def _guarded_rows(
     """The model's plans through each guard, scored like any row."""
     rows = {}
     for row, guard in guards.items():
-        commands, extra = guard_open_loop(guard, data, model.mu, model.log_var, cfg.batch_size)
+        commands, extra, example = guard_open_loop(guard, data, model.mu, model.log_var, cfg.batch_size)
         per_sample, poses = score(data, commands, model.log_var, world, cfg)
-        rows[row] = Scored({**per_sample, **extra}, commands, model.log_var, poses)
+        rows[row] = Scored({**per_sample, **extra}, commands, model.log_var, poses, example)
     return rows
 
 
@@ -221,7 +237,9 @@ def prediction_arrays(data: Mapping[str, Any], rows: Mapping[str, Scored], world
         "position_cov": position_spread(model.mu, model.log_var, start, mask, world).float().numpy(),
     }
     if names.MODEL_SAFETY in rows:
-        arrays["safety_poses"] = rows[names.MODEL_SAFETY].poses.float().numpy()
+        guarded = rows[names.MODEL_SAFETY]
+        arrays["safety_poses"] = guarded.poses.float().numpy()
+        arrays.update({f"safety_example_{k}": v for k, v in (guarded.example or {}).items()})
     for row, scored in rows.items():
         prefix = "" if row == names.MODEL else f"{row}_"
         arrays.update({prefix + k: v for k, v in scored.per_sample.items()})
