@@ -18,6 +18,7 @@ from typing import Any
 import yaml
 
 from zstl.errors import UserError
+from zstl.modalities import split_pair
 
 
 class ConfigError(UserError, ValueError):
@@ -273,17 +274,13 @@ class EmbeddingConfig(OptimConfig):
         _check_pairs("embedding.pairs", self.pairs)
 
 
-MODALITIES = ("text", "depth", "lidar", "action")
-
-
 def _check_pairs(name: str, pairs: dict[str, float]) -> None:
     """Keys ``a-b`` of two different modalities, non-negative weights."""
     for key, weight in pairs.items():
-        parts = key.split("-")
-        _check(
-            len(parts) == 2 and all(p in MODALITIES for p in parts) and parts[0] != parts[1],
-            f"{name} key {key!r} must be two of {list(MODALITIES)} joined by '-'",
-        )
+        try:
+            split_pair(key)
+        except ValueError as exc:
+            raise ConfigError(f"{name} key {exc}") from None
         _at_least(f"{name}.{key}", weight, 0.0)
 
 

@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from zstl.kinematics import rollout
+from zstl.modalities import split_pair
 from zstl.sim.geometry import SceneBatch, swept_sdf
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -170,7 +171,7 @@ def contrastive_loss(
     """Weighted sum of ``info_nce`` over pairs keyed ``"a-b"`` (e.g. ``{"text-action": 1.0}``)."""
     terms = []
     for key, weight in pairs.items():
-        first, second = key.split("-")
+        first, second = split_pair(key)
         terms.append(weight * info_nce(embeddings[first], embeddings[second], logit_scale, groups))
     if not terms:
         return torch.zeros(())

@@ -53,6 +53,7 @@ from zstl.distributed import Context
 from zstl.errors import UserError
 from zstl.info import parameter_counts
 from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, total_loss
+from zstl.modalities import split_pair
 from zstl.models.text import TextEncoder
 from zstl.progress import is_terminal, progress
 
@@ -86,7 +87,7 @@ class EmbeddingObjective:
         groups = distributed.gather(batch["group"])
         losses = {}
         for pair in self.pairs:
-            first, second = pair.split("-")
+            first, second = split_pair(pair)
             losses[pair] = info_nce(embeddings[first], embeddings[second], logit_scale, groups)
         total = sum(weight * losses[pair] for pair, weight in self.pairs.items())
         terms = {_pair_term(p): v.detach() for p, v in losses.items()}

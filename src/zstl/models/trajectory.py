@@ -37,7 +37,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from zstl import keys
-from zstl.config import MODALITIES, Params, TrajectoryConfig
+from zstl.config import Params, TrajectoryConfig
+from zstl.modalities import MODALITIES, pair_modalities
 from zstl.models.encoders import RESNET_STRIDE, ActionEncoder, DepthEncoder, LidarEncoder, Projection
 from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
 from zstl.models.text import TextEncoder, build_text_encoder
@@ -221,12 +222,6 @@ def build_decoder(cfg: TrajectoryConfig, num_steps: int = keys.HORIZON) -> nn.Mo
             film=cfg.film,
         )
     return LSTMDecoder(dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps)
-
-
-def pair_modalities(pairs: Mapping[str, float]) -> tuple[str, ...]:
-    """Modalities named by ``a-b`` pair keys, in ``MODALITIES`` order."""
-    named = {m for key in pairs for m in key.split("-")}
-    return tuple(m for m in MODALITIES if m in named)
 
 
 class TrajectoryModel(nn.Module):

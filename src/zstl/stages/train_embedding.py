@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from zstl.config import MODALITIES, load_params
+from zstl.config import load_params
+from zstl.modalities import MODALITIES, pair_modalities
 from zstl.models import build_embedding_model
-from zstl.models.trajectory import pair_modalities
 from zstl.train import Job, TrainState, build_embedding_objective, fingerprint, load_splits, prepare, run_job
 
 STAGE = "train-embedding"
