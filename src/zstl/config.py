@@ -19,6 +19,7 @@ import yaml
 
 from zstl.errors import UserError
 from zstl.modalities import split_pair
+from zstl.sim.scene import LAYOUT_FAMILIES
 
 
 class ConfigError(UserError, ValueError):
@@ -44,9 +45,6 @@ def _in_range(name: str, value: float, low: float, high: float) -> None:
 
 def _one_of(name: str, value: str, options: tuple[str, ...]) -> None:
     _check(value in options, f"{name} must be one of {list(options)}, got {value!r}")
-
-
-LAYOUT_FAMILIES = ("open_room", "corridor", "l_turn", "u_turn", "s_turn", "t_junction", "cross")
 
 
 @dataclass(frozen=True)
@@ -130,10 +128,6 @@ class DataConfig:
         _at_least("data.held_out_phrasings", self.held_out_phrasings, 1)
         _positive("data.approach_clearance", self.approach_clearance)
         _at_least("data.max_obstacles", self.max_obstacles, 0)
-
-    @property
-    def main_families(self) -> tuple[str, ...]:
-        return tuple(f for f in LAYOUT_FAMILIES if f != self.zs_layout_family)
 
 
 @dataclass(frozen=True)

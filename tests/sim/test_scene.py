@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from zstl.config import LAYOUT_FAMILIES, DataConfig
+from zstl.config import DataConfig
 from zstl.sim.geometry import sdf
-from zstl.sim.scene import make_scene
+from zstl.sim.scene import LAYOUT_FAMILIES, make_scene
 
 CFG = DataConfig()
 

@@ -14,7 +14,7 @@ import numpy as np
 from zstl import keys
 from zstl.config import DataConfig, LidarConfig
 from zstl.sim.instructions import CATEGORIES, phrasings, render
-from zstl.sim.scene import Scene, make_scene
+from zstl.sim.scene import Scene, main_families, make_scene
 from zstl.sim.sensors import depth_image, lidar_scans
 from zstl.sim.tasks import Infeasible, approach_path, expert_poses, sample_task
 
@@ -27,7 +27,7 @@ def sample_rng(seed: int, dataset: str, index: int) -> np.random.Generator:
 
 
 def _families(cfg: DataConfig, dataset: str) -> tuple[str, ...]:
-    return (cfg.zs_layout_family,) if dataset == keys.ZS_LAYOUTS else cfg.main_families
+    return (cfg.zs_layout_family,) if dataset == keys.ZS_LAYOUTS else main_families(cfg.zs_layout_family)
 
 
 def _feasible_task(category: str, cfg: DataConfig, lidar: LidarConfig, dataset: str, rng: np.random.Generator):
