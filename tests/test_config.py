@@ -46,6 +46,36 @@ def test_unknown_keys_are_rejected(params_dict):
         params_from_dict(params_dict)
 
 
+@pytest.mark.parametrize("path", [("data",), ("trajectory", "lr"), ("data", "camera", "fov_deg"), ("embedding", "num_threads")])
+def test_a_missing_section_or_key_is_an_error_naming_it(params_dict, path):
+    *parents, last = path
+    section = params_dict
+    for name in parents:
+        section = section[name]
+    del section[last]
+    with pytest.raises(ConfigError, match=f"missing key\\(s\\) in params: {'.'.join(path)}$"):
+        params_from_dict(params_dict)
+
+
+@pytest.mark.parametrize(
+    "section,patch,message",
+    [
+        ("lidar", {"encoder": "gru"}, "lidar.encoder must be one of ['conv', 'bilstm'], got 'gru'"),
+        ("embedding", {"pairs": {"text-text": 1.0}}, "embedding.pairs key 'text-text' must be two different of"),
+        ("embedding", {"pairs": {}}, "embedding.pairs must not be empty"),
+        ("trajectory", {"contrastive_pairs": {"text-depth": -1}}, "trajectory.contrastive_pairs.text-depth must be >= 0.0"),
+        ("trajectory", {"grad_clip": 0}, "trajectory.grad_clip must be > 0, got 0"),
+        ("data", {"zs_layout_family": "maze"}, "data.zs_layout_family must be one of ['open_room',"),
+        ("vision", {"weights": 3}, "vision.weights must be a string, got 3"),
+    ],
+)
+def test_declared_bounds_and_choices_name_the_key(params_dict, section, patch, message):
+    params_dict[section].update(patch)
+    with pytest.raises(ConfigError) as err:
+        params_from_dict(params_dict)
+    assert message in str(err.value)
+
+
 def test_bad_yaml_and_missing_file(tmp_path):
     bad = tmp_path / "params.yaml"
     bad.write_text("data: [unclosed")
