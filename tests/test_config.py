@@ -85,6 +85,27 @@ def test_bad_yaml_and_missing_file(tmp_path):
         load_params(tmp_path / "missing.yaml")
 
 
+def test_a_duplicate_key_is_an_error_naming_it_and_its_line(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("seed: 0\ntrajectory:\n  lr: 0.001\n  lr: 0.0005\n")
+    with pytest.raises(ConfigError, match=r"not valid YAML: duplicate key 'lr' \(line 4, column 3\)$"):
+        load_params(path)
+
+
+def test_an_empty_file_is_an_error(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("# nothing here\n")
+    with pytest.raises(ConfigError, match="params.yaml is empty"):
+        load_params(path)
+
+
+def test_exponents_without_a_dot_are_numbers(tmp_path, params_dict):
+    params_dict["trajectory"]["lr"] = "LR"
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params_dict).replace("lr: LR", "lr: 1e-4"))
+    assert load_params(path).trajectory.lr == 1e-4
+
+
 def test_params_are_frozen(params_dict):
     p = params_from_dict(params_dict)
     with pytest.raises(Exception):
