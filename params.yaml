@@ -21,7 +21,7 @@ data:
   arena_size: 8.0            # m
   robot_radius: 0.2          # m
   dt: 0.1                    # s
-  horizon: 50                # steps
+  horizon: 50                # steps; fixed by the dataset schema (zstl.keys)
   v_max: 1.0                 # m/s at v = 1
   w_max: 1.5707963267948966  # rad/s at omega = 1 (pi/2)
   zs_layout_family: cross    # held out of the main set
@@ -29,7 +29,7 @@ data:
   approach_clearance: 0.3    # m between robot and target when `approach` stops
   max_obstacles: 6
   camera:
-    image_size: 224
+    image_size: 224          # fixed by the dataset schema (zstl.keys)
     fov_deg: 90.0
     height: 0.3              # m
     max_depth: 8.0           # m, maps to 1.0
@@ -54,7 +54,7 @@ vision:
 lidar:
   context: history           # history | future (the paper's protocol)
   encoder: conv              # conv | bilstm
-  num_rays: 360
+  num_rays: 360              # fixed by the dataset schema (zstl.keys)
   max_range: 8.0             # m
   channels: 32
   sectors: 8                 # angular sectors each scan is pooled into

@@ -1,6 +1,7 @@
 import pytest
 import yaml
 
+from zstl import keys
 from zstl.config import ConfigError, load_params, params_from_dict
 from conftest import REPO
 
@@ -40,19 +41,38 @@ def test_bad_values_name_the_key(params_dict, patch, message):
     assert message in str(err.value)
 
 
+@pytest.mark.parametrize(
+    "path,value,fixed",
+    [
+        (("data", "horizon"), 30, keys.HORIZON),
+        (("lidar", "num_rays"), 180, keys.NUM_RAYS),
+        (("data", "camera", "image_size"), 64, keys.IMAGE_SIZE),
+    ],
+)
+def test_shapes_fixed_by_the_dataset_schema_cannot_be_changed(params_dict, path, value, fixed):
+    section = _parent(params_dict, path)
+    assert section[path[-1]] == fixed  # params.yaml repeats the schema's value
+    section[path[-1]] = value
+    with pytest.raises(ConfigError, match=f"^{'.'.join(path)} is fixed by the dataset schema .* at {fixed}, got {value}$"):
+        params_from_dict(params_dict)
+
+
 def test_unknown_keys_are_rejected(params_dict):
     params_dict["data"]["num_sample"] = 3
     with pytest.raises(ConfigError, match="unknown key.*data.num_sample"):
         params_from_dict(params_dict)
 
 
+def _parent(raw: dict, path: tuple[str, ...]) -> dict:
+    """The mapping that holds the last key of ``path``."""
+    for name in path[:-1]:
+        raw = raw[name]
+    return raw
+
+
 @pytest.mark.parametrize("path", [("data",), ("trajectory", "lr"), ("data", "camera", "fov_deg"), ("embedding", "num_threads")])
 def test_a_missing_section_or_key_is_an_error_naming_it(params_dict, path):
-    *parents, last = path
-    section = params_dict
-    for name in parents:
-        section = section[name]
-    del section[last]
+    del _parent(params_dict, path)[path[-1]]
     with pytest.raises(ConfigError, match=f"missing key\\(s\\) in params: {'.'.join(path)}$"):
         params_from_dict(params_dict)
 

@@ -32,6 +32,16 @@ def test_tracked_params_cover_the_dvc_params_of_each_training_stage():
         assert set(stages[name]["params"]) <= set(module.TRACKED_PARAMS), name
 
 
+def test_every_dvc_param_names_a_key_of_params_yaml():
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    for name, stage in _dvc_stages().items():
+        for key in stage.get("params", []):
+            section = params
+            for part in key.split("."):
+                assert isinstance(section, dict) and part in section, f"{name}: {key}"
+                section = section[part]
+
+
 def _run(args: list[str], cwd: Path, env: dict) -> str:
     result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, f"{args}: {result.stdout[-2000:]}\n{result.stderr[-3000:]}"

@@ -6,13 +6,19 @@ its bounds or choices, and its default, once:
     epochs: Count = 50                                      # an int >= 1
     dropout: Annotated[float, Bound(ge=0.0, le=0.9)] = 0.1
     decoder: Literal["transformer", "lstm"] = "transformer"
+    horizon: Annotated[int, Fixed(keys.HORIZON)] = keys.HORIZON
 
-``load_params`` builds the sections recursively and checks every value against its
-declaration, naming the key path: a missing or unknown key, a wrong type or an
-out-of-range value raises a ``ConfigError`` such as ``trajectory.heads must be >= 1,
-got 0``. A params file must give every key; the defaults serve code and tests that
-build a section directly, never a file. Checks that relate two fields, which a
+``load_params`` reads the file strictly (a duplicate key is an error, ``1e-4`` is a
+number), builds the sections recursively and checks every value against its
+declaration under its key path. A missing or unknown key, a wrong type or an
+out-of-range value raises a one-line ``ConfigError`` naming the key, such as
+``trajectory.heads must be >= 1, got 0``. Checks that relate two fields, which a
 declaration cannot say, are short ``__post_init__`` checks.
+
+A params file gives every key: the defaults serve code and tests that build a
+section directly, never a file. Shapes that the dataset schema fixes (``zstl.keys``:
+``data.horizon``, ``lidar.num_rays``, ``data.camera.image_size``) are ``Fixed``:
+params may repeat them, not change them.
 
 Adding a section: write a frozen dataclass of declared fields (with an ``Args:``
 docstring), add one line ``name: NameConfig = field(default_factory=NameConfig)``
@@ -32,6 +38,7 @@ from typing import Annotated, Any, Literal
 
 import yaml
 
+from zstl import keys
 from zstl.errors import UserError
 from zstl.modalities import split_pair
 from zstl.sim.scene import LayoutFamily
@@ -75,6 +82,16 @@ class Bound:
 
 
 @dataclass(frozen=True)
+class Fixed:
+    """A value the dataset schema fixes (a shape in ``zstl.keys``): params may only repeat it."""
+
+    value: int
+
+    def check(self, name: str, value: int) -> None:
+        _check(value == self.value, f"{name} is fixed by the dataset schema (zstl.keys) at {self.value}, got {value}")
+
+
+@dataclass(frozen=True)
 class NonEmpty:
     """A string with a non-blank character, or a mapping with an entry."""
 
@@ -107,14 +124,14 @@ class CameraConfig:
     """Forward-facing pinhole depth camera on the robot.
 
     Args:
-        image_size: square image side in pixels (224 in the paper).
+        image_size: square image side in pixels (224, as in the paper), fixed by the schema.
         fov_deg: horizontal and vertical field of view.
         height: camera height above the floor, m.
         max_depth: depth that maps to 1.0; farther is clipped, m.
         wall_height / box_height / cylinder_height: obstacle heights, m.
     """
 
-    image_size: Annotated[int, Bound(ge=8)] = 224
+    image_size: Annotated[int, Fixed(keys.IMAGE_SIZE)] = keys.IMAGE_SIZE
     fov_deg: Annotated[float, Bound(gt=0, lt=180)] = 90.0
     height: Positive = 0.3
     max_depth: Positive = 8.0
@@ -134,7 +151,7 @@ class DataConfig:
         workers: generator processes; the bytes written do not depend on it.
         arena_size: side of the square arena, m.
         robot_radius: robot disc radius, m.
-        dt: control period, s. horizon: steps per trajectory.
+        dt: control period, s. horizon: steps per trajectory, fixed by the schema.
         v_max / w_max: physical speeds for a normalised command of 1, m/s and rad/s.
         zs_layout_family: family held out of the main set for ``zs_layouts``.
         held_out_phrasings: phrasings per category kept for ``zs_instructions``.
@@ -150,7 +167,7 @@ class DataConfig:
     arena_size: Annotated[float, Bound(ge=4.0, le=50.0)] = 8.0
     robot_radius: Annotated[float, Bound(ge=0.05, le=0.5)] = 0.2
     dt: Positive = 0.1
-    horizon: Annotated[int, Bound(ge=2)] = 50
+    horizon: Annotated[int, Fixed(keys.HORIZON)] = keys.HORIZON
     v_max: Positive = 1.0
     w_max: Positive = math.pi / 2
     zs_layout_family: LayoutFamily = "cross"
@@ -212,7 +229,8 @@ class LidarConfig:
         context: ``history`` (scans along the motion that led to the start pose) or
             ``future`` (the paper's protocol: scans along the expert's future path).
         encoder: ``conv`` (1-D conv with circular padding) or ``bilstm``.
-        num_rays: rays over the full circle. max_range: m; ranges map to [-1, 1].
+        num_rays: rays over the full circle, fixed by the schema. max_range: m; ranges
+            map to [-1, 1].
         channels: hidden channels of the encoder.
         sectors: angular sectors each scan's ray features are pooled into.
         stride: stride of both conv layers (downsamples the rays; conv encoder only).
@@ -220,7 +238,7 @@ class LidarConfig:
 
     context: Literal["history", "future"] = "history"
     encoder: Literal["conv", "bilstm"] = "conv"
-    num_rays: Annotated[int, Bound(ge=8)] = 360
+    num_rays: Annotated[int, Fixed(keys.NUM_RAYS)] = keys.NUM_RAYS
     max_range: Positive = 8.0
     channels: Count = 32
     sectors: Count = 8
