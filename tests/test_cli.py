@@ -21,6 +21,18 @@ def test_bad_params_exit_cleanly_without_writing(tmp_path):
     assert not (tmp_path / "gen").exists()
 
 
+def test_check_params_confirms_a_valid_file_and_refuses_a_key_no_stage_reads(tmp_path):
+    raw = tiny_params_dict()
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    out = zstl("check-params", "--params", str(path))
+    assert out.returncode == 0 and out.stdout == f"{path}: ok\n", out.stderr
+    raw["new_key"] = 3  # what `dvc exp run -S +new_key=3` adds
+    path.write_text(yaml.safe_dump(raw))
+    out = zstl("check-params", "--params", str(path))
+    assert out.returncode == 2 and out.stderr == "error: unknown key(s) in params: new_key\n"
+
+
 def test_corrupt_shard_exit_names_the_file(tmp_path, tiny_dataset):
     bad = tmp_path / "main"
     bad.mkdir()

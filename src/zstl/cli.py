@@ -68,6 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_later_stages(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check-params", help="validate the whole params file")
+    _params(p)
+    p.set_defaults(func=_stage("stages.check_params"), keys=("params",))
+
     p = sub.add_parser("info", help="print model parameter counts")
     _params(p)
     p.set_defaults(func=_stage("stages.info"), keys=("params",))
