@@ -22,7 +22,9 @@ params may repeat them, not change them.
 
 Adding a section: write a frozen dataclass of declared fields (with an ``Args:``
 docstring), add one line ``name: NameConfig = field(default_factory=NameConfig)``
-to ``Params``, and give the section, every key of it, in ``params.yaml``.
+to ``Params``, and give the section, every key of it, in ``params.yaml``. Checkpoints
+record the params they were trained with and ``zstl.checkpoint`` reads them back with
+this loader, so a checkpoint saved before the section existed lacks it.
 """
 
 from __future__ import annotations
