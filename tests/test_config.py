@@ -1,6 +1,7 @@
 import pytest
 import yaml
 
+from zstl import keys
 from zstl.config import ConfigError, load_params, params_from_dict
 from conftest import REPO
 
@@ -40,10 +41,59 @@ def test_bad_values_name_the_key(params_dict, patch, message):
     assert message in str(err.value)
 
 
+@pytest.mark.parametrize(
+    "path,value,fixed",
+    [
+        (("data", "horizon"), 30, keys.HORIZON),
+        (("lidar", "num_rays"), 180, keys.NUM_RAYS),
+        (("data", "camera", "image_size"), 64, keys.IMAGE_SIZE),
+    ],
+)
+def test_shapes_fixed_by_the_dataset_schema_cannot_be_changed(params_dict, path, value, fixed):
+    section = _parent(params_dict, path)
+    assert section[path[-1]] == fixed  # params.yaml repeats the schema's value
+    section[path[-1]] = value
+    with pytest.raises(ConfigError, match=f"^{'.'.join(path)} is fixed by the dataset schema .* at {fixed}, got {value}$"):
+        params_from_dict(params_dict)
+
+
 def test_unknown_keys_are_rejected(params_dict):
     params_dict["data"]["num_sample"] = 3
     with pytest.raises(ConfigError, match="unknown key.*data.num_sample"):
         params_from_dict(params_dict)
+
+
+def _parent(raw: dict, path: tuple[str, ...]) -> dict:
+    """The mapping that holds the last key of ``path``."""
+    for name in path[:-1]:
+        raw = raw[name]
+    return raw
+
+
+@pytest.mark.parametrize("path", [("data",), ("trajectory", "lr"), ("data", "camera", "fov_deg"), ("embedding", "num_threads")])
+def test_a_missing_section_or_key_is_an_error_naming_it(params_dict, path):
+    del _parent(params_dict, path)[path[-1]]
+    with pytest.raises(ConfigError, match=f"missing key\\(s\\) in params: {'.'.join(path)}$"):
+        params_from_dict(params_dict)
+
+
+@pytest.mark.parametrize(
+    "section,patch,message",
+    [
+        ("lidar", {"encoder": "gru"}, "lidar.encoder must be one of ['conv', 'bilstm'], got 'gru'"),
+        ("embedding", {"pairs": {"text-text": 1.0}}, "embedding.pairs key 'text-text' must be two different of"),
+        ("embedding", {"pairs": {}}, "embedding.pairs must not be empty"),
+        ("trajectory", {"contrastive_pairs": {"text-depth": -1}}, "trajectory.contrastive_pairs.text-depth must be >= 0.0"),
+        ("trajectory", {"grad_clip": 0}, "trajectory.grad_clip must be > 0, got 0"),
+        ("data", {"zs_layout_family": "maze"}, "data.zs_layout_family must be one of ['open_room',"),
+        ("vision", {"weights": 3}, "vision.weights must be a string, got 3"),
+    ],
+)
+def test_declared_bounds_and_choices_name_the_key(params_dict, section, patch, message):
+    params_dict[section].update(patch)
+    with pytest.raises(ConfigError) as err:
+        params_from_dict(params_dict)
+    assert message in str(err.value)
 
 
 def test_bad_yaml_and_missing_file(tmp_path):
@@ -53,6 +103,27 @@ def test_bad_yaml_and_missing_file(tmp_path):
         load_params(bad)
     with pytest.raises(ConfigError, match="not found"):
         load_params(tmp_path / "missing.yaml")
+
+
+def test_a_duplicate_key_is_an_error_naming_it_and_its_line(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("seed: 0\ntrajectory:\n  lr: 0.001\n  lr: 0.0005\n")
+    with pytest.raises(ConfigError, match=r"not valid YAML: duplicate key 'lr' \(line 4, column 3\)$"):
+        load_params(path)
+
+
+def test_an_empty_file_is_an_error(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("# nothing here\n")
+    with pytest.raises(ConfigError, match="params.yaml is empty"):
+        load_params(path)
+
+
+def test_exponents_without_a_dot_are_numbers(tmp_path, params_dict):
+    params_dict["trajectory"]["lr"] = "LR"
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params_dict).replace("lr: LR", "lr: 1e-4"))
+    assert load_params(path).trajectory.lr == 1e-4
 
 
 def test_params_are_frozen(params_dict):
