@@ -133,6 +133,7 @@ stages:
       - data.w_max
       - data.robot_radius
       - data.arena_size
+      - data.collision_substeps
       - data.camera
       - data.held_out_phrasings
       - lidar.num_rays

@@ -28,6 +28,7 @@ data:
   held_out_phrasings: 2      # per category, only in zs_instructions
   approach_clearance: 0.3    # m between robot and target when `approach` stops
   max_obstacles: 6
+  collision_substeps: 5       # points per step where every collision check samples the swept path
   camera:
     image_size: 224          # fixed by the dataset schema (zstl.keys)
     fov_deg: 90.0
@@ -107,7 +108,6 @@ trajectory:
 evaluate:
   success_threshold_cm: 10.0
   heading_threshold_deg: 10.0  # pose success: FPE below the threshold and heading error below this
-  collision_substeps: 5
   replan_every: 10
   latency_runs: 50
   batch_size: 64

@@ -29,8 +29,8 @@ def test_stored_poses_are_the_rollout_of_the_actions(tiny_dataset):
         assert np.allclose(poses, data[keys.EXPERT_POSES][i], atol=1e-4)
         assert np.allclose(data[keys.APPROACH_POSES][i][-1], data[keys.START][i])
         scene = scene_at(data, i, params.data.arena_size)
-        assert clearance(scene, data[keys.EXPERT_POSES][i]) >= params.data.robot_radius
-        assert clearance(scene, data[keys.APPROACH_POSES][i]) >= params.data.robot_radius
+        assert clearance(scene, data[keys.EXPERT_POSES][i], params.data.collision_substeps) >= params.data.robot_radius
+        assert clearance(scene, data[keys.APPROACH_POSES][i], params.data.collision_substeps) >= params.data.robot_radius
 
 
 def test_lidar_protocols_share_the_start_scan(tiny_dataset):

@@ -48,12 +48,12 @@ def _plan(v: float, omega: float, log_var: float) -> tuple[torch.Tensor, torch.T
 def _filter(params: Params, mu: torch.Tensor, log_var: torch.Tensor, scene: Scene, **cfg: object) -> safety.Screened:
     scans, poses = _sensed(scene, params)
     settings = dataclasses.replace(params.safety, **cfg)
-    substeps = params.evaluate.collision_substeps
+    substeps = params.data.collision_substeps
     return safety.filter_plan(mu, log_var, START, scans, poses, params.data, params.lidar.max_range, settings, substeps)
 
 
 def _true_clearance(screened: safety.Screened, scene: Scene, params: Params) -> float:
-    return float(path_clearance(screened.poses, scene.batch, params.evaluate.collision_substeps)[0])
+    return float(path_clearance(screened.poses, scene.batch, params.data.collision_substeps)[0])
 
 
 @pytest.mark.parametrize("log_var", [math.log(1e-4), math.log(0.25), 0.0])
@@ -61,7 +61,7 @@ def _true_clearance(screened: safety.Screened, scene: Scene, params: Params) -> 
 def test_a_plan_into_a_wall_is_never_executed(params: Params, log_var: float, fallback: str) -> None:
     scene = _wall_ahead(0.5)
     mu, lv = _plan(1.0, 0.0, log_var)  # 5 m at full speed, straight into the wall
-    unfiltered = path_clearance(execute(mu, START, params.data), scene.batch, params.evaluate.collision_substeps)
+    unfiltered = path_clearance(execute(mu, START, params.data), scene.batch, params.data.collision_substeps)
     assert unfiltered.item() < params.data.robot_radius
     screened = _filter(params, mu, lv, scene, fallback=fallback)
     assert screened.filtered.item()
@@ -139,7 +139,7 @@ def test_screening_against_points_matches_the_full_swept_check(params: Params) -
     scene = _wall_ahead(1.2)
     mu, log_var = _plan(0.6, 0.2, math.log(0.3))
     scans, poses = _sensed(scene, params)
-    cfg, substeps = params.safety, params.evaluate.collision_substeps
+    cfg, substeps = params.safety, params.data.collision_substeps
     proposal = safety.propose(mu, log_var, START, params.data, cfg)
     clouds = [np.concatenate([scan_points(scans[0, -cfg.scans :], poses[0, -cfg.scans :], params.lidar.max_range)], 0)]
     obstacles = SceneBatch.from_arrays([np.zeros((0, 4))], [np.zeros((0, 5))], [np.pad(clouds[0], ((0, 0), (0, 1)))])

@@ -159,6 +159,8 @@ class DataConfig:
         held_out_phrasings: phrasings per category kept for ``zs_instructions``.
         approach_clearance: gap between robot and obstacle where ``approach`` stops, m.
         max_obstacles: upper bound of random boxes and cylinders per scene.
+        collision_substeps: points per control step at which every collision check samples
+            the swept path: the experts' check, the evaluator, the safety filter, predict.
     """
 
     num_samples: Count = 5000
@@ -176,6 +178,7 @@ class DataConfig:
     held_out_phrasings: Count = 2
     approach_clearance: Positive = 0.3
     max_obstacles: NonNegativeInt = 6
+    collision_substeps: Count = 5
     camera: CameraConfig = field(default_factory=CameraConfig)
 
 
@@ -339,7 +342,6 @@ class EvaluateConfig:
     Args:
         success_threshold_cm: final position error below which a plan succeeds (10).
         heading_threshold_deg: pose success also needs the final heading error below this (10).
-        collision_substeps: sub-steps per control step for the collision check.
         replan_every: closed loop executes this many steps before observing again.
         closed_loop_samples: closed loop runs on this many test samples, evenly
             spaced through the split (all of them when it has fewer); 0 skips it.
@@ -349,7 +351,6 @@ class EvaluateConfig:
 
     success_threshold_cm: Positive = 10.0
     heading_threshold_deg: Annotated[float, Bound(ge=0.0, le=180.0)] = 10.0
-    collision_substeps: Count = 5
     replan_every: Count = 10
     closed_loop_samples: NonNegativeInt = 200
     latency_runs: Count = 50
@@ -382,22 +383,13 @@ class SafetyConfig:
     """
 
     enabled: bool = True
-    samples: int = 32
-    margin_m: float = 0.05
-    fallback: str = "stop"
-    slow_scale: float = 0.5
-    correlation: float = 0.9
-    scans: int = 3
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        _at_least("safety.samples", self.samples, 1)
-        _at_least("safety.margin_m", self.margin_m, 0.0)
-        _one_of("safety.fallback", self.fallback, ("stop", "slow"))
-        _in_range("safety.slow_scale", self.slow_scale, 0.0, 1.0)
-        _in_range("safety.correlation", self.correlation, 0.0, 0.999)
-        _at_least("safety.scans", self.scans, 1)
-        _at_least("safety.seed", self.seed, 0)
+    samples: Count = 32
+    margin_m: NonNegative = 0.05
+    fallback: Literal["stop", "slow"] = "stop"
+    slow_scale: Annotated[float, Bound(gt=0.0, le=1.0)] = 0.5
+    correlation: Annotated[float, Bound(ge=0.0, lt=1.0)] = 0.9
+    scans: Annotated[int, Bound(ge=1, le=keys.NUM_SCANS)] = 3
+    seed: NonNegativeInt = 0
 
 
 @dataclass(frozen=True)
@@ -409,12 +401,8 @@ class PredictConfig:
         max_instruction_chars: characters of an instruction.
     """
 
-    max_primitives: int = 500
-    max_instruction_chars: int = 300
-
-    def __post_init__(self) -> None:
-        _at_least("predict.max_primitives", self.max_primitives, 1)
-        _at_least("predict.max_instruction_chars", self.max_instruction_chars, 1)
+    max_primitives: Count = 500
+    max_instruction_chars: Count = 300
 
 
 @dataclass(frozen=True)

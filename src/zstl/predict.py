@@ -223,12 +223,12 @@ def _safety_flag(safety: str | None, params: Params) -> bool:
 def _screen(sample: dict[str, Any], mu: torch.Tensor, log_var: torch.Tensor, start: torch.Tensor, params: Params) -> Screened:
     """The safety filter on the plan, against the latest scans of the robot's LiDAR history."""
     scans, poses = sample["history"][None], history_poses(sample["approach"])[None]
-    world, substeps = params.data, params.evaluate.collision_substeps
+    world, substeps = params.data, params.data.collision_substeps
     return filter_plan(mu, log_var, start, scans, poses, world, params.lidar.max_range, params.safety, substeps)
 
 
 def _result(text: str, sample: dict, mu, log_var, commands, poses, screened: Screened | None, params: Params) -> dict:
-    clearance = path_clearance(poses, sample["scene"].batch, params.evaluate.collision_substeps)
+    clearance = path_clearance(poses, sample["scene"].batch, params.data.collision_substeps)
     return {
         "instruction": text,
         "source": sample["source"],

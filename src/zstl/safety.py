@@ -7,7 +7,7 @@ the filter screens it against what the robot itself sensed:
    along the horizon (an AR(1) process of unit variance, so the draws are smooth and
    drivable), clamped to [-1, 1].
 2. **Rollout.** Every candidate is executed with the one ``kinematics.execute``, batched.
-3. **Clearance.** Each candidate's swept path (``evaluate.collision_substeps`` points
+3. **Clearance.** Each candidate's swept path (``data.collision_substeps`` points
    per step) is measured against the LiDAR returns of the latest ``safety.scans`` scans,
    turned into world-frame points with the poses they were taken at. A candidate is
    clear when the robot disc never comes closer to a point than ``data.robot_radius +

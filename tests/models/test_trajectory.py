@@ -144,7 +144,7 @@ def test_forward_and_losses_on_a_generated_batch(tiny_dataset):
     (nll + coll + contrastive).backward()
     # the expert's own commands keep the robot clear of every obstacle
     expert = execute(batch["actions"], batch["start"], d, mask=batch["mask"])
-    clearance = path_clearance(expert, batch["scene"], params.evaluate.collision_substeps)
+    clearance = path_clearance(expert, batch["scene"], params.data.collision_substeps)
     assert collision_free(clearance, d.robot_radius).all()
     embeddings = build_embedding_model(params)(batch)
     assert all(e.shape == (4, 16) for e in embeddings.values())

@@ -83,7 +83,7 @@ def test_experts_never_collide_and_stay_in_bounds(category):
         assert 1 <= len(exp.actions) <= CFG.horizon
         assert np.all(np.abs(exp.actions) <= 1.0 + 1e-9)
         assert np.all(exp.actions[:, 1] == 0)
-        assert clearance(scene, poses) >= CFG.robot_radius
+        assert clearance(scene, poses, CFG.collision_substeps) >= CFG.robot_radius
 
 
 def test_take_opening_turns_to_the_requested_side():

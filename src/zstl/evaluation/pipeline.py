@@ -20,7 +20,7 @@ EMBEDDING_SETS = (names.TEST, names.ZS_INSTRUCTIONS)
 
 def _guards(params: Params, data: dict[str, Any]) -> dict[str, Guard]:
     """The safety rows' guards for one set: the LiDAR filter, and the privileged oracle."""
-    substeps = params.evaluate.collision_substeps
+    substeps = params.data.collision_substeps
     return {
         names.MODEL_SAFETY: lidar_guard(params.data, params.lidar, params.safety, substeps),
         names.MODEL_ORACLE: oracle_guard(data, params.data, params.safety, substeps),
@@ -62,7 +62,7 @@ def evaluate(
     )
     timings = latency.measure_latency(model, sets[names.TEST], context, cfg.latency_runs)
     timings["safety"] = latency.measure_safety_latency(
-        model, sets[names.TEST], world, params.lidar, params.safety, cfg.collision_substeps, cfg.latency_runs
+        model, sets[names.TEST], world, params.lidar, params.safety, world.collision_substeps, cfg.latency_runs
     )
     result = {
         "meta": meta(params, {k: c for k, (_, c) in models.items()}, note),

@@ -120,7 +120,7 @@ def meta(params: Params, contexts: dict[str, str], closed_loop_note: str | None)
     out = {
         "success_threshold_cm": params.evaluate.success_threshold_cm,
         "heading_threshold_deg": params.evaluate.heading_threshold_deg,
-        "collision_substeps": params.evaluate.collision_substeps,
+        "collision_substeps": params.data.collision_substeps,
         "replan_every": params.evaluate.replan_every,
         "robot_radius": params.data.robot_radius,
         "arena_size": params.data.arena_size,

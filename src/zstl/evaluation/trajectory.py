@@ -61,7 +61,7 @@ def score(
     expert = to_tensor(data[keys.EXPERT_POSES])
     mpe, fpe = metrics.position_errors_cm(poses, expert, mask)
     heading = metrics.heading_errors_deg(poses, expert, mask)
-    clearance = path_clearance(poses, scene_batch(data, range(num_samples(data))), cfg.collision_substeps)
+    clearance = path_clearance(poses, scene_batch(data, range(num_samples(data))), world.collision_substeps)
     per_sample = {
         "vel_mse": mse,
         "vel_mae": mae,

@@ -32,7 +32,6 @@ SIDES = ("left", "right")
 CLEARANCE_SLACK = 0.02  # m kept between the robot disc and any primitive
 PATH_SPEED = 0.8  # normalised cruise speed of the path-tracking experts
 LOOKAHEAD = 0.6  # m, pure-pursuit look-ahead distance
-SUBSTEPS = 5
 MAX_OPENING_DISTANCE = 2.4  # m from the start to the turn, so the turn happens within the horizon
 
 # grid directions (d_row, d_col) and their headings
@@ -61,13 +60,14 @@ def expert_poses(actions: np.ndarray, start: np.ndarray, cfg: DataConfig) -> np.
     return rollout(_t(actions), _t(start), dt=cfg.dt, v_max=cfg.v_max, w_max=cfg.w_max).numpy()
 
 
-def clearance(scene: Scene, poses: np.ndarray) -> float:
+def clearance(scene: Scene, poses: np.ndarray, substeps: int) -> float:
     """``geometry.path_clearance`` of one path ``poses`` (T + 1, 3) in ``scene``, m."""
-    return float(path_clearance(_t(poses)[None].float(), scene.batch, SUBSTEPS)[0])
+    return float(path_clearance(_t(poses)[None].float(), scene.batch, substeps)[0])
 
 
 def is_clear(scene: Scene, poses: np.ndarray, cfg: DataConfig) -> bool:
-    return bool(collision_free(torch.tensor(clearance(scene, poses)), cfg.robot_radius + CLEARANCE_SLACK))
+    distance = clearance(scene, poses, cfg.collision_substeps)
+    return bool(collision_free(torch.tensor(distance), cfg.robot_radius + CLEARANCE_SLACK))
 
 
 def constant_steps(amount: float, per_step: float, sign: float, channel: int) -> np.ndarray:
@@ -300,7 +300,7 @@ def _expert_go_around(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -
         path = np.stack([start[:2], center - 0.6 * heading + sign * offset * normal, side_point,
                          center + 0.8 * heading + sign * offset * 0.5 * normal, center + 2.0 * heading])
         actions = track_path(path, start, cfg)
-        clearance_m = clearance(scene, expert_poses(actions, start, cfg))
+        clearance_m = clearance(scene, expert_poses(actions, start, cfg), cfg.collision_substeps)
         if best is None or clearance_m > best[0]:
             best = (clearance_m, actions)
     if best is None:

@@ -1,0 +1,104 @@
+"""The safety filter's added latency, and what it does when the LiDAR cannot see an obstacle.
+
+    python benchmarks/safety.py latency [--samples 32] [--threads 1]
+    python benchmarks/safety.py invisible
+
+``latency``: batch-1 CPU time of ``safety.filter_plan`` on top of a plan, timed on
+each of the first 100 test samples' plans (after one untimed call each); prints p50,
+p95 and mean in ms. The time depends on how close the candidates pass to what the
+LiDAR saw, so the spread over scenes is the figure that matters.
+
+``invisible``: the open-loop test set with the LiDAR filter fed scans rendered with
+every box obstacle removed, as a 2-D LiDAR mounted above the boxes would see the
+world; collisions are still scored against the true scene. The simulated LiDAR of
+the pipeline sees every primitive, so this is the measurement of a sensor that
+misses a class of obstacles. Reads ``data/split`` and ``models/trajectory`` of ``dvc repro``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from zstl import keys
+from zstl.checkpoint import load_model
+from zstl.config import load_params
+from zstl.data import load, scene_at
+from zstl.evaluation.guards import lidar_guard
+from zstl.evaluation.trajectory import guard_open_loop, plan_open_loop, score
+from zstl.policy import model_policy, stored_observation, to_tensor
+from zstl.safety import filter_plan
+from zstl.sim.sensors import lidar_scans
+
+
+def latency(samples: int, runs: int) -> None:
+    params = load_params("params.yaml")
+    model, _ = load_model("models/trajectory", "trajectory")
+    data, policy = load("data/split/test"), model_policy(model)
+    cfg = dataclasses.replace(params.safety, samples=samples)
+    times = []
+    for i in range(min(runs, len(data[keys.SAMPLE_ID]))):
+        rows = np.arange(i, i + 1)
+        mu, log_var = policy(stored_observation(data, rows, params.lidar.context))
+        args = (mu, log_var, to_tensor(data[keys.START][rows]), data[keys.LIDAR_HISTORY][rows], data[keys.APPROACH_POSES][rows])
+        rest = (params.data, params.lidar.max_range, cfg, params.data.collision_substeps)
+        filter_plan(*args, *rest)  # untimed: the first call of a shape
+        start = time.perf_counter()
+        filter_plan(*args, *rest)
+        times.append(1000.0 * (time.perf_counter() - start))
+    ms = np.asarray(times)
+    print(
+        f"safety filter, K = {samples}, batch 1, {torch.get_num_threads()} thread(s), {len(ms)} plans: "
+        f"p50 {np.percentile(ms, 50):.2f} ms, p95 {np.percentile(ms, 95):.2f} ms, mean {ms.mean():.2f} ms"
+    )
+
+
+def _boxless_scans(data: dict, params) -> np.ndarray:
+    """The stored LiDAR histories rendered again with every box removed (N, 51, R)."""
+    scans = []
+    for i in range(len(data[keys.SAMPLE_ID])):
+        scene = scene_at(data, i, params.data.arena_size)
+        walls_only = dataclasses.replace(scene, boxes=scene.boxes[: scene.wall_boxes])
+        scans.append(lidar_scans(walls_only, data[keys.APPROACH_POSES][i], params.lidar.num_rays, params.lidar.max_range))
+    return np.stack(scans)
+
+
+def invisible() -> None:
+    params = load_params("params.yaml")
+    model, _ = load_model("models/trajectory", "trajectory")
+    data = load("data/split/test")
+    mu, log_var = plan_open_loop(model_policy(model), data, params.lidar.context, params.evaluate.batch_size)
+    guard = lidar_guard(params.data, params.lidar, params.safety, params.data.collision_substeps)
+    has_box = np.asarray([len(b) > w for b, w in zip(data[keys.BOXES], data[keys.WALL_BOXES])])
+    for label, history in (("LiDAR sees the boxes", data[keys.LIDAR_HISTORY]), ("boxes invisible", _boxless_scans(data, params))):
+        commands, extra, _ = guard_open_loop(guard, {**data, keys.LIDAR_HISTORY: history}, mu, log_var, params.evaluate.batch_size)
+        free = score(data, commands, log_var, params.data, params.evaluate)[0]["collision_free"]
+        print(
+            f"{label:22s} collision-free {100 * free.mean():.1f}% of {len(free)} test plans; "
+            f"{100 * free[has_box].mean():.1f}% of the {int(has_box.sum())} in scenes with boxes; "
+            f"fallback {100 * extra['fallback'].mean():.1f}%"
+        )
+    bare = score(data, mu, log_var, params.data, params.evaluate)[0]["collision_free"]
+    print(f"{'no filter':22s} collision-free {100 * bare.mean():.1f}%; {100 * bare[has_box].mean():.1f}% in scenes with boxes")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("latency")
+    p.add_argument("--samples", type=int, default=32)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--runs", type=int, default=100)
+    sub.add_parser("invisible")
+    args = parser.parse_args()
+    if getattr(args, "threads", None):
+        torch.set_num_threads(args.threads)
+    latency(args.samples, args.runs) if args.command == "latency" else invisible()
+
+
+if __name__ == "__main__":
+    main()
