@@ -1,0 +1,79 @@
+"""Atomic writes: a file or a directory is either the old one or the complete new one.
+
+A file is written to a temporary sibling and renamed over the target. A directory is
+built in a temporary sibling and swapped in: the old one is renamed aside, the new
+one renamed into place, and the old one removed. A crash leaves the old output, the
+new one, or (during the two renames) none, never a mix; the temporary siblings it
+leaves behind are removed by the next ``replace_dir`` of the same target.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+_BUILD, _OLD = ".partial", ".old"
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary sibling and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def json_bytes(obj: Any) -> bytes:
+    """The canonical JSON text of ``obj``: sorted keys, two-space indent, final newline."""
+    return (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()
+
+
+def write_json(path: Path, obj: Any) -> None:
+    write_bytes(Path(path), json_bytes(obj))
+
+
+def _siblings(target: Path) -> list[Path]:
+    """Leftovers of earlier, interrupted ``replace_dir`` calls on ``target``."""
+    return [p for suffix in (_BUILD, _OLD) for p in target.parent.glob(f".{target.name}.*{suffix}")]
+
+
+@contextmanager
+def replace_dir(target: Path) -> Iterator[Path]:
+    """Yield an empty temporary sibling of ``target`` to fill; on success it replaces ``target``.
+
+    On an exception the sibling is removed and ``target`` is left as it was.
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    for leftover in _siblings(target):
+        shutil.rmtree(leftover, ignore_errors=True)
+    build = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=_BUILD))
+    try:
+        yield build
+        os.chmod(build, 0o755)
+        _swap(build, target)
+    except BaseException:
+        shutil.rmtree(build, ignore_errors=True)
+        raise
+
+
+def _swap(build: Path, target: Path) -> None:
+    old = None
+    if target.exists():
+        old = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=_OLD))
+        os.replace(target, old / target.name)
+    os.replace(build, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
