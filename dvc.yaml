@@ -6,6 +6,7 @@ stages:
       - src/zstl/sim
       - src/zstl/generation.py
       - src/zstl/data.py
+      - src/zstl/atomic.py
       - src/zstl/keys.py
       - src/zstl/kinematics.py
     params:
@@ -25,6 +26,7 @@ stages:
       - data/generated/main
       - src/zstl/stages/split.py
       - src/zstl/data.py
+      - src/zstl/atomic.py
     params:
       - seed
       - split
@@ -47,6 +49,7 @@ stages:
       - src/zstl/train.py
       - src/zstl/batches.py
       - src/zstl/checkpoint.py
+      - src/zstl/atomic.py
       - src/zstl/distributed.py
       - src/zstl/stages/train_embedding.py
     params:
@@ -76,6 +79,7 @@ stages:
       - src/zstl/train.py
       - src/zstl/batches.py
       - src/zstl/checkpoint.py
+      - src/zstl/atomic.py
       - src/zstl/distributed.py
       - src/zstl/stages/train_trajectory.py
     params:
@@ -123,6 +127,7 @@ stages:
       - src/zstl/kinematics.py
       - src/zstl/sim
       - src/zstl/data.py
+      - src/zstl/atomic.py
     params:
       - seed
       - evaluate

@@ -95,7 +95,7 @@ def main() -> None:
     }
     with tempfile.TemporaryDirectory() as tmp:
         write_dataset(params, keys.MAIN, args.samples, Path(tmp), params.data.workers)
-        data = load_split(tmp, params.lidar.context)
+        data = load_split(Path(tmp) / keys.MAIN, params.lidar.context)
         print(f"torch {torch.__version__}, text.model {params.text.model}, load average {_load()}")
         for name, cfg_params in configs.items():
             figures = bench_stage(name.split()[0], cfg_params, data, args.epochs)

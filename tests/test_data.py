@@ -1,10 +1,15 @@
+import hashlib
 import json
+import shutil
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
+from fault_fixtures import copy_generated, damage, flip_bit, manifest, rewrite_shard, shard_table
 from zstl import keys
-from zstl.data import DataError, load, scene_at, shard_files
+from zstl.data import DataError, dataset_entry, load, scene_at, shard_files, shard_path, write_table
 from zstl.sim.tasks import expert_poses, path_clearance
 from zstl.config import load_params
 
@@ -61,20 +66,108 @@ def test_split_sizes_and_disjoint(tiny_dataset):
     assert json.loads((tiny_dataset["root"] / "split.json").read_text())["train"] == 23
 
 
-def test_corrupt_shard_is_rejected_with_its_name(tiny_dataset, tmp_path):
-    src = shard_files(tiny_dataset["generated"] / "main")[0]
-    bad = tmp_path / "shard-00000.parquet"
-    bad.write_bytes(src.read_bytes()[: len(src.read_bytes()) // 2])
-    with pytest.raises(DataError, match=str(bad)):
-        load(tmp_path)
+def test_manifest_lists_every_shard_with_rows_and_hash(tiny_dataset):
+    info = manifest(tiny_dataset["generated"])
+    main = info["datasets"]["main"]
+    files = shard_files(tiny_dataset["generated"] / "main")
+    assert main["samples"] == 33 and [s["name"] for s in main["shards"]] == [f.name for f in files]
+    assert [s["rows"] for s in main["shards"]] == [16, 16, 1]
+    assert all(s["sha256"] == hashlib.sha256(f.read_bytes()).hexdigest() for s, f in zip(main["shards"], files))
+    assert {k: v["samples"] for k, v in info["datasets"].items()} == info["counts"]
+    splits = manifest(tiny_dataset["split"])["datasets"]
+    assert [splits[s]["samples"] for s in keys.SPLITS] == [23, 5, 5]
+
+
+def test_shards_are_written_with_page_checksums(tiny_dataset):
+    meta = pq.ParquetFile(shard_files(tiny_dataset["generated"] / "main")[0]).metadata
+    assert meta.num_row_groups == 1
+    with pytest.raises(OSError, match="CRC"):  # a flipped bit inside a data page fails the page CRC
+        data = bytearray(shard_files(tiny_dataset["generated"] / "main")[0].read_bytes())
+        data[len(data) // 2] ^= 1
+        pq.ParquetFile(pa.BufferReader(bytes(data)), page_checksum_verification=True).read()
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: (d / "shard-00001.parquet").unlink(), r"do not match the manifest .*: missing shard-00001.parquet"),
+        (lambda d: shutil.copy(d / "shard-00000.parquet", d / "shard-00003.parquet"), "extra shard-00003.parquet"),
+        (lambda d: flip_bit(d / "shard-00002.parquet"), r"shard-00002.parquet: SHA-256 .* differs from the manifest"),
+        (lambda d: (d.parent / "meta" / "info.json").unlink(), r"no manifest .* lists its shards \(shard-00000.parquet"),
+    ],
+    ids=["missing", "extra", "hash", "no-manifest"],
+)
+def test_shards_that_do_not_match_the_manifest_are_refused(tiny_dataset, tmp_path, change, message):
+    main = copy_generated(tiny_dataset, tmp_path / "generated") / "main"
+    change(main)
+    with pytest.raises(DataError, match=message):
+        load(main)
+
+
+def test_a_wrong_row_count_is_refused(tiny_dataset, tmp_path):
+    generated = copy_generated(tiny_dataset, tmp_path / "generated")
+    info = manifest(generated)
+    info["datasets"]["main"]["shards"][2]["rows"] = 2
+    (generated / "meta" / "info.json").write_text(json.dumps(info))
+    with pytest.raises(DataError, match="shard-00002.parquet: 1 rows, the manifest .* says 2"):
+        load(generated / "main")
+
+
+def test_a_truncated_shard_is_rejected_with_its_name(tiny_dataset, tmp_path):
+    main = copy_generated(tiny_dataset, tmp_path / "generated") / "main"
+    shard = main / "shard-00000.parquet"
+    rewrite_shard(main, 0, shard_table(main))
+    data = shard.read_bytes()[: shard.stat().st_size // 2]
+    info = manifest(main.parent)
+    info["datasets"]["main"]["shards"][0]["sha256"] = hashlib.sha256(data).hexdigest()
+    shard.write_bytes(data)
+    (main.parent / "meta" / "info.json").write_text(json.dumps(info))
+    with pytest.raises(DataError, match=f"corrupt or truncated shard {shard}"):
+        load(main)
+
+
+BAD_VALUES = [
+    (keys.SEGMENTS, [0.0, 1.0, 2.0, 3.0, 4.0], "segments has 5 values, which is not rows of 4"),
+    (keys.FREE_CELLS, [1, 0, 1], "free_cells has 3 values, which is not an n x n grid"),
+    (keys.START, None, "start is null"),
+    (keys.START, [0.0, float("nan"), 0.0], r"start is not finite \(value nan\)"),
+    (keys.BOXES, [0.0, 0.0, float("inf"), 1.0, 1.0], "boxes is not finite"),
+    (keys.LIDAR_HISTORY, 1.5, r"lidar_history is outside \[-1, 1\]"),
+    (keys.DEPTH, -0.25, r"depth is outside \[0, 1\]"),
+    (keys.ACTIONS, -2.0, r"actions is outside \[-1, 1\]"),
+    (keys.MASK, 2.0, "mask is not 0 or 1"),
+]
+
+
+@pytest.mark.parametrize("column, value, message", BAD_VALUES, ids=[f"{c}-{i}" for i, (c, _, _) in enumerate(BAD_VALUES)])
+def test_bad_content_names_the_shard_and_the_sample(tiny_dataset, tmp_path, column, value, message):
+    main = copy_generated(tiny_dataset, tmp_path / "generated") / "main"
+    sample = shard_table(main, 1).column(keys.SAMPLE_ID)[3].as_py()
+    shard = damage(main, column, 3, value, index=1)
+    with pytest.raises(DataError, match=f"{shard}: sample {sample}: {message}"):
+        load(main)
+
+
+def test_duplicate_ids_within_a_dataset_and_across_splits_are_refused(tiny_dataset, tmp_path):
+    main = copy_generated(tiny_dataset, tmp_path / "generated") / "main"
+    first = shard_table(main, 0).column(keys.SAMPLE_ID)[0].as_py()
+    shard = damage(main, keys.SAMPLE_ID, 0, first, index=1)
+    with pytest.raises(DataError, match=f"{shard}: sample {first}: the id is also in .*shard-00000.parquet"):
+        load(main)
+    split = tmp_path / "split"
+    shutil.copytree(tiny_dataset["split"], split)
+    leaked = shard_table(split / "train").column(keys.SAMPLE_ID)[0].as_py()
+    damage(split / "test", keys.SAMPLE_ID, 0, leaked)
+    with pytest.raises(DataError, match=f"sample {leaked} is also in .*train.*a sample may be in one split only"):
+        load(split / "test")
 
 
 def test_missing_dataset_and_wrong_schema(tmp_path):
     with pytest.raises(DataError, match="dataset not found"):
         load(tmp_path / "nope")
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    pq.write_table(pa.table({"sample_id": ["a"]}), tmp_path / "shard-00000.parquet")
+    main = tmp_path / "main"
+    entry = write_table(pa.table({"sample_id": ["a"]}), shard_path(main, 0))
+    (tmp_path / "meta").mkdir()
+    (tmp_path / "meta" / "info.json").write_text(json.dumps({"datasets": {"main": dataset_entry([entry])}}))
     with pytest.raises(DataError, match="has no column"):
-        load(tmp_path)
+        load(main)

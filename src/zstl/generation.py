@@ -2,7 +2,10 @@
 
 Sample ``i`` is a pure function of ``(seed, dataset, i)`` (``sim.samples.make_sample``)
 and shard ``k`` always holds samples ``k*shard_size ..``, so the shards are
-byte-identical whatever ``data.workers`` is.
+byte-identical whatever ``data.workers`` is. ``generate`` builds everything in a
+temporary sibling of its output directory and swaps it in, so the directory holds
+either the previous datasets or the complete new ones, with a manifest that lists
+each shard's rows and SHA-256 (``zstl.data``).
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ import torch
 
 from zstl import keys
 from zstl.config import Params, to_dict
-from zstl.data import atomic_write_json, rows_to_table, shard_path, write_table
+from zstl.atomic import replace_dir, write_json as atomic_write_json
+from zstl.data import MANIFEST, dataset_entry, rows_to_table, shard_path, write_table
 from zstl.progress import progress
 from zstl.sim.instructions import CATEGORIES
 from zstl.sim.samples import make_sample
@@ -50,23 +54,32 @@ class ShardTask:
     shard: int
 
 
-def shard_tasks(params: Params, counts: Mapping[str, int], out_dirs: Mapping[str, Path]) -> list[ShardTask]:
-    """Every shard of every dataset, largest datasets' shards first in index order."""
+@dataclass(frozen=True)
+class ShardResult:
+    """A written shard: its dataset, its manifest entry and its rows' light columns (for the stats)."""
+
+    dataset: str
+    entry: dict[str, Any]
+    light: list[dict]
+
+
+def shard_tasks(params: Params, counts: Mapping[str, int], root: Path) -> list[ShardTask]:
+    """Every shard of every dataset (in ``root/<dataset>``), in dataset and index order."""
     size = params.data.shard_size
-    return [ShardTask(name, n, out_dirs[name], k) for name, n in counts.items() for k in range(-(-n // size))]
+    return [ShardTask(name, n, root / name, k) for name, n in counts.items() for k in range(-(-n // size))]
 
 
-def _make_shard(params: Params, task: ShardTask) -> tuple[str, list[dict]]:
-    """Make and write one shard; return its dataset and its rows' light columns for the stats."""
+def _make_shard(params: Params, task: ShardTask) -> ShardResult:
+    """Make and write one shard."""
     first = task.shard * params.data.shard_size
     indices = range(first, min(first + params.data.shard_size, task.count))
     rows = [make_sample(params.data, params.lidar, params.seed, task.dataset, i) for i in indices]
-    write_table(rows_to_table(rows), shard_path(task.out_dir, task.shard))
-    return task.dataset, [{c: r[c] for c in LIGHT_COLUMNS} for r in rows]
+    entry = write_table(rows_to_table(rows), shard_path(task.out_dir, task.shard))
+    return ShardResult(task.dataset, entry, [{c: r[c] for c in LIGHT_COLUMNS} for r in rows])
 
 
-def iter_shards(params: Params, tasks: Sequence[ShardTask], workers: int) -> Iterator[tuple[str, list[dict]]]:
-    """Write ``tasks`` with ``workers`` processes, yielding each shard's light rows in task order.
+def iter_shards(params: Params, tasks: Sequence[ShardTask], workers: int) -> Iterator[ShardResult]:
+    """Write ``tasks`` with ``workers`` processes, yielding the results in task order.
 
     One pool serves all datasets and each worker writes whole shards, so the cores
     stay busy and no sample crosses a process boundary.
@@ -81,18 +94,31 @@ def iter_shards(params: Params, tasks: Sequence[ShardTask], workers: int) -> Ite
         yield from pool.imap(make, tasks)
 
 
-def write_datasets(params: Params, counts: Mapping[str, int], out_dirs: Mapping[str, Path], workers: int) -> dict[str, list[dict]]:
-    """Generate the datasets ``counts`` into their ``out_dirs``; return each one's light rows for the stats."""
+@dataclass
+class Written:
+    """What ``write_datasets`` wrote: each dataset's manifest entry and light rows."""
+
+    manifest: dict[str, dict[str, Any]]
+    light: dict[str, list[dict]]
+
+
+def write_datasets(params: Params, counts: Mapping[str, int], root: Path, workers: int) -> Written:
+    """Generate the datasets ``counts`` into ``root/<dataset>`` (no manifest)."""
+    shards: dict[str, list[dict]] = {name: [] for name in counts}
     light: dict[str, list[dict]] = {name: [] for name in counts}
-    shards = iter_shards(params, shard_tasks(params, counts, out_dirs), workers)
-    for name, rows in progress(shards, sum(counts.values()), "generate", "samples", size=lambda item: len(item[1])):
-        light[name].extend(rows)
-    return light
+    results = iter_shards(params, shard_tasks(params, counts, root), workers)
+    for result in progress(results, sum(counts.values()), "generate", "samples", size=lambda r: len(r.light)):
+        shards[result.dataset].append(result.entry)
+        light[result.dataset].extend(result.light)
+    return Written({name: dataset_entry(entries) for name, entries in shards.items()}, light)
 
 
-def write_dataset(params: Params, dataset: str, count: int, out_dir: Path, workers: int) -> list[dict]:
-    """Generate one dataset into ``out_dir`` shards; return its light rows."""
-    return write_datasets(params, {dataset: count}, {dataset: out_dir}, workers)[dataset]
+def write_dataset(params: Params, dataset: str, count: int, root: Path, workers: int) -> list[dict]:
+    """Generate one dataset into ``root/<dataset>``, with its manifest ``root/meta/info.json``;
+    return its light rows."""
+    written = write_datasets(params, {dataset: count}, root, workers)
+    atomic_write_json(root / MANIFEST, {"schema_version": keys.SCHEMA_VERSION, "datasets": written.manifest})
+    return written.light[dataset]
 
 
 def dataset_stats(rows: list[dict]) -> dict[str, Any]:
@@ -135,16 +161,18 @@ def generation_info(params: Params, sizes: dict[str, int]) -> dict[str, Any]:
 
 
 def generate(params: Params, out: Path) -> dict[str, Any]:
-    """Write the main set and the zero-shot sets under ``out``, then ``meta/info.json`` and
-    ``meta/stats.json``. Returns the throughput figures."""
+    """Build the main set and the zero-shot sets, ``meta/info.json`` (the manifest) and
+    ``meta/stats.json`` in a temporary sibling of ``out``, then swap it in for ``out``.
+    Returns the throughput figures."""
     start = time.perf_counter()
     sizes = dataset_sizes(params)
     counts = {name: n for name, n in sizes.items() if n}
-    light = write_datasets(params, counts, {name: out / name for name in counts}, params.data.workers)
-    stats = {name: dataset_stats(rows) for name, rows in light.items()}
+    with replace_dir(out) as build:
+        written = write_datasets(params, counts, build, params.data.workers)
+        stats = {name: dataset_stats(rows) for name, rows in written.light.items()}
+        atomic_write_json(build / "meta" / "stats.json", stats)
+        atomic_write_json(build / MANIFEST, {**generation_info(params, sizes), "datasets": written.manifest})
     seconds = time.perf_counter() - start
-    atomic_write_json(out / "meta" / "stats.json", stats)
-    atomic_write_json(out / "meta" / "info.json", generation_info(params, sizes))
     total = sum(sizes.values())
     return {
         "samples": total,
