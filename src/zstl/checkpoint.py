@@ -11,14 +11,20 @@ A model directory (``--out`` of a training stage) holds:
 Everything stored is tensors or plain containers of primitives, so both load with
 ``torch.load(weights_only=True)``. Saving writes a temporary file in the same
 directory and renames it over the target: a crash never leaves a partial checkpoint.
+Beside each checkpoint, ``<name>.sha256`` (``sha256sum`` format) holds its SHA-256;
+``load`` refuses a file whose hash it does not list, a payload that is not a zstl
+checkpoint (a dict with ``kind``, ``params`` and ``model``), and any pickled object.
+While a checkpoint is replaced the hash file lists the old and the new hash, so a
+crash between the renames leaves a loadable pair.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
-import os
+import pickle
 import random
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +32,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from zstl.atomic import write_bytes
 from zstl.config import Params, params_from_dict, to_dict
-from zstl.errors import UserError
+from zstl.errors import CheckpointError, UserError
 from zstl.models import build_embedding_model, build_trajectory_model
 
 BEST = "best.pt"
@@ -35,50 +42,96 @@ LAST = "last.pt"
 KINDS = ("embedding", "trajectory")
 
 
-class CheckpointError(UserError, RuntimeError):
-    """A checkpoint is missing, unreadable or of the wrong kind."""
+REQUIRED = ("kind", "params", "model")
+WEIGHTS_ONLY_REFUSAL = "Unsupported global"  # how torch words its refusal of a pickled object
+
+
+def digest_path(path: Path) -> Path:
+    """The SHA-256 file beside checkpoint ``path``: ``<name>.sha256``."""
+    return path.with_name(f"{path.name}.sha256")
+
+
+def _listed_hashes(path: Path) -> list[str]:
+    digest = digest_path(path)
+    return [line.split()[0] for line in digest.read_text().splitlines() if line.strip()] if digest.is_file() else []
+
+
+def _hash_lines(path: Path, hashes: list[str]) -> bytes:
+    return "".join(f"{h}  {path.name}\n" for h in dict.fromkeys(hashes)).encode()
 
 
 def save(path: Path, state: dict[str, Any]) -> None:
-    """``torch.save`` to a temporary file beside ``path``, then rename it over ``path``."""
+    """``torch.save`` ``state`` to ``path`` atomically, with its SHA-256 beside it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(state, f)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    data = buffer.getvalue()
+    new, old = hashlib.sha256(data).hexdigest(), _listed_hashes(path)[:1]
+    write_bytes(digest_path(path), _hash_lines(path, [new, *old]))
+    write_bytes(path, data)
+    write_bytes(digest_path(path), _hash_lines(path, [new]))
 
 
 def remove_stale(directory: Path) -> None:
-    """Delete ``best.pt``, ``last.pt`` and leftover temporary files of a previous run."""
+    """Delete ``best.pt``, ``last.pt``, their hash files and leftover temporary files of a previous run."""
     for name in (BEST, LAST):
         (directory / name).unlink(missing_ok=True)
-    for tmp in directory.glob(".*.pt.*.tmp"):
+        digest_path(directory / name).unlink(missing_ok=True)
+    for tmp in [*directory.glob(".*.pt.*.tmp"), *directory.glob(".*.pt.sha256.*.tmp")]:
         tmp.unlink()
 
 
-def load(path: Path) -> dict[str, Any]:
-    """A checkpoint's contents on the CPU; ``CheckpointError`` if it can't be read."""
-    path = Path(path)
+def _verified_bytes(path: Path) -> bytes:
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path} (train the model first, e.g. `dvc repro`)")
+    data = path.read_bytes()
+    hashes = _listed_hashes(path)
+    if not hashes:
+        raise CheckpointError(f"checkpoint {path} has no SHA-256 file {digest_path(path).name} beside it: it was not saved by zstl, or was copied without it")
+    if hashlib.sha256(data).hexdigest() not in hashes:
+        raise CheckpointError(f"checkpoint {path} does not match its SHA-256 in {digest_path(path).name}: the file is corrupt or was changed")
+    return data
+
+
+def _unpickle(path: Path, data: bytes) -> Any:
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # unpickling errors have no common base class
+        return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        if WEIGHTS_ONLY_REFUSAL not in str(exc):
+            raise CheckpointError(f"cannot read checkpoint {path}: {exc.__class__.__name__}: {exc}") from None
+        raise CheckpointError(
+            f"{path} is not a zstl checkpoint: it holds pickled Python objects, which zstl refuses to load; "
+            "it must not be loaded with torch.load(weights_only=False), which would run its code"
+        ) from None
+    except Exception as exc:  # torch raises many unrelated types for a damaged archive
         raise CheckpointError(f"cannot read checkpoint {path}: {exc.__class__.__name__}: {exc}") from None
+
+
+def load(path: Path) -> dict[str, Any]:
+    """A checkpoint's contents on the CPU, after checking its SHA-256 and its payload;
+    ``CheckpointError`` naming the file if it can't be read or is not a zstl checkpoint."""
+    path = Path(path)
+    state = _unpickle(path, _verified_bytes(path))
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path} is not a zstl checkpoint: it holds a {type(state).__name__}, not a dict")
+    missing = [k for k in REQUIRED if k not in state]
+    if missing:
+        raise CheckpointError(f"{path} is not a zstl checkpoint: it has no {', '.join(repr(k) for k in missing)}")
+    if state["kind"] not in KINDS or not isinstance(state["params"], str) or not isinstance(state["model"], dict):
+        raise CheckpointError(f"{path} is not a zstl checkpoint: 'kind', 'params' or 'model' has the wrong type")
+    return state
 
 
 def params_json(params: Params) -> str:
     return json.dumps(to_dict(params), sort_keys=True)
 
 
-def params_of(state: dict[str, Any]) -> Params:
-    return params_from_dict(json.loads(state["params"]))
+def params_of(state: dict[str, Any], path: Path | None = None) -> Params:
+    """The params a checkpoint was trained with; ``CheckpointError`` (naming ``path``) if invalid."""
+    try:
+        return params_from_dict(json.loads(state["params"]))
+    except (UserError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"checkpoint {path}: its params are not valid: {exc}") from None
 
 
 def rng_state() -> dict[str, Any]:
@@ -119,7 +172,10 @@ def model_state(model: nn.Module, params: Params) -> dict[str, Any]:
 
 def restore_model(model: nn.Module, state: dict[str, Any], params: Params) -> None:
     """Load a ``model_state`` into ``model``; only a frozen text backbone may be absent."""
-    missing, unexpected = model.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except RuntimeError as exc:  # tensor shapes differ
+        raise CheckpointError(f"checkpoint does not match the model: {str(exc).splitlines()[-1].strip()}") from None
     missing = [k for k in missing if not (params.text.freeze and k.startswith(FROZEN_TEXT_PREFIX))]
     if missing or unexpected:
         raise CheckpointError(f"checkpoint does not match the model: missing {missing[:5]}, unexpected {unexpected[:5]}")
@@ -159,7 +215,7 @@ def load_model(
     state = load(path)
     if state.get("kind") != kind:
         raise CheckpointError(f"{path} holds a {state.get('kind')!r} model, expected {kind!r}")
-    params = params_of(state)
+    params = params_of(state, path)
     model = build_model(kind, params)
     restore_model(model, state["model"], params)
     return model.to(device).eval(), params

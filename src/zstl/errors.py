@@ -6,3 +6,7 @@ The CLI reports a ``UserError`` as one ``error:`` line and exit status 2.
 
 class UserError(Exception):
     """Bad input: the message names the problem and how to fix it."""
+
+
+class CheckpointError(UserError, RuntimeError):
+    """A checkpoint is missing, unreadable, altered or of the wrong kind."""
