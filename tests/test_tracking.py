@@ -1,3 +1,6 @@
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -67,3 +70,28 @@ def test_failed_stage_marks_its_run_failed_and_disabled_runs_record_nothing(repo
     client = MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name(tracking.EXPERIMENT).experiment_id])
     assert [r.info.status for r in runs] == ["FAILED"]
+
+
+def test_a_run_whose_process_died_is_marked_killed_when_the_next_run_starts(repo):
+    client = MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
+    experiment = tracking.experiment_id(client, repo)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    owner = tracking.owner_tags()
+    orphan = client.create_run(experiment, tags={**owner, "zstl.pid": str(dead.pid), "zstl.pid_start": "1"}).info.run_id
+    alive = client.create_run(experiment, tags=owner).info.run_id
+    elsewhere = client.create_run(experiment, tags={**owner, "zstl.host": "another-host", "zstl.pid": str(dead.pid)}).info.run_id
+    with tracking.start_run("train-trajectory", {}):
+        assert client.get_run(orphan).info.status == "KILLED"
+    assert client.get_run(orphan).info.end_time is not None
+    assert client.get_run(alive).info.status == "RUNNING"  # this very process: still alive
+    assert client.get_run(elsewhere).info.status == "RUNNING"  # another host's: cannot tell
+
+
+def test_an_interrupted_stage_marks_its_run_killed(repo):
+    with pytest.raises(KeyboardInterrupt):
+        with tracking.start_run("train-embedding", {}):
+            raise KeyboardInterrupt
+    client = MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
+    (run,) = client.search_runs([client.get_experiment_by_name(tracking.EXPERIMENT).experiment_id])
+    assert run.info.status == "KILLED" and run.data.tags["zstl.pid"] == str(os.getpid())

@@ -10,6 +10,10 @@
 * One run per stage execution, tagged with the git commit, ``DVC_EXP_NAME`` and the
   stage; params flattened (``embedding.pairs.text-depth``); per-epoch metrics.
 * Only rank 0 tracks: on other ranks ``start_run`` yields a run that does nothing.
+* A run ends ``FINISHED``, ``FAILED`` (an exception) or ``KILLED`` (interrupted). A run
+  whose process died without ending it (``kill -9``, power loss) is marked ``KILLED``
+  when the next run starts: each run is tagged with its host, pid and the pid's start
+  time, and a ``RUNNING`` run of this host whose process is gone is ended.
 * MLflow telemetry is off (``MLFLOW_DISABLE_TELEMETRY``).
 
 Open the UI with ``mlflow ui --backend-store-uri sqlite:///mlflow.db`` at the repo root.
@@ -18,7 +22,9 @@ Open the UI with ``mlflow ui --backend-store-uri sqlite:///mlflow.db`` at the re
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
@@ -78,6 +84,46 @@ def experiment_id(client: MlflowClient, root: Path) -> str:
     return client.create_experiment(EXPERIMENT, artifact_location=(root / "mlartifacts").resolve().as_uri())
 
 
+def process_start(pid: int) -> str:
+    """The start time of process ``pid`` in clock ticks since boot (Linux), so a reused pid is
+    told apart; ``""`` where unknown."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return ""
+
+
+def process_alive(pid: int, started: str) -> bool:
+    """Whether process ``pid``, started at ``started`` (``process_start``), is still running."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # another user's process: it exists
+    return not started or process_start(pid) in ("", started)
+
+
+def owner_tags() -> dict[str, str]:
+    """The tags that say which process owns a run."""
+    return {"zstl.host": socket.gethostname(), "zstl.pid": str(os.getpid()), "zstl.pid_start": process_start(os.getpid())}
+
+
+def end_orphaned_runs(client: MlflowClient, experiment: str) -> list[str]:
+    """Mark ``KILLED`` the ``RUNNING`` runs of this host whose process has died; return their ids."""
+    host = socket.gethostname().replace("'", "")
+    running = client.search_runs(
+        [experiment], filter_string=f"attributes.status = 'RUNNING' and tags.`zstl.host` = '{host}'", max_results=1000
+    )
+    orphans = []
+    for run in running:
+        tags = run.data.tags
+        if tags.get("zstl.pid", "").isdigit() and not process_alive(int(tags["zstl.pid"]), tags.get("zstl.pid_start", "")):
+            client.set_terminated(run.info.run_id, "KILLED", end_time=int(time.time() * 1000))
+            orphans.append(run.info.run_id)
+    return orphans
+
+
 class Run:
     """One MLflow run (``client`` None: a run that records nothing, on ranks other than 0)."""
 
@@ -109,7 +155,8 @@ class Run:
 
 @contextmanager
 def start_run(stage: str, params: Mapping[str, Any], *, enabled: bool = True) -> Iterator[Run]:
-    """A run of ``stage`` with ``params`` (already flattened) logged; ended FINISHED or FAILED."""
+    """A run of ``stage`` with ``params`` (already flattened) logged; ended FINISHED, FAILED or
+    KILLED. Orphaned runs of dead processes are ended first (``end_orphaned_runs``)."""
     if not enabled:
         yield Run()
         return
@@ -123,12 +170,17 @@ def start_run(stage: str, params: Mapping[str, Any], *, enabled: bool = True) ->
         "dvc_exp_name": os.environ.get("DVC_EXP_NAME", ""),
         "mlflow.runName": f"{stage} {os.environ.get('DVC_EXP_NAME', '')}".strip(),
     }
-    info = client.create_run(experiment_id(client, root), tags=tags).info
+    experiment = experiment_id(client, root)
+    end_orphaned_runs(client, experiment)
+    info = client.create_run(experiment, tags={**tags, **owner_tags()}).info
     run = Run(client, info.run_id)
     run.log_params(params)
     try:
         yield run
-    except BaseException:
+    except Exception:
         client.set_terminated(info.run_id, "FAILED")
+        raise
+    except BaseException:  # KeyboardInterrupt, SystemExit
+        client.set_terminated(info.run_id, "KILLED")
         raise
     client.set_terminated(info.run_id, "FINISHED")
