@@ -43,7 +43,6 @@ KINDS = ("embedding", "trajectory")
 
 
 REQUIRED = ("kind", "params", "model")
-WEIGHTS_ONLY_REFUSAL = "Unsupported global"  # how torch words its refusal of a pickled object
 
 
 def digest_path(path: Path) -> Path:
@@ -96,15 +95,16 @@ def _verified_bytes(path: Path) -> bytes:
 def _unpickle(path: Path, data: bytes) -> Any:
     try:
         return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        if WEIGHTS_ONLY_REFUSAL not in str(exc):
-            raise CheckpointError(f"cannot read checkpoint {path}: {exc.__class__.__name__}: {exc}") from None
+    except pickle.UnpicklingError as exc:  # torch's text advises weights_only=False: never repeat it
+        if "global" not in str(exc).lower():
+            raise CheckpointError(f"cannot read checkpoint {path}: it is not a torch checkpoint file") from None
         raise CheckpointError(
             f"{path} is not a zstl checkpoint: it holds pickled Python objects, which zstl refuses to load; "
             "it must not be loaded with torch.load(weights_only=False), which would run its code"
         ) from None
     except Exception as exc:  # torch raises many unrelated types for a damaged archive
-        raise CheckpointError(f"cannot read checkpoint {path}: {exc.__class__.__name__}: {exc}") from None
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc.__class__.__name__}: {reason}") from None
 
 
 def load(path: Path) -> dict[str, Any]:

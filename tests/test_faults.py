@@ -1,0 +1,346 @@
+"""Fault injection: bad input and interrupted runs, one test per case.
+
+Every refusal is checked the same way (``refused``): exit status 2, exactly one
+``error:`` line on stderr naming the problem, no traceback, and the outputs of the
+previous good run left byte for byte as they were (``snapshot``). Commands run
+in-process through ``zstl.cli.main``; only the ``kill -9`` cases use a subprocess.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import pytest
+import torch
+import yaml
+from mlflow.tracking import MlflowClient
+
+from conftest import tiny_params_dict
+from eval_fixtures import tiny_models  # noqa: F401  (fixture)
+from fault_fixtures import copy_generated, damage, flip_bit, rewrite_shard, shard_table
+from train_fixtures import stage_args, tiny_train_params, write_params
+from zstl import checkpoint, keys
+from zstl.cli import main
+from zstl.data import MANIFEST
+
+# ----- helpers -------------------------------------------------------------------------
+
+
+def snapshot(*roots: Path) -> dict[Path, bytes]:
+    """Every file under ``roots`` (which may not exist) with its bytes."""
+    return {p: p.read_bytes() for root in roots if root.exists() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def run_cli(capsys: pytest.CaptureFixture, args: list[str]) -> tuple[int, str]:
+    """``zstl ARGS`` in-process: the exit status and stderr (argparse's own exits included)."""
+    try:
+        rc = main([str(a) for a in args])
+    except SystemExit as exc:
+        rc = exc.code
+    except Exception as exc:  # what a user would see as a traceback
+        rc = f"a traceback ({exc.__class__.__name__}: {exc})"
+    return rc, capsys.readouterr().err
+
+
+def refused(capsys: pytest.CaptureFixture, args: list, *patterns: str, keep: tuple[Path, ...] = ()) -> str:
+    """Run ``zstl ARGS``, expecting exit 2 and one ``error:`` line matching every pattern, with
+    the files under ``keep`` unchanged; returns the error line."""
+    before = snapshot(*keep)
+    rc, err = run_cli(capsys, args)
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert rc == 2 and len(lines) == 1, f"exit {rc}, stderr:\n{err}"
+    assert "Traceback" not in err
+    for pattern in patterns:
+        assert re.search(pattern, lines[0]), f"{pattern!r} not in {lines[0]!r}"
+    assert snapshot(*keep) == before, "the previous outputs changed"
+    return lines[0]
+
+
+def split_args(params: Path, data: Path, root: Path) -> list:
+    return ["split", "--params", params, "--data", data, "--out", root / "split", "--metrics", root / "split.json"]
+
+
+@pytest.fixture
+def previous(tiny_dataset: dict[str, Path], tmp_path: Path) -> dict[str, Path]:
+    """A workspace holding the outputs of a good run: ``generated/``, ``split/`` and their metrics."""
+    generated = copy_generated(tiny_dataset, tmp_path / "generated")
+    shutil.copytree(tiny_dataset["split"], tmp_path / "split")
+    (tmp_path / "split.json").write_text('{"good": true}\n')
+    (tmp_path / "generate.json").write_text('{"good": true}\n')
+    return {"params": tiny_dataset["params"], "generated": generated, "main": generated / keys.MAIN, "root": tmp_path}
+
+
+def outputs(ws: dict[str, Path]) -> tuple[Path, ...]:
+    return (ws["root"] / "split", ws["root"] / "split.json")
+
+
+def write_yaml(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+# ----- datasets: complete or absent --------------------------------------------------
+
+
+def _kill_when(proc: subprocess.Popen, ready: Callable[[], bool], timeout: float = 240) -> None:
+    deadline = time.monotonic() + timeout
+    while not ready():
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
+def test_generate_killed_after_6_shards_leaves_the_previous_datasets(previous, capsys):
+    raw = tiny_params_dict()
+    raw["data"].update(num_samples=30, shard_size=1, zs_instructions_samples=0, zs_layouts_samples=0)
+    params = write_params(previous["root"] / "params-30.yaml", raw)
+    out, metrics = previous["generated"], previous["root"] / "generate.json"
+    before = snapshot(out, metrics)
+    command = [sys.executable, "-m", "zstl.cli", "generate", "--params", str(params), "--out", str(out), "--metrics", str(metrics)]
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    _kill_when(proc, lambda: len(list(out.parent.glob(f".{out.name}.*/main/shard-*.parquet"))) >= 6)
+    assert snapshot(out, metrics) == before
+    (partial,) = out.parent.glob(f".{out.name}.*.partial")
+    refused(capsys, split_args(previous["params"], partial / keys.MAIN, previous["root"]), "no manifest", keep=outputs(previous))
+    assert run_cli(capsys, split_args(previous["params"], previous["main"], previous["root"]))[0] == 0
+
+
+def test_generate_rerun_with_fewer_samples_replaces_the_folder(previous, capsys):
+    raw = tiny_params_dict()
+    raw["data"].update(num_samples=20, shard_size=8, zs_instructions_samples=0, zs_layouts_samples=0)
+    params = write_params(previous["root"] / "params-20.yaml", raw)
+    args = ["generate", "--params", params, "--out", previous["generated"], "--metrics", previous["root"] / "generate.json"]
+    assert run_cli(capsys, args)[0] == 0
+    assert sorted(p.name for p in previous["main"].iterdir()) == [f"shard-0000{i}.parquet" for i in range(3)]
+    assert not (previous["generated"] / keys.ZS_INSTRUCTIONS).exists()
+    assert run_cli(capsys, split_args(params, previous["main"], previous["root"]))[0] == 0
+    assert json.loads((previous["root"] / "split.json").read_text())["total"] == 20
+
+
+def test_a_shard_left_from_an_older_run_is_refused(previous, capsys):
+    shutil.copy(previous["main"] / "shard-00001.parquet", previous["main"] / "shard-00007.parquet")
+    refused(capsys, split_args(previous["params"], previous["main"], previous["root"]), r"extra shard-00007\.parquet", keep=outputs(previous))
+
+
+def test_a_duplicated_shard_is_refused(previous, capsys):
+    first = shard_table(previous["main"], 0)
+    rewrite_shard(previous["main"], 1, first)  # registered in the manifest: only the ids are wrong
+    sample = first.column(keys.SAMPLE_ID)[0].as_py()
+    refused(capsys, split_args(previous["params"], previous["main"], previous["root"]), f"sample {sample}: the id is also in", keep=outputs(previous))
+
+
+@pytest.mark.parametrize(
+    "column, value, message",
+    [
+        (keys.SEGMENTS, [0.0, 1.0, 2.0], "segments has 3 values, which is not rows of 4"),
+        (keys.FREE_CELLS, [1, 1, 1, 1, 1, 1], "free_cells has 6 values, which is not an n x n grid"),
+        (keys.START, None, "start is null"),
+    ],
+    ids=["segments", "free_cells", "null-start"],
+)
+def test_a_variable_length_row_of_the_wrong_size_stops_split_and_training(previous, capsys, column, value, message):
+    sample = shard_table(previous["main"], 1).column(keys.SAMPLE_ID)[2].as_py()
+    shard = damage(previous["main"], column, 2, value, index=1)
+    named = rf"{re.escape(str(shard))}: sample {sample}: {message}"
+    refused(capsys, split_args(previous["params"], previous["main"], previous["root"]), named, keep=outputs(previous))
+    if column == keys.FREE_CELLS:
+        return  # the training stages do not read the free-cell grid
+    train = previous["root"] / "split" / "train"
+    sample = shard_table(train, 0).column(keys.SAMPLE_ID)[0].as_py()
+    damage(train, column, 0, value)
+    args = stage_args("train-embedding", previous["params"], previous["root"] / "split", previous["root"] / "emb", previous["root"] / "emb.csv")
+    refused(capsys, args, f"sample {sample}: {message}")
+    assert not (previous["root"] / "emb").exists()
+
+
+def test_one_flipped_bit_in_a_shard_is_refused(previous, capsys):
+    flip_bit(previous["main"] / "shard-00001.parquet")
+    refused(capsys, split_args(previous["params"], previous["main"], previous["root"]), r"shard-00001\.parquet: SHA-256 .* differs from the manifest", keep=outputs(previous))
+
+
+def test_nan_in_a_test_sample_is_refused_by_evaluate_and_metrics_stay(previous, tiny_models, capsys):
+    root = previous["root"]
+    sample = shard_table(root / "split" / "test").column(keys.SAMPLE_ID)[1].as_py()
+    damage(root / "split" / "test", keys.START, 1, [0.0, float("nan"), 0.0])
+    metrics, out = root / "metrics", root / "eval"
+    metrics.mkdir()
+    (metrics / "trajectory.json").write_text('{"good": true}\n')
+    args = ["evaluate", "--params", previous["params"], "--splits", root / "split", "--generated", previous["generated"]]
+    args += ["--trajectory", tiny_models["trajectory"], "--embedding", tiny_models["embedding"], "--metrics-dir", metrics, "--out", out]
+    refused(capsys, args, f"sample {sample}: start is not finite", keep=(metrics,))
+    assert not out.exists()
+
+
+# ----- checkpoints ---------------------------------------------------------------------
+
+
+SCENE = {"boxes": [[1.5, 0.0, 0.3, 0.3, 0.0]], "start": [0.0, 0.0, 0.0]}
+
+
+def predict_args(model: Path, scene: Path, instruction: str = "go around the obstacle ahead") -> list:
+    return ["predict", "--checkpoint", model, "--scene", scene, "--instruction", instruction]
+
+
+def scene_file(tmp_path: Path, scene: dict) -> Path:
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(scene))
+    return path
+
+
+@pytest.fixture
+def model_copy(tiny_models, tmp_path) -> Path:
+    """A copy of the tiny trajectory model directory."""
+    return Path(shutil.copytree(tiny_models["trajectory"], tmp_path / "trajectory"))
+
+
+def test_256_flipped_bytes_in_best_pt_are_refused(model_copy, tmp_path, capsys):
+    best = model_copy / checkpoint.BEST
+    data = bytearray(best.read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 256] = bytes(b ^ 0xFF for b in data[len(data) // 2 : len(data) // 2 + 256])
+    best.write_bytes(bytes(data))
+    refused(capsys, predict_args(model_copy, scene_file(tmp_path, SCENE)), r"best\.pt does not match its SHA-256")
+
+
+@pytest.mark.parametrize(
+    "state, message",
+    [(torch.zeros(4), "holds a Tensor, not a dict"), ({"kind": "trajectory", "model": {}}, "has no 'params'")],
+    ids=["bare-tensor", "no-params"],
+)
+def test_a_pt_that_is_not_a_checkpoint_is_refused(model_copy, tmp_path, capsys, state, message):
+    checkpoint.save(model_copy / checkpoint.BEST, state)
+    refused(capsys, predict_args(model_copy, scene_file(tmp_path, SCENE)), rf"best\.pt is not a zstl checkpoint: it {message}")
+    torch.save(state, model_copy / checkpoint.BEST)  # written without zstl: no hash file to match
+    checkpoint.digest_path(model_copy / checkpoint.BEST).unlink()
+    refused(capsys, predict_args(model_copy, scene_file(tmp_path, SCENE)), r"best\.pt has no SHA-256 file")
+
+
+class _Exploit:
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.mkdir, (str(self.marker),))
+
+
+def test_a_malicious_pickle_is_refused_without_the_unsafe_advice(model_copy, tmp_path, capsys):
+    marker = tmp_path / "the-pickle-ran"
+    checkpoint.save(model_copy / checkpoint.BEST, {"kind": "trajectory", "params": "{}", "model": {}, "x": _Exploit(marker)})
+    line = refused(
+        capsys,
+        predict_args(model_copy, scene_file(tmp_path, SCENE)),
+        r"best\.pt is not a zstl checkpoint",
+        r"must not be loaded with torch\.load\(weights_only=False\)",
+    )
+    assert "Weights only load failed" not in line and "re-running" not in line.lower()
+    assert not marker.exists()
+
+
+# ----- params (the config loader and `zstl check-params`) --------------------------------
+
+
+@pytest.mark.parametrize(
+    "section, key, value",
+    [("data", "horizon", 30), ("lidar", "num_rays", 180), ("camera", "image_size", 64)],
+    ids=["data.horizon", "lidar.num_rays", "camera.image_size"],
+)
+def test_values_fixed_by_the_dataset_schema_are_refused(previous, capsys, section, key, value):
+    raw = tiny_params_dict()
+    (raw["data"]["camera"] if section == "camera" else raw[section])[key] = value
+    params = write_params(previous["root"] / "bad.yaml", raw)
+    args = ["generate", "--params", params, "--out", previous["generated"], "--metrics", previous["root"] / "generate.json"]
+    refused(capsys, args, key, keep=(previous["generated"], previous["root"] / "generate.json"))
+
+
+def _params_text(drop: str | None = None) -> str:
+    raw = tiny_params_dict()
+    raw.pop(drop, None)
+    return yaml.safe_dump(raw)
+
+
+@pytest.mark.parametrize("text, pattern", [(_params_text(drop="data"), r"\bdata\b"), ("", r"params|empty")], ids=["no-data-section", "empty-file"])
+def test_a_missing_section_or_an_empty_file_is_refused(previous, capsys, text, pattern):
+    params = write_yaml(previous["root"] / "bad.yaml", text)
+    refused(capsys, split_args(params, previous["main"], previous["root"]), pattern, keep=outputs(previous))
+
+
+def test_a_duplicate_yaml_key_is_refused(previous, capsys):
+    params = write_yaml(previous["root"] / "bad.yaml", _params_text() + "w_coll: 3.0\n")
+    refused(capsys, split_args(params, previous["main"], previous["root"]), r"(?i)duplicate", "w_coll", keep=outputs(previous))
+
+
+def test_check_params_refuses_a_key_no_stage_reads(tmp_path, capsys):
+    """What ``dvc exp run -S +new_key=3`` writes into params.yaml."""
+    params = write_yaml(tmp_path / "params.yaml", _params_text() + "new_key: 3\n")
+    refused(capsys, ["check-params", "--params", params], "new_key")
+    assert run_cli(capsys, ["check-params", "--params", write_yaml(tmp_path / "ok.yaml", _params_text())])[0] == 0
+
+
+# ----- zstl predict ----------------------------------------------------------------------
+
+
+def test_a_5000_character_instruction_is_refused(tiny_models, tmp_path, capsys):
+    refused(capsys, predict_args(tiny_models["trajectory"], scene_file(tmp_path, SCENE), "a" * 5000), r"(?i)character")
+
+
+def test_an_emoji_only_instruction_is_refused_as_all_unknown_tokens(tiny_models, tmp_path, capsys):
+    refused(capsys, predict_args(tiny_models["trajectory"], scene_file(tmp_path, SCENE), "\U0001f916\U0001f697\U0001f6a7"), r"(?i)unknown")
+
+
+def test_more_primitives_than_the_cap_are_refused(tiny_models, tmp_path, capsys):
+    # 600, over the default cap of 500: the issue's 10,000 would take ~40 s and ~7 GB without a cap
+    boxes = [[-3.5 + 0.01 * (i % 700), 3.5, 0.004, 0.004, 0.0] for i in range(600)]
+    scene = scene_file(tmp_path, {**SCENE, "boxes": boxes})
+    refused(capsys, predict_args(tiny_models["trajectory"], scene), "500", r"predict\.max_primitives")
+
+
+def test_an_approach_pose_outside_the_arena_is_refused(tiny_models, tmp_path, capsys):
+    scene = scene_file(tmp_path, {**SCENE, "approach": [[50.0, 50.0, 0.0]]})
+    refused(capsys, predict_args(tiny_models["trajectory"], scene), r"approach", r"arena")
+
+
+def test_scene_errors_are_reported_before_the_model_loads(tmp_path, capsys):
+    scene = scene_file(tmp_path, {**SCENE, "approach": [[50.0, 50.0, 0.0]]})
+    line = refused(capsys, predict_args(tmp_path / "no-such-model", scene), r"arena")
+    assert "checkpoint" not in line
+
+
+# ----- MLflow ------------------------------------------------------------------------------
+
+
+def _running_runs(db: Path) -> int:
+    try:
+        with sqlite3.connect(db) as connection:
+            return connection.execute("SELECT COUNT(*) FROM runs WHERE status = 'RUNNING'").fetchone()[0]
+    except sqlite3.Error:  # not created yet
+        return 0
+
+
+def test_a_run_killed_during_training_is_marked_killed_when_the_stage_restarts(tiny_dataset, tmp_path, monkeypatch, capsys):
+    raw = tiny_train_params(embedding={"epochs": 1})
+    raw["split"].update(train=0.25, val=0.07, test=0.68)  # 8 train and 2 val samples: a quick epoch
+    params = write_params(tmp_path / "params.yaml", raw)
+    assert run_cli(capsys, split_args(params, tiny_dataset["generated"] / keys.MAIN, tmp_path))[0] == 0
+    db = tmp_path / "mlflow.db"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{db}")
+    args = stage_args("train-embedding", params, tmp_path / "split", tmp_path / "embedding", tmp_path / "embedding.csv")
+    proc = subprocess.Popen([sys.executable, "-m", "zstl.cli", *args], stderr=subprocess.PIPE, text=True)
+    _kill_when(proc, lambda: _running_runs(db) == 1)  # killed during its first epoch
+    client = MlflowClient(tracking_uri=f"sqlite:///{db}")
+    experiment = client.get_experiment_by_name("zstl").experiment_id
+    (killed,) = client.search_runs([experiment])
+    assert killed.info.status == "RUNNING"
+    assert run_cli(capsys, args)[0] == 0
+    statuses = {r.info.run_id: r.info.status for r in client.search_runs([experiment])}
+    assert statuses.pop(killed.info.run_id) == "KILLED" and list(statuses.values()) == ["FINISHED"]
