@@ -9,7 +9,7 @@ import pytest
 
 from fault_fixtures import copy_generated, damage, flip_bit, manifest, rewrite_shard, shard_table
 from zstl import keys
-from zstl.data import DataError, dataset_entry, load, scene_at, shard_files, shard_path, write_table
+from zstl.data import DataError, dataset_entry, load, scene_at, shard_files, shard_path, verify, write_table
 from zstl.sim.tasks import expert_poses, path_clearance
 from zstl.config import load_params
 
@@ -171,3 +171,11 @@ def test_missing_dataset_and_wrong_schema(tmp_path):
     (tmp_path / "meta" / "info.json").write_text(json.dumps({"datasets": {"main": dataset_entry([entry])}}))
     with pytest.raises(DataError, match="has no column"):
         load(main)
+
+
+def test_verify_hashes_every_shard_without_decoding(tiny_dataset, tmp_path):
+    main = copy_generated(tiny_dataset, tmp_path / "generated") / "main"
+    assert verify(main) == sum(f.stat().st_size for f in shard_files(main))
+    flip_bit(main / "shard-00001.parquet")
+    with pytest.raises(DataError, match="shard-00001.parquet: SHA-256"):
+        verify(main)

@@ -187,12 +187,30 @@ def read_table(path: str | Path, columns: Sequence[str] | None = None) -> pa.Tab
     return table if columns is None or keys.SAMPLE_ID in columns else table.drop_columns([keys.SAMPLE_ID])
 
 
+def verified_bytes(file: Path, entry: dict[str, Any]) -> bytes:
+    """The bytes of shard ``file`` after checking them against its manifest ``entry``'s SHA-256."""
+    data = file.read_bytes()
+    digest = sha256(data)
+    if digest != entry["sha256"]:
+        raise DataError(
+            f"{file}: SHA-256 {digest[:12]}... differs from the manifest {manifest_path(file.parent)} "
+            f"({entry['sha256'][:12]}...): the file changed after it was written"
+        )
+    return data
+
+
+def verify(path: str | Path) -> int:
+    """Check a dataset directory's shards against its manifest (names and SHA-256, not the
+    content); return the bytes hashed."""
+    path = Path(path)
+    files = shard_files(path)
+    listed = listed_shards(path, files, whole=True)
+    return sum(len(verified_bytes(f, listed[f.name])) for f in files)
+
+
 def _read_shard(file: Path, columns: list[str], entry: dict[str, Any]) -> pa.Table:
     """One shard, checked against its manifest ``entry``, the schema and the content checks."""
-    data = file.read_bytes()
-    manifest = manifest_path(file.parent)
-    if sha256(data) != entry["sha256"]:
-        raise DataError(f"{file}: SHA-256 {sha256(data)[:12]}... differs from the manifest {manifest} ({entry['sha256'][:12]}...): the file changed after it was written")
+    data = verified_bytes(file, entry)
     try:
         shard = pq.ParquetFile(pa.BufferReader(data), page_checksum_verification=True)
         _check_schema(file, shard.schema_arrow, columns)
@@ -200,7 +218,7 @@ def _read_shard(file: Path, columns: list[str], entry: dict[str, Any]) -> pa.Tab
     except (pa.ArrowException, OSError) as exc:
         raise DataError(f"corrupt or truncated shard {file}: {exc}") from None
     if len(table) != entry["rows"]:
-        raise DataError(f"{file}: {len(table)} rows, the manifest {manifest} says {entry['rows']}")
+        raise DataError(f"{file}: {len(table)} rows, the manifest {manifest_path(file.parent)} says {entry['rows']}")
     check_content(table, file)
     return table
 
