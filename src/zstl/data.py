@@ -19,20 +19,18 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from zstl import keys
-from zstl.atomic import write_bytes as atomic_write_bytes
-from zstl.atomic import write_json as atomic_write_json
+from zstl.atomic import write_bytes as atomic_write_bytes  # noqa: F401  (stages write through zstl.data)
+from zstl.atomic import write_json as atomic_write_json  # noqa: F401
 from zstl.errors import UserError
 from zstl.sim.geometry import SceneBatch
 from zstl.sim.scene import Scene
-
-__all__ = ["atomic_write_bytes", "atomic_write_json", "DataError", "load", "read_table", "write_table"]
 
 SHARD_GLOB = "shard-*.parquet"
 MANIFEST = Path("meta") / "info.json"
@@ -160,7 +158,10 @@ def listed_shards(directory: Path, files: Sequence[Path], whole: bool) -> dict[s
         )
     if directory.name not in datasets:
         raise DataError(f"{directory}: not listed in the manifest {manifest}; rerun the stage that writes it")
-    listed = {s["name"]: s for s in datasets[directory.name]["shards"]}
+    try:
+        listed = {s["name"]: {"rows": int(s["rows"]), "sha256": str(s["sha256"])} for s in datasets[directory.name]["shards"]}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"manifest {manifest}: the entry of {directory.name} is not valid ({exc.__class__.__name__}: {exc})") from None
     names = {f.name for f in files}
     problems = [f"missing {', '.join(sorted(set(listed) - names))}"] if whole and set(listed) - names else []
     problems += [f"extra {', '.join(sorted(names - set(listed)))}"] if names - set(listed) else []
@@ -255,13 +256,13 @@ def _first(mask: pa.Array | np.ndarray) -> int:
 
 
 def _check_list(table: pa.Table, file: Path, name: str, col: pa.Array) -> None:
-    if col.flatten().null_count:
-        raise _bad_sample(table, file, 0, f"{name} holds nulls")  # cannot happen with SCHEMA's writers
     lengths = col.value_lengths().to_numpy(zero_copy_only=False) if isinstance(col, pa.ListArray) else None
     if lengths is not None:
         _check_lengths(table, file, name, lengths)
-    values = col.flatten().to_numpy(zero_copy_only=False)
     row_of = _row_of(col, lengths)
+    if col.flatten().null_count:
+        raise _bad_sample(table, file, row_of(_first(col.flatten().is_null())), f"{name} holds a null value")
+    values = col.flatten().to_numpy(zero_copy_only=False)
     bad = _bad_values(name, values)
     if bad is not None:
         index, problem = bad
@@ -281,7 +282,7 @@ def _check_lengths(table: pa.Table, file: Path, name: str, lengths: np.ndarray) 
         raise _bad_sample(table, file, row, f"{name} has {lengths[row]} values, which is not {shape}")
 
 
-def _row_of(col: pa.Array, lengths: np.ndarray | None):
+def _row_of(col: pa.Array, lengths: np.ndarray | None) -> Callable[[int], int]:
     """Map a flat value index of a list column to its row."""
     if lengths is None:
         return lambda index: index // col.type.list_size
@@ -309,7 +310,7 @@ def _bad_values(name: str, values: np.ndarray) -> tuple[int, str] | None:
 
 def _check_unique_ids(table: pa.Table, files: Sequence[Path], tables: Sequence[pa.Table]) -> None:
     ids = table.column(keys.SAMPLE_ID).to_numpy(zero_copy_only=False)
-    unique, first, counts = np.unique(ids, return_index=True, return_counts=True)
+    unique, counts = np.unique(ids, return_counts=True)
     if len(unique) == len(ids):
         return
     duplicate = unique[counts > 1][0]

@@ -1,7 +1,8 @@
 """Stage ``split``: the fixed seeded random train/val/test split of the main set.
 
 The main set is read through ``zstl.data.read_table``, so a dataset that does not
-match its manifest, or holds a bad sample, stops here. The splits and their manifest
+match its manifest, or holds a bad sample or a repeated sample id, stops here; the
+splits take disjoint rows, so no id lands in two of them. The splits and their manifest
 (``meta/info.json``) are built in a temporary sibling of ``--out`` and swapped in.
 """
 
@@ -9,24 +10,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-import pyarrow as pa
-
 from zstl import keys
 from zstl.atomic import replace_dir, write_json
 from zstl.config import load_params
-from zstl.data import MANIFEST, DataError, read_table, split_indices, write_split
-
-
-def check_disjoint(table: pa.Table, parts: list[np.ndarray]) -> None:
-    """No sample id in two parts (``read_table`` already refuses duplicate ids in ``table``)."""
-    ids = table.column(keys.SAMPLE_ID).to_numpy(zero_copy_only=False)
-    seen: set[str] = set()
-    for name, idx in zip(keys.SPLITS, parts):
-        shared = seen.intersection(ids[idx])
-        if shared:
-            raise DataError(f"split: sample {min(shared)} would be in {name} and an earlier split")
-        seen.update(ids[idx])
+from zstl.data import MANIFEST, read_table, split_indices, write_split
 
 
 def run(params_path: Path, data: Path, out: Path, metrics: Path) -> dict:
@@ -34,7 +21,6 @@ def run(params_path: Path, data: Path, out: Path, metrics: Path) -> dict:
     table = read_table(data)
     fractions = (params.split.train, params.split.val, params.split.test)
     parts = split_indices(len(table), fractions, params.seed)
-    check_disjoint(table, parts)
     with replace_dir(out) as build:
         manifest = {name: write_split(table, idx, build / name, params.data.shard_size) for name, idx in zip(keys.SPLITS, parts)}
         write_json(build / MANIFEST, {"schema_version": keys.SCHEMA_VERSION, "source": data.name, "datasets": manifest})
