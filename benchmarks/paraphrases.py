@@ -20,7 +20,7 @@ import torch
 from zstl import policy
 from zstl.checkpoint import load_model
 from zstl.data import load
-from zstl.kinematics import rollout
+from zstl.kinematics import execute
 
 # instruction, heading change (deg), forward displacement (m; None: not fixed), steps executed
 CASES = (
@@ -45,15 +45,15 @@ def main() -> None:
     args = parser.parse_args()
     model, params = load_model(args.checkpoint, "trajectory")
     data, world = load(args.data), params.data
-    policy = policy.model_policy(model)
+    plan = policy.model_policy(model)
     rows = np.arange(args.scenes)
     stored = policy.stored_observation(data, rows, params.lidar.context)
     for text, heading, forward, steps in CASES:
         obs = policy.Observation(stored.rows, stored.steps, [text] * len(rows), stored.depth, stored.lidar)
-        mu, _ = policy(obs)
+        mu, _ = plan(obs)
         mask = (torch.arange(mu.shape[1]) < steps).to(mu.dtype).expand(len(rows), -1)
         start = torch.zeros(len(rows), 3, dtype=mu.dtype)
-        end = rollout(mu.clamp(-1, 1), start, dt=world.dt, v_max=world.v_max, w_max=world.w_max, mask=mask)[:, steps]
+        end = execute(mu, start, world, mask=mask)[:, steps]
         got_heading = ", ".join(f"{math.degrees(h):+.0f}" for h in end[:, 2].tolist())
         got_forward = ", ".join(f"{x:+.2f}" for x in end[:, 0].tolist())
         wanted = f"{heading:+d} deg" + ("" if forward is None else f", {forward:+.2f} m")

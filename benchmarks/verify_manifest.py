@@ -10,7 +10,6 @@ of ``zstl.data.read_table`` (hashes, Parquet page checksums, schema and content 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
 from pathlib import Path

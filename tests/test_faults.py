@@ -31,7 +31,6 @@ from fault_fixtures import copy_generated, damage, flip_bit, rewrite_shard, shar
 from train_fixtures import stage_args, tiny_train_params, write_params
 from zstl import checkpoint, keys
 from zstl.cli import main
-from zstl.data import MANIFEST
 
 # ----- helpers -------------------------------------------------------------------------
 
@@ -310,10 +309,15 @@ def test_an_approach_pose_outside_the_arena_is_refused(tiny_models, tmp_path, ca
     refused(capsys, predict_args(tiny_models["trajectory"], scene), r"approach", r"arena")
 
 
-def test_scene_errors_are_reported_before_the_model_loads(tmp_path, capsys):
+def test_scene_errors_are_reported_before_the_model_loads(tiny_models, tmp_path, capsys, monkeypatch):
+    """Only the checkpoint's params are read (the arena, the robot, the limits); the model is never built."""
+
+    def build_model(*args: object) -> None:
+        raise AssertionError("the model was built before the scene was checked")
+
+    monkeypatch.setattr("zstl.predict.build_model", build_model)
     scene = scene_file(tmp_path, {**SCENE, "approach": [[50.0, 50.0, 0.0]]})
-    line = refused(capsys, predict_args(tmp_path / "no-such-model", scene), r"arena")
-    assert "checkpoint" not in line
+    refused(capsys, predict_args(tiny_models["trajectory"], scene), r"approach.*arena")
 
 
 # ----- MLflow ------------------------------------------------------------------------------

@@ -132,7 +132,7 @@ def test_bad_scene_files_get_one_clear_error(
         (" ".join(["go"] * 31), "has 31 words; the word limit is 30"),
         (" ".join(["antidisestablishmentarianism"] * 5), "the model's token limit text.max_length is 32"),
         ("a" * 5000, "has 5000 characters; predict.max_instruction_chars allows 300"),
-        ("\U0001f916 \U0001f449 \U0001f6aa", "is in the text model's vocabulary"),
+        ("\U0001f916 \U0001f449 \U0001f6aa", "is unknown to the text model"),
     ],
 )
 def test_bad_instructions_are_refused(
@@ -178,7 +178,7 @@ def test_bad_input_is_found_before_the_model_is_built(
     rc, _, err = _predict(capsys, tiny_models["trajectory"], "--scene", str(_scene_file(tmp_path, scene)))
     assert rc == 2 and "inside an obstacle" in err
     rc, _, err = _predict(capsys, tiny_models["trajectory"], "--scene", str(_scene_file(tmp_path, SCENE)), instruction="\U0001f916")
-    assert rc == 2 and "vocabulary" in err
+    assert rc == 2 and "unknown to the text model" in err
 
 
 WALL_AHEAD = {"walls": [[0.75, 0.0, 0.05, 2.0, 0.0]], "start": [0.0, 0.0, 0.0]}  # its face 0.7 m ahead

@@ -26,7 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from zstl import keys
-from zstl.atomic import write_bytes as atomic_write_bytes  # noqa: F401  (stages write through zstl.data)
+from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.atomic import write_json as atomic_write_json  # noqa: F401
 from zstl.errors import UserError
 from zstl.sim.geometry import SceneBatch

@@ -11,10 +11,13 @@ The rollout is written with cumulative sums: batched, loop-free and differentiab
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import Tensor
 
-from zstl.config import DataConfig
+if TYPE_CHECKING:  # annotations only: the config imports the world, which imports the kinematics
+    from zstl.config import DataConfig
 
 
 def rollout(

@@ -22,10 +22,10 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from zstl.data import atomic_write_bytes
+from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.errors import UserError
 from zstl.names import BLIND, EXPERT, FUTURE_MODEL, MODEL, PER_CATEGORY, ROWS, SAFETY_ROWS, TEST
-from zstl.render import draw_band, draw_path, draw_robot, draw_scene, plt
+from zstl.render import Axes, draw_band, draw_path, draw_robot, draw_scene, plt
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.scene import Scene
 from zstl.sim.scene_json import scene_from_dict

@@ -159,7 +159,7 @@ def check_tokens(text: str, tokenizer: Any, max_length: int) -> None:
         )
     words = [i for i in ids if i not in tokenizer.all_special_ids]
     if not words or all(i == tokenizer.unk_token_id for i in words):
-        raise UserError(f"no word of the instruction {text!r} is in the text model's vocabulary: give it in English words")
+        raise UserError(f"every token of the instruction {text!r} is unknown to the text model: give it in English words")
 
 
 # ----- the command --------------------------------------------------------------------

@@ -48,7 +48,7 @@ from tqdm import tqdm
 from zstl import checkpoint, distributed, tracking
 from zstl.batches import Batch, BatchLoader, SplitData, load_split, unique_instructions
 from zstl.config import OptimConfig, Params, to_dict
-from zstl.data import atomic_write_bytes
+from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.distributed import Context
 from zstl.errors import UserError
 from zstl.info import parameter_counts

@@ -10,18 +10,15 @@ when a metric is not finite.
 from __future__ import annotations
 
 import io
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from zstl import keys, names
+from zstl import atomic, keys, names
 from zstl.checkpoint import load_model
 from zstl.config import load_params
-from zstl.data import atomic_write_bytes, atomic_write_json, load
+from zstl.data import load
 from zstl.errors import UserError
 from zstl.evaluation import pipeline, summary
 
@@ -40,21 +37,13 @@ def _models(trajectory_dir: Path, future_trajectory: Path | None) -> dict[str, t
 
 
 def _write_out(out: Path, result: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]]) -> None:
-    """Fill a temporary sibling of ``out``, then swap it in."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
-        atomic_write_json(tmp / "summary.json", result)
+    """``summary.json`` and one ``<set>.npz`` per set, swapped in as a whole."""
+    with atomic.replace_dir(out) as build:
+        atomic.write_json(build / "summary.json", result)
         for split, values in arrays.items():
             buf = io.BytesIO()
             np.savez_compressed(buf, **values)
-            atomic_write_bytes(tmp / f"{split}.npz", buf.getvalue())
-        os.chmod(tmp, 0o755)
-        shutil.rmtree(out, ignore_errors=True)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+            atomic.write_bytes(build / f"{split}.npz", buf.getvalue())
 
 
 def run(
@@ -75,7 +64,7 @@ def run(
     result, arrays = pipeline.evaluate(params, sets, train, models, (embedding_model, embedding_params.lidar.context))
     summary.check_finite(result)
     for name, content in summary.metrics_files(result).items():
-        atomic_write_json(metrics_dir / name, content)
+        atomic.write_json(metrics_dir / name, content)
     _write_out(out, result, arrays)
     print(summary.headline(result))
     return result

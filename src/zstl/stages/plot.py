@@ -14,7 +14,7 @@ from typing import Any
 
 from zstl import plots, report
 from zstl.config import load_params
-from zstl.data import atomic_write_bytes
+from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.errors import UserError
 from zstl.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
 
