@@ -51,6 +51,10 @@ stages:
       - src/zstl/checkpoint.py
       - src/zstl/atomic.py
       - src/zstl/distributed.py
+      - src/zstl/modalities.py
+      - src/zstl/kinematics.py
+      - src/zstl/data.py
+      - src/zstl/sim
       - src/zstl/stages/train_embedding.py
     params:
       - seed
@@ -81,6 +85,10 @@ stages:
       - src/zstl/checkpoint.py
       - src/zstl/atomic.py
       - src/zstl/distributed.py
+      - src/zstl/modalities.py
+      - src/zstl/kinematics.py
+      - src/zstl/data.py
+      - src/zstl/sim
       - src/zstl/stages/train_trajectory.py
     params:
       - seed
@@ -121,6 +129,7 @@ stages:
       - src/zstl/evaluation
       - src/zstl/policy.py
       - src/zstl/safety.py
+      - src/zstl/modalities.py
       - src/zstl/names.py
       - src/zstl/stages/evaluate.py
       - src/zstl/checkpoint.py

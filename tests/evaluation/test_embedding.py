@@ -10,6 +10,7 @@ import pytest
 from eval_fixtures import params, zs  # noqa: F401  (fixtures)
 from zstl import keys
 from zstl.evaluation import embedding
+from zstl.modalities import MODALITIES
 from zstl.config import Params
 from zstl.data import load
 from zstl.sim.instructions import CATEGORIES, TEMPLATES
@@ -19,7 +20,7 @@ def test_retrieval_is_perfect_for_identical_embeddings(zs: dict) -> None:
     rng = np.random.default_rng(0)
     shared = rng.normal(size=(len(CATEGORIES), 8))
     shared /= np.linalg.norm(shared, axis=1, keepdims=True)
-    result = embedding.retrieval_metrics({m: shared for m in embedding.EMBEDDING_MODALITIES}, zs)
+    result = embedding.retrieval_metrics({m: shared for m in MODALITIES}, zs)
     for level in ("sample", "category"):
         assert all(r["recall_at_1_pct"] == 100.0 and r["median_rank"] == 1.0 for r in result[level].values())
     assert result["cosine"]["text_depth"]["positive"] == pytest.approx(1.0)

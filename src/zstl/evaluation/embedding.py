@@ -9,11 +9,11 @@ import numpy as np
 import torch
 
 from zstl import keys, metrics
+from zstl.modalities import MODALITIES
 from zstl.policy import num_samples, to_tensor
 from zstl.sim.instructions import CATEGORIES, phrasings, render
 
 PAIRS = (("text", "depth"), ("text", "lidar"), ("text", "action"), ("depth", "lidar"))
-EMBEDDING_MODALITIES = ("text", "depth", "lidar", "action")
 
 
 def embed(
@@ -33,7 +33,7 @@ def embed(
         }
         with torch.inference_mode():
             parts.append({m: e.double().numpy() for m, e in model(batch).items()})
-    return {m: np.concatenate([p[m] for p in parts]) for m in EMBEDDING_MODALITIES}
+    return {m: np.concatenate([p[m] for p in parts]) for m in MODALITIES}
 
 
 def _sample_groups(data: Mapping[str, Any], pair: tuple[str, str]) -> np.ndarray:
@@ -91,7 +91,7 @@ def embed_texts(model: torch.nn.Module, texts: Sequence[str], batch_size: int) -
 def zero_shot_accuracy(emb: Mapping[str, np.ndarray], labels: np.ndarray, prototypes: np.ndarray) -> dict[str, float]:
     """Per modality, the percentage of samples whose nearest category prototype is their category."""
     return {
-        m: float(100.0 * np.mean(metrics.nearest_prototype(emb[m], prototypes) == labels)) for m in EMBEDDING_MODALITIES
+        m: float(100.0 * np.mean(metrics.nearest_prototype(emb[m], prototypes) == labels)) for m in MODALITIES
     }
 
 
