@@ -43,7 +43,7 @@ import yaml
 from zstl import keys
 from zstl.errors import UserError
 from zstl.modalities import split_pair
-from zstl.sim.scene import LayoutFamily
+from zstl.sim.families import LayoutFamily
 
 
 class ConfigError(UserError, ValueError):

@@ -11,13 +11,10 @@ The rollout is written with cumulative sums: batched, loop-free and differentiab
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch import Tensor
 
-if TYPE_CHECKING:  # annotations only: the config imports the world, which imports the kinematics
-    from zstl.config import DataConfig
+from zstl.config import DataConfig
 
 
 def rollout(

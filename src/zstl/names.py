@@ -14,6 +14,9 @@ The closed-loop results (``summary["closed_loop"][row][subset]``) add a row: the
 model's open-loop plans on the same samples.
 """
 
+from zstl.keys import ZS_INSTRUCTIONS, ZS_LAYOUTS  # noqa: F401  (the generated sets, named with the schema)
+
+
 MODEL = "model"
 FUTURE_MODEL = "future_model"
 BLIND = "blind"
@@ -31,5 +34,3 @@ PER_CATEGORY = "per_category"
 
 VAL = "val"
 TEST = "test"
-ZS_INSTRUCTIONS = "zs_instructions"
-ZS_LAYOUTS = "zs_layouts"

@@ -4,7 +4,8 @@ import torch
 
 from zstl.config import DataConfig
 from zstl.sim.geometry import sdf
-from zstl.sim.scene import LAYOUT_FAMILIES, make_scene
+from zstl.sim.families import LAYOUT_FAMILIES
+from zstl.sim.scene import make_scene
 
 CFG = DataConfig()
 

@@ -20,24 +20,13 @@ mirror) is applied, then boxes and cylinders are scattered in free cells.
 from __future__ import annotations
 
 import functools
-import typing
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from zstl.config import DataConfig
 from zstl.sim.geometry import SceneBatch
 
-if TYPE_CHECKING:  # the config declares its layout family as a LayoutFamily
-    from zstl.config import DataConfig
-
-LayoutFamily = Literal["open_room", "corridor", "l_turn", "u_turn", "s_turn", "t_junction", "cross"]
-LAYOUT_FAMILIES: tuple[str, ...] = typing.get_args(LayoutFamily)
-
-
-def main_families(held_out: str) -> tuple[str, ...]:
-    """The families of the main set: all but the one held out for ``zs_layouts``."""
-    return tuple(f for f in LAYOUT_FAMILIES if f != held_out)
 
 
 @dataclass(frozen=True)
