@@ -8,11 +8,13 @@ each of the first 100 test samples' plans (after one untimed call each); prints 
 p95 and mean in ms. The time depends on how close the candidates pass to what the
 LiDAR saw, so the spread over scenes is the figure that matters.
 
-``invisible``: the open-loop test set with the LiDAR filter fed scans rendered with
-every box obstacle removed, as a 2-D LiDAR mounted above the boxes would see the
-world; collisions are still scored against the true scene. The simulated LiDAR of
-the pipeline sees every primitive, so this is the measurement of a sensor that
-misses a class of obstacles. Reads ``data/split`` and ``models/trajectory`` of ``dvc repro``.
+``invisible``: the test set with a LiDAR that cannot see the box obstacles, as a 2-D
+LiDAR mounted above the boxes would see the world: every scan is rendered with the
+boxes removed (the depth camera still sees them). Open loop, the filter screens
+against such scans; closed loop, the robot's whole scan buffer is such scans, so the
+planner reads them too. Collisions are scored against the true scene. The simulated
+LiDAR of the pipeline sees every primitive, so this is the measurement of a sensor
+that misses a class of obstacles. Reads ``data/split`` and ``models/trajectory`` of ``dvc repro``.
 """
 
 from __future__ import annotations
@@ -28,10 +30,12 @@ from zstl import keys
 from zstl.checkpoint import load_model
 from zstl.config import load_params
 from zstl.data import load, scene_at
+from zstl.evaluation import closed_loop
 from zstl.evaluation.guards import lidar_guard
 from zstl.evaluation.trajectory import guard_open_loop, plan_open_loop, score
 from zstl.policy import model_policy, stored_observation, to_tensor
 from zstl.safety import filter_plan
+from zstl.sim.scene import Scene
 from zstl.sim.sensors import lidar_scans
 
 
@@ -57,14 +61,31 @@ def latency(samples: int, runs: int) -> None:
     )
 
 
+def _without_boxes(scene: Scene) -> Scene:
+    return dataclasses.replace(scene, boxes=scene.boxes[: scene.wall_boxes])
+
+
 def _boxless_scans(data: dict, params) -> np.ndarray:
     """The stored LiDAR histories rendered again with every box removed (N, 51, R)."""
     scans = []
     for i in range(len(data[keys.SAMPLE_ID])):
-        scene = scene_at(data, i, params.data.arena_size)
-        walls_only = dataclasses.replace(scene, boxes=scene.boxes[: scene.wall_boxes])
-        scans.append(lidar_scans(walls_only, data[keys.APPROACH_POSES][i], params.lidar.num_rays, params.lidar.max_range))
+        scene = _without_boxes(scene_at(data, i, params.data.arena_size))
+        scans.append(lidar_scans(scene, data[keys.APPROACH_POSES][i], params.lidar.num_rays, params.lidar.max_range))
     return np.stack(scans)
+
+
+def _closed_loop_collision_free(model, data: dict, params, boxless: bool) -> float:
+    """Collision-free % of the filtered model in closed loop, with the robot's LiDAR seeing the boxes or not."""
+    if boxless:
+        data = {**data, keys.LIDAR_HISTORY: _boxless_scans(data, params)}
+        closed_loop.lidar_scans = lambda scene, *args: lidar_scans(_without_boxes(scene), *args)
+    try:
+        guard = lidar_guard(params.data, params.lidar, params.safety, params.data.collision_substeps)
+        cfg = params.evaluate
+        executed = closed_loop.closed_loop(model_policy(model), data, params.data, params.lidar, cfg.replan_every, cfg.batch_size, guard)
+    finally:
+        closed_loop.lidar_scans = lidar_scans
+    return 100.0 * score(data, executed.mu, executed.log_var, params.data, cfg)[0]["collision_free"].mean()
 
 
 def invisible() -> None:
@@ -84,6 +105,9 @@ def invisible() -> None:
         )
     bare = score(data, mu, log_var, params.data, params.evaluate)[0]["collision_free"]
     print(f"{'no filter':22s} collision-free {100 * bare.mean():.1f}%; {100 * bare[has_box].mean():.1f}% in scenes with boxes")
+    for boxless in (False, True):
+        label = "boxes invisible" if boxless else "LiDAR sees the boxes"
+        print(f"closed loop, filter, {label}: collision-free {_closed_loop_collision_free(model, data, params, boxless):.1f}%")
 
 
 def main() -> None:
