@@ -276,8 +276,9 @@ def _safety_section(summary: Mapping[str, Any]) -> list[str]:
         rows.append([f"{split}, open loop", *_safety_rows(results, OVERALL)])
         if split == TEST:
             rows.append([f"{split}, open loop, perception categories", *_safety_rows(results, PERCEPTION)])
-    if MODEL_SAFETY in closed:
-        rows.append([f"{TEST}, closed loop", *_safety_rows(closed, OVERALL)])
+    for split, results in {TEST: closed, **(summary.get("closed_loop_zero_shot") or {})}.items():
+        if MODEL_SAFETY in results:
+            rows.append([f"{split}, closed loop", *_safety_rows(results, OVERALL)])
     per_category = [
         [c, *_safety_rows({r: trajectory[r][TEST][PER_CATEGORY] for r in (MODEL, MODEL_SAFETY, MODEL_ORACLE)}, c)]
         for c in trajectory[MODEL][TEST][PER_CATEGORY]

@@ -37,10 +37,11 @@ def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
     }
     safety = json.loads((evaluated["metrics"] / "safety.json").read_text())["safety"]
     assert set(safety["open_loop"]) == {"test", "test_perception", "zs_instructions", "zs_layouts"}
-    for rows in (safety["open_loop"]["test"], safety["closed_loop"]):
+    assert set(safety["closed_loop"]) == {"test", "zs_instructions", "zs_layouts"}
+    for rows in (safety["open_loop"]["test"], *safety["closed_loop"].values()):
         assert set(rows) == {"model", "model_safety", "model_oracle"}
         assert {"collision_free_pct", "pose_success_pct", "success_pct", "fallback_pct"} <= set(rows["model_safety"])
-    assert safety["closed_loop"]["model_safety"]["fallback_replans_pct"] <= 100.0
+    assert safety["closed_loop"]["test"]["model_safety"]["fallback_replans_pct"] <= 100.0
     assert 0 < safety["latency"]["filter_p50_ms"] <= safety["latency"]["filter_p95_ms"]
     latency = json.loads((evaluated["metrics"] / "latency.json").read_text())["latency"]
     assert 0 < latency["plan_p50_ms"] <= latency["plan_p95_ms"]

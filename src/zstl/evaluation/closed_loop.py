@@ -134,11 +134,14 @@ def evaluate_closed_loop(
     world: DataConfig,
     lidar: LidarConfig,
     cfg: EvaluateConfig,
+    expert: bool = True,
 ) -> dict[str, Any]:
-    """The model (bare and through each guard, built for ``subset(data, rows)``) and the replayed
-    expert in closed loop on the rows ``rows``, beside the model's open loop there."""
+    """The model (bare and through each guard, built for ``subset(data, rows)``) and, with ``expert``,
+    the replayed expert in closed loop on the rows ``rows``, beside the model's open loop there."""
     part = subset(data, rows)
-    runs = {names.MODEL: (model_policy(model), None), names.EXPERT: (expert_policy(part), None)}
+    runs = {names.MODEL: (model_policy(model), None)}
+    if expert:
+        runs[names.EXPERT] = (expert_policy(part), None)
     runs.update({row: (model_policy(model), guard) for row, guard in guards.items()})
     results = {}
     for name, (policy, guard) in runs.items():

@@ -16,6 +16,7 @@ from zstl.policy import subset
 
 SETS = (names.VAL, names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # val: for choosing configurations
 EMBEDDING_SETS = (names.TEST, names.ZS_INSTRUCTIONS)
+ZERO_SHOT_SETS = (names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # closed loop runs on test and on these
 
 
 def _guards(params: Params, data: dict[str, Any]) -> dict[str, Guard]:
@@ -27,16 +28,21 @@ def _guards(params: Params, data: dict[str, Any]) -> dict[str, Guard]:
     }
 
 
-def _closed_loop(model: Any, context: str, test: dict[str, Any], open_loop: Any, params: Params) -> tuple[dict, str | None]:
-    """Closed-loop results, or none and the reason why."""
+def _closed_loop_note(context: str, params: Params) -> str | None:
+    """Why closed loop cannot run, or None."""
     if not params.evaluate.closed_loop_samples:
-        return {}, "evaluate.closed_loop_samples is 0"
+        return "evaluate.closed_loop_samples is 0"
     if context != "history":
-        return {}, "the model uses lidar.context=future, which a robot cannot sense in closed loop"
-    rows = closed_loop.closed_loop_rows(len(test[keys.SAMPLE_ID]), params.evaluate.closed_loop_samples)
-    guards = _guards(params, subset(test, rows))
+        return "the model uses lidar.context=future, which a robot cannot sense in closed loop"
+    return None
+
+
+def _closed_loop(model: Any, data: dict[str, Any], open_loop: Any, params: Params, expert: bool) -> dict[str, Any]:
+    """Closed-loop results on ``evaluate.closed_loop_samples`` of the set's samples."""
+    rows = closed_loop.closed_loop_rows(len(data[keys.SAMPLE_ID]), params.evaluate.closed_loop_samples)
+    guards = _guards(params, subset(data, rows))
     world, cfg = params.data, params.evaluate
-    return closed_loop.evaluate_closed_loop(model, test, rows, open_loop, guards, world, params.lidar, cfg), None
+    return closed_loop.evaluate_closed_loop(model, data, rows, open_loop, guards, world, params.lidar, cfg, expert)
 
 
 def evaluate(
@@ -56,7 +62,13 @@ def evaluate(
     world, cfg, (model, context) = params.data, params.evaluate, models[names.MODEL]
     guards = {split: _guards(params, data) for split, data in sets.items()}
     results, scored = trajectory.evaluate_open_loop(models, sets, train, guards, world, cfg)
-    closed, note = _closed_loop(model, context, sets[names.TEST], scored[names.TEST][names.MODEL], params)
+    note = _closed_loop_note(context, params)
+    closed = {} if note else _closed_loop(model, sets[names.TEST], scored[names.TEST][names.MODEL], params, expert=True)
+    zero_shot = {
+        split: _closed_loop(model, sets[split], scored[split][names.MODEL], params, expert=False)
+        for split in ZERO_SHOT_SETS
+        if not note
+    }
     embedding_results, similarity = embedding.evaluate_embedding(
         *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, world.held_out_phrasings, params.seed, cfg.batch_size
     )
@@ -68,6 +80,7 @@ def evaluate(
         "meta": meta(params, {k: c for k, (_, c) in models.items()}, note),
         "trajectory": results,
         "closed_loop": closed,
+        "closed_loop_zero_shot": zero_shot,
         "embedding": embedding_results,
         "similarity": similarity,
         "latency": timings,

@@ -54,8 +54,15 @@ def safety_table(summary: dict[str, Any]) -> dict[str, Any]:
     open_loop[f"{names.TEST}_{names.PERCEPTION}"] = {
         row: _pick(trajectory[row][names.TEST][names.PERCEPTION], HEADLINE + SAFETY) for row in rows if row in trajectory
     }
-    closed = summary["closed_loop"]
-    table = {"open_loop": open_loop, "closed_loop": {r: _pick(closed[r][names.OVERALL], HEADLINE + SAFETY) for r in rows if r in closed}}
+    closed = {names.TEST: summary["closed_loop"], **summary.get("closed_loop_zero_shot", {})}
+    table = {
+        "open_loop": open_loop,
+        "closed_loop": {
+            split: {r: _pick(results[r][names.OVERALL], HEADLINE + SAFETY) for r in rows if r in results}
+            for split, results in closed.items()
+            if results
+        },
+    }
     latency = summary["latency"]["safety"]
     table["latency"] = {"filter_p50_ms": latency["filter"]["p50_ms"], "filter_p95_ms": latency["filter"]["p95_ms"], "samples": latency["samples"]}
     return {"safety": table}
@@ -109,7 +116,7 @@ def headline(summary: dict[str, Any]) -> str:
         f"FPE {test['fpe_cm']:.2f} cm, heading error {test['heading_error_deg']:.1f} deg, "
         f"collision-free {test['collision_free_pct']:.1f}%"
     )
-    closed = summary["closed_loop"].get(names.MODEL_SAFETY)
+    closed = (summary["closed_loop"] or {}).get(names.MODEL_SAFETY)
     if closed:
         line += f"; closed loop with the safety filter: collision-free {closed[names.OVERALL]['collision_free_pct']:.1f}%"
     return line
