@@ -256,16 +256,19 @@ def plan_figure(
 ) -> Figure:
     """``zstl predict --png``: the plan on the scene, beside the depth image the model saw.
 
-    ``candidates``: the safety filter's candidate paths (K, T + 1, 3) and which were clear
-    (K,), drawn under the plan: clear in green, rejected greyed out.
+    ``candidates``: the safety filter's candidate paths (K, T + 1, 3), mu's first, and which
+    were clear (K,), drawn under the plan: clear in green, rejected greyed out; ``poses``
+    is then what the filter executes, drawn beside mu's path.
     """
     fig, (top, cam) = plt.subplots(1, 2, figsize=(10, 5))
     draw_scene(top, scene)
+    mu_path = poses if candidates is None else candidates[0][0]
     if candidates is not None:
         draw_candidates(top, *candidates)
+        draw_path(top, mu_path, "tab:red", "plan (mu)")
     draw_path(top, approach, "tab:gray", "approach")
-    draw_band(top, poses, cov, PREDICTED_COLOR)
-    draw_path(top, poses, PREDICTED_COLOR, "plan", radius=radius)
+    draw_band(top, mu_path, cov, PREDICTED_COLOR)
+    draw_path(top, poses, PREDICTED_COLOR, "plan" if candidates is None else "executed", radius=radius)
     draw_robot(top, poses[0], radius, "black")
     top.legend(loc="lower left", fontsize=7)
     top.set_title(f'"{instruction}"', fontsize=9)
