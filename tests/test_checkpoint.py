@@ -94,7 +94,7 @@ def test_a_pickled_object_is_refused_without_the_unsafe_advice(tmp_path):
     with pytest.raises(CheckpointError) as info:
         checkpoint.load(tmp_path / "p.pt")
     message = str(info.value)
-    assert "p.pt is not a zstl checkpoint" in message and "must not be loaded with torch.load(weights_only=False)" in message
+    assert "p.pt is not a zstl checkpoint" in message and "must not be loaded with weights_only turned off" in message
     assert "Weights only load failed" not in message and "re-running" not in message.lower()
 
 

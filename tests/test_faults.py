@@ -240,7 +240,7 @@ def test_a_malicious_pickle_is_refused_without_the_unsafe_advice(model_copy, tmp
         capsys,
         predict_args(model_copy, scene_file(tmp_path, SCENE)),
         r"best\.pt is not a zstl checkpoint",
-        r"must not be loaded with torch\.load\(weights_only=False\)",
+        r"must not be loaded with weights_only turned off",
     )
     assert "Weights only load failed" not in line and "re-running" not in line.lower()
     assert not marker.exists()
@@ -315,7 +315,7 @@ def test_scene_errors_are_reported_before_the_model_loads(tiny_models, tmp_path,
     def build_model(*args: object) -> None:
         raise AssertionError("the model was built before the scene was checked")
 
-    monkeypatch.setattr("zstl.predict.build_model", build_model)
+    monkeypatch.setattr("zstl.predict.model_from", build_model)
     scene = scene_file(tmp_path, {**SCENE, "approach": [[50.0, 50.0, 0.0]]})
     refused(capsys, predict_args(tiny_models["trajectory"], scene), r"approach.*arena")
 

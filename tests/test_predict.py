@@ -173,7 +173,7 @@ def test_bad_input_is_found_before_the_model_is_built(
     def build_model(*args: object) -> None:
         raise AssertionError("the model was built before the input was checked")
 
-    monkeypatch.setattr("zstl.predict.build_model", build_model)
+    monkeypatch.setattr("zstl.predict.model_from", build_model)
     scene = {**SCENE, "start": [1.5, 0.0, 0.0]}
     rc, _, err = _predict(capsys, tiny_models["trajectory"], "--scene", str(_scene_file(tmp_path, scene)))
     assert rc == 2 and "inside an obstacle" in err

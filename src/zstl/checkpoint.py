@@ -95,12 +95,12 @@ def _verified_bytes(path: Path) -> bytes:
 def _unpickle(path: Path, data: bytes) -> Any:
     try:
         return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:  # torch's text advises weights_only=False: never repeat it
+    except pickle.UnpicklingError as exc:  # torch's text advises turning weights_only off: never repeat it
         if "global" not in str(exc).lower():
             raise CheckpointError(f"cannot read checkpoint {path}: it is not a torch checkpoint file") from None
         raise CheckpointError(
             f"{path} is not a zstl checkpoint: it holds pickled Python objects, which zstl refuses to load; "
-            "it must not be loaded with torch.load(weights_only=False), which would run its code"
+            "it must not be loaded with weights_only turned off, which would run its code"
         ) from None
     except Exception as exc:  # torch raises many unrelated types for a damaged archive
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
@@ -198,24 +198,36 @@ def checkpoint_path(model_dir: str | Path, which: str = "best") -> Path:
     return model_dir / (BEST if which == "best" else LAST)
 
 
-def load_model(
-    model_dir: str | Path, kind: str = "trajectory", which: str = "best", device: torch.device | str = "cpu"
-) -> tuple[nn.Module, Params]:
-    """Rebuild a trained model from the params saved with it, in eval mode.
+def read_checkpoint(model_dir: str | Path, kind: str = "trajectory", which: str = "best") -> tuple[dict[str, Any], Params]:
+    """A verified checkpoint's payload and the ``Params`` it was trained with, without building the model.
 
     Args:
         model_dir: a training stage's ``--out`` directory, or a checkpoint file in it.
         kind: ``trajectory`` or ``embedding``; a checkpoint of the other kind is an error.
         which: ``best`` (lowest validation loss) or ``last``.
-
-    Returns:
-        The model on ``device`` and the ``Params`` it was trained with.
     """
     path = checkpoint_path(model_dir, which)
     state = load(path)
     if state.get("kind") != kind:
         raise CheckpointError(f"{path} holds a {state.get('kind')!r} model, expected {kind!r}")
-    params = params_of(state, path)
-    model = build_model(kind, params)
+    return state, params_of(state, path)
+
+
+def model_from(state: dict[str, Any], params: Params, device: torch.device | str = "cpu") -> nn.Module:
+    """The model of a ``read_checkpoint`` payload, in eval mode on ``device``."""
+    model = build_model(state["kind"], params)
     restore_model(model, state["model"], params)
-    return model.to(device).eval(), params
+    return model.to(device).eval()
+
+
+def load_model(
+    model_dir: str | Path, kind: str = "trajectory", which: str = "best", device: torch.device | str = "cpu"
+) -> tuple[nn.Module, Params]:
+    """Rebuild a trained model from the params saved with it, in eval mode (``read_checkpoint``, then
+    ``model_from``).
+
+    Returns:
+        The model on ``device`` and the ``Params`` it was trained with.
+    """
+    state, params = read_checkpoint(model_dir, kind, which)
+    return model_from(state, params, device), params

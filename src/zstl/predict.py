@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from zstl import keys
-from zstl.checkpoint import CheckpointError, build_model, checkpoint_path, load, params_of, restore_model
+from zstl.checkpoint import model_from, read_checkpoint
 from zstl.config import Params, PredictConfig
 from zstl.data import load as load_data
 from zstl.data import scene_at
@@ -203,15 +203,6 @@ def _check_sources(scene: Path | None, data: Path | None, sample_id: str | None)
         raise UserError("--sample-id goes with --data, not with --scene")
 
 
-def _read_checkpoint(checkpoint: Path) -> tuple[dict[str, Any], Params]:
-    """The checkpoint's payload and params, without building the model."""
-    path = checkpoint_path(checkpoint)
-    state = load(path)
-    if state.get("kind") != "trajectory":
-        raise CheckpointError(f"{path} holds a {state.get('kind')!r} model, expected 'trajectory'")
-    return state, params_of(state)
-
-
 def _safety_flag(safety: str | None, params: Params) -> bool:
     if safety is None:
         return params.safety.enabled
@@ -255,7 +246,7 @@ def run(
     safety: str | None = None,
 ) -> dict:
     _check_sources(scene, data, sample_id)
-    state, params = _read_checkpoint(checkpoint)
+    state, params = read_checkpoint(checkpoint, "trajectory")
     text = check_instruction(instruction, params.predict)
     check_tokens(text, load_tokenizer(params.text.model), params.text.max_length)
     use_safety = _safety_flag(safety, params)
@@ -266,10 +257,9 @@ def run(
         sample["history"] = sample["lidar"]
     else:
         sample = _dataset_sample(data, sample_id, params.lidar.context, world.arena_size)
-    model = build_model("trajectory", params)
-    restore_model(model, state["model"], params)
+    model = model_from(state, params)
     obs = Observation(np.zeros(1, dtype=int), np.zeros(1, dtype=int), [text], sample["depth"][None], sample["lidar"][None])
-    mu, log_var = model_policy(model.eval())(obs)
+    mu, log_var = model_policy(model)(obs)
     start = torch.as_tensor(sample["start"][None], dtype=torch.float64)
     screened = _screen(sample, mu, log_var, start, params) if use_safety else None
     commands = screened.commands if screened is not None else mu.clamp(-1.0, 1.0)

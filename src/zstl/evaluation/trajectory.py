@@ -24,8 +24,8 @@ from zstl.config import DataConfig, EvaluateConfig
 from zstl.data import scene_at, scene_batch
 from zstl.evaluation.guards import Guard
 from zstl.kinematics import execute
-from zstl.safety import Screened
 from zstl.policy import Plan, Policy, blind_policy, expert_policy, model_policy, num_samples, stored_observation, to_tensor
+from zstl.safety import Screened
 from zstl.sim.geometry import collision_free, path_clearance
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.scene_json import scene_to_dict

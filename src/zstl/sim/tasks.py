@@ -66,8 +66,9 @@ def clearance(scene: Scene, poses: np.ndarray, substeps: int) -> float:
 
 
 def is_clear(scene: Scene, poses: np.ndarray, cfg: DataConfig) -> bool:
-    distance = clearance(scene, poses, cfg.collision_substeps)
-    return bool(collision_free(torch.tensor(distance), cfg.robot_radius + CLEARANCE_SLACK))
+    """The path of ``poses`` (T + 1, 3) keeps ``CLEARANCE_SLACK`` beyond the robot radius."""
+    distance = path_clearance(_t(poses)[None].float(), scene.batch, cfg.collision_substeps)
+    return bool(collision_free(distance, cfg.robot_radius + CLEARANCE_SLACK)[0])
 
 
 def constant_steps(amount: float, per_step: float, sign: float, channel: int) -> np.ndarray:
