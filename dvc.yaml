@@ -1,7 +1,7 @@
 # The zstl pipeline. Every path is named here, once, and passed to `zstl <stage>`.
 stages:
   generate:
-    cmd: zstl generate --params params.yaml --out data/generated --metrics metrics/generate.json
+    cmd: zstl generate --params params.yaml --out data/generated --metrics logs/generate.json
     deps:
       - src/zstl/sim
       - src/zstl/generation.py
@@ -16,12 +16,11 @@ stages:
       - lidar.max_range
     outs:
       - data/generated
-    metrics:
-      - metrics/generate.json:
+      - logs/generate.json:
           cache: false
 
   split:
-    cmd: zstl split --params params.yaml --data data/generated/main --out data/split --metrics metrics/split.json
+    cmd: zstl split --params params.yaml --data data/generated/main --out data/split --metrics logs/split.json
     deps:
       - data/generated/main
       - src/zstl/stages/split.py
@@ -33,8 +32,7 @@ stages:
       - data.shard_size
     outs:
       - data/split
-    metrics:
-      - metrics/split.json:
+      - logs/split.json:
           cache: false
 
   train-embedding:
@@ -156,23 +154,27 @@ stages:
     outs:
       - eval
     metrics:
+      # Headline tables only, the first five columns of `dvc exp show`; per category, detail
+      # and timing are in eval/ (summary.json, latency.json).
       - metrics/trajectory.json:
+          cache: false
+      - metrics/zero_shot.json:
           cache: false
       - metrics/closed_loop.json:
           cache: false
       - metrics/safety.json:
           cache: false
-      - metrics/embedding.json:
+      - metrics/reference.json:
           cache: false
-      - metrics/latency.json:
+      - metrics/embedding.json:
           cache: false
 
   plot:
-    cmd: zstl plot --params params.yaml --eval eval --metrics-dir metrics --logs logs --out plots
+    cmd: zstl plot --params params.yaml --eval eval --logs logs --out plots
     deps:
       - eval
-      - metrics/split.json
-      - metrics/generate.json
+      - logs/split.json
+      - logs/generate.json
       - logs/train_trajectory.csv
       - logs/train_embedding.csv
       - src/zstl/plots.py

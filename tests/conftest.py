@@ -26,6 +26,16 @@ def tiny_params_dict() -> dict:
     return raw
 
 
+@pytest.fixture(scope="session", autouse=True)
+def mlflow_store(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """Every stage a test runs tracks into a session-wide temporary MLflow store, never the
+    repo's ``mlflow.db``; a test may point ``MLFLOW_TRACKING_URI`` elsewhere."""
+    uri = f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MLFLOW_TRACKING_URI", uri)
+        yield uri
+
+
 @pytest.fixture
 def params_dict() -> dict:
     return tiny_params_dict()

@@ -67,5 +67,7 @@ def test_torchrun_trains_with_two_cpu_processes(trained, tmp_path):
     assert not torch.equal(state["rng"][0]["torch"], state["rng"][1]["torch"])  # per-rank dropout streams
     assert len(log_csv.read_text().splitlines()) == 3
     client = MlflowClient(tracking_uri=uri)
-    (run,) = client.search_runs([client.get_experiment_by_name("zstl").experiment_id])
-    assert run.info.status == "FINISHED" and len(client.get_metric_history(run.info.run_id, "val_total")) == 2
+    experiment = client.get_experiment_by_name("zstl").experiment_id
+    (run,) = client.search_runs([experiment], filter_string="tags.stage = 'train-trajectory'")
+    assert run.info.status == "FINISHED" and len(client.get_metric_history(run.info.run_id, "trajectory/val_total")) == 2
+    assert len(client.search_runs([experiment])) == 2  # with rank 0's pipeline run: the other rank tracks nothing

@@ -340,11 +340,13 @@ def test_a_run_killed_during_training_is_marked_killed_when_the_stage_restarts(t
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{db}")
     args = stage_args("train-embedding", params, tmp_path / "split", tmp_path / "embedding", tmp_path / "embedding.csv")
     proc = subprocess.Popen([sys.executable, "-m", "zstl.cli", *args], stderr=subprocess.PIPE, text=True)
-    _kill_when(proc, lambda: _running_runs(db) == 1)  # killed during its first epoch
+    _kill_when(proc, lambda: _running_runs(db) == 2)  # the stage run and its pipeline run, in its first epoch
     client = MlflowClient(tracking_uri=f"sqlite:///{db}")
     experiment = client.get_experiment_by_name("zstl").experiment_id
-    (killed,) = client.search_runs([experiment])
-    assert killed.info.status == "RUNNING"
+    killed = client.search_runs([experiment])
+    assert sorted(r.data.tags["stage"] for r in killed) == ["pipeline", "train-embedding"]
+    assert {r.info.status for r in killed} == {"RUNNING"}
     assert run_cli(capsys, args)[0] == 0
     statuses = {r.info.run_id: r.info.status for r in client.search_runs([experiment])}
-    assert statuses.pop(killed.info.run_id) == "KILLED" and list(statuses.values()) == ["FINISHED"]
+    assert [statuses.pop(r.info.run_id) for r in killed] == ["KILLED", "KILLED"]
+    assert list(statuses.values()) == ["FINISHED", "FINISHED"]

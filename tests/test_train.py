@@ -1,4 +1,5 @@
 import csv
+import hashlib
 import math
 import os
 import signal
@@ -12,7 +13,7 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from train_fixtures import stage_args, tiny_train_params, trained, write_params  # noqa: F401
-from zstl import checkpoint, train
+from zstl import checkpoint, tracking, train
 from zstl.config import params_from_dict
 from zstl.distributed import resolve_device, setup
 from zstl.errors import UserError
@@ -96,18 +97,29 @@ def test_mlflow_has_both_runs_with_params_and_curves(trained):
     client = MlflowClient(tracking_uri=trained["tracking_uri"])
     experiment = client.get_experiment_by_name("zstl")
     runs = {r.data.tags["stage"]: r for r in client.search_runs([experiment.experiment_id])}
-    assert set(runs) == {"train-embedding", "train-trajectory"}
+    assert set(runs) == {"pipeline", "train-embedding", "train-trajectory"}
+    pipeline = runs.pop("pipeline")
+    assert {r.data.tags["mlflow.parentRunId"] for r in runs.values()} == {pipeline.info.run_id}
+    assert pipeline.info.run_name == "workspace" and pipeline.data.params["evaluate.batch_size"]  # every param
     traj = runs["train-trajectory"]
     assert traj.info.status == "FINISHED" and traj.data.params["w_coll"] == "2.1"
     assert traj.data.params["trajectory.batch_size"] == "8" and "data.robot_radius" in traj.data.params
     assert "embedding.lr" not in traj.data.params and "evaluate.batch_size" not in traj.data.params
-    history = client.get_metric_history(traj.info.run_id, "val_collision")
+    history = client.get_metric_history(traj.info.run_id, "trajectory/val_collision")
     assert [m.step for m in history] == [1, 2, 3]
-    assert {"train_nll", "train_contrastive", "lr", "samples_per_s", "params_total"} <= set(traj.data.metrics)
+    named = {"train_nll", "train_contrastive", "lr", "samples_per_s", "params_total"}
+    assert {f"trajectory/{m}" for m in named} <= set(traj.data.metrics)
     emb = runs["train-embedding"]
-    assert {"train_infonce_text_depth", "val_infonce_depth_lidar", "val_total"} <= set(emb.data.metrics)
-    artifacts = {a.path for a in client.list_artifacts(emb.info.run_id)}
-    assert {"best.pt", "embedding.csv"} <= artifacts
+    assert {f"embedding/{m}" for m in ("train_infonce_text_depth", "val_infonce_depth_lidar", "val_total")} <= set(emb.data.metrics)
+    assert not any(m.startswith("trajectory/") for m in emb.data.metrics)
+    # The checkpoint stays in DVC's care: named with its hash, not copied.
+    assert {a.path for a in client.list_artifacts(emb.info.run_id)} == {"embedding.csv"}
+    best = trained["embedding"] / checkpoint.BEST
+    assert emb.data.tags["zstl.checkpoint_sha256"] == hashlib.sha256(best.read_bytes()).hexdigest()
+    inputs = {d.dataset.name: d for d in emb.inputs.dataset_inputs}
+    assert set(inputs) == {"train", "val"}
+    assert inputs["train"].dataset.digest == tracking.dvc_hash(trained["split"] / "train")
+    assert [t.value for t in inputs["val"].tags] == ["validation"]
 
 
 def test_trajectory_encoders_start_from_the_embedding_weights(trained):

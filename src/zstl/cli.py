@@ -98,7 +98,7 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trajectory", type=Path, required=True, help="trajectory model directory")
     p.add_argument("--embedding", type=Path, required=True, help="embedding model directory")
     p.add_argument("--future-trajectory", type=Path, default=None, help="optional model trained on lidar.context=future")
-    p.add_argument("--metrics-dir", type=Path, required=True, help="directory for metrics/*.json")
+    p.add_argument("--metrics-dir", type=Path, required=True, help="directory for the headline metrics/*.json")
     p.add_argument("--out", type=Path, required=True, help="directory for per-sample predictions")
     p.set_defaults(
         func=_stage("stages.evaluate"),
@@ -108,10 +108,13 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plot", help="stage plot")
     _params(p)
     p.add_argument("--eval", type=Path, required=True, help="evaluate's prediction directory")
-    p.add_argument("--metrics-dir", type=Path, required=True, help="directory of metrics/*.json")
-    p.add_argument("--logs", type=Path, required=True, help="directory of the per-epoch CSVs")
+    p.add_argument("--logs", type=Path, required=True, help="directory of the per-epoch CSVs and generate/split logs")
     p.add_argument("--out", type=Path, required=True, help="plots directory")
-    p.set_defaults(func=_stage("stages.plot"), keys=("params", "eval", "metrics_dir", "logs", "out"))
+    p.set_defaults(func=_stage("stages.plot"), keys=("params", "eval", "logs", "out"))
+
+    p = sub.add_parser("mlflow-reroot", help="point a copied or moved repo's MLflow store at its own mlartifacts/")
+    p.add_argument("--root", type=Path, default=None, help="repo root (default: the DVC project around the working directory)")
+    p.set_defaults(func=_stage("stages.reroot"), keys=("root",))
 
     p = sub.add_parser("predict", help="predict a trajectory for a scene and an instruction")
     p.add_argument("--checkpoint", type=Path, required=True, help="trajectory model directory or checkpoint file")

@@ -452,11 +452,15 @@ def run_job(
     ctx: Context,
     *,
     tracked: Sequence[str],
+    datasets: Mapping[str, tuple[Path, str]],
     find_unused: bool = False,
 ) -> TrainState:
-    """Cache text features, build loaders and trainer, train under an MLflow run, log artifacts.
+    """Cache text features, build loaders and trainer, train under an MLflow run, log the CSV.
 
-    ``tracked`` names the params sections logged to MLflow (flattened).
+    ``tracked`` names the params sections logged to the stage's MLflow run (flattened; the
+    pipeline run gets them all); ``datasets`` (split -> path, context) are its inputs. The
+    checkpoint is not copied into MLflow: DVC stores it, and the run's tags name it and its
+    SHA-256.
     """
     warm_text_cache(model.text, unique_instructions(train, val))
     cfg = job.cfg
@@ -465,9 +469,11 @@ def run_job(
         for split, shuffle in ((train, True), (val, False))
     ]
     trainer = build_trainer(model, cfg, len(loaders[0]), ctx, amp=job.amp, find_unused=find_unused)
-    flat = tracking.select(tracking.flatten(to_dict(job.params)), tracked)
+    every = tracking.flatten(to_dict(job.params))
     try:
-        with tracking.start_run(job.stage, flat, enabled=ctx.is_main) as run:
+        with tracking.start_run(
+            job.stage, tracking.select(every, tracked), pipeline_params=every, datasets=datasets, enabled=ctx.is_main
+        ) as run:
             total, trainable = parameter_counts(model)["all"]
             run.log_metrics({"params_total": total, "params_trainable": trainable}, step=0)
             _say(
@@ -476,8 +482,10 @@ def run_job(
                 f"samples, on {ctx.device} with {torch.get_num_threads()} threads x {ctx.world_size} processes",
             )
             state = fit(job, trainer, objective, *loaders, ctx, run)
-            for path in (job.out / checkpoint.BEST, job.log_csv):
-                run.log_artifact(path)
+            if ctx.is_main:
+                best = job.out / checkpoint.BEST
+                run.set_tags({"zstl.checkpoint": str(best), "zstl.checkpoint_sha256": hashlib.sha256(best.read_bytes()).hexdigest()})
+            run.log_artifact(job.log_csv)
     finally:
         distributed.teardown()
     return state

@@ -1,6 +1,7 @@
-"""The compact tables of ``metrics/*.json`` (what ``dvc metrics show`` lists), from evaluate's summary.
+"""The headline tables of ``metrics/*.json`` (what ``dvc metrics show`` and ``dvc exp show`` list),
+from evaluate's summary, with short namespaced names (``test.pose_success``, percentages).
 
-Everything else, per category included, stays in ``summary.json``.
+Everything else, per category, detailed metrics and timing included, stays in ``eval/``.
 """
 
 from __future__ import annotations
@@ -12,88 +13,138 @@ from zstl import names
 from zstl.config import Params
 from zstl.errors import UserError
 
-HEADLINE = ("pose_success_pct", "success_pct", "fpe_cm", "heading_error_deg", "collision_free_pct")
-DETAIL = ("mpe_cm", "vel_mse", "vel_mae", "nll", "within_1sigma_pct", "within_2sigma_pct")
-SAFETY = ("filtered_pct", "fallback_pct", "fallback_replans_pct")
+# Summary metric -> its short name in metrics/*.json (rates are percentages).
+SHORT = {
+    "pose_success_pct": "pose_success",
+    "success_pct": "success",
+    "fpe_cm": "fpe_cm",
+    "heading_error_deg": "heading_deg",
+    "collision_free_pct": "collision_free",
+    "fallback_pct": "fallback",
+}
+OPEN_LOOP = ("pose_success_pct", "success_pct", "fpe_cm", "collision_free_pct")
+RATES = ("pose_success_pct", "success_pct", "collision_free_pct")
+FILTERED = ("pose_success_pct", "collision_free_pct", "fallback_pct")
 REFERENCE_ROWS = (names.EXPERT, names.BLIND)
-SAFETY_SETS = (names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)
+ZERO_SHOT = (names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)
 
 
-def _pick(metrics: dict[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
-    return {k: metrics[k] for k in keys if k in metrics}
+def _short(metrics: dict[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
+    return {SHORT[k]: metrics[k] for k in keys if k in metrics}
+
+
+def _overall(trajectory: dict[str, Any], row: str, split: str, part: str = names.OVERALL) -> dict[str, Any]:
+    return trajectory[row][split][part]
 
 
 def trajectory_table(trajectory: dict[str, Any]) -> dict[str, Any]:
-    """Headline metrics of every row on test and its perception categories; the models' on the
-    zero-shot sets too, and their detailed metrics on test. The safety rows have their own table."""
-    out = {}
-    for row, sets in trajectory.items():
-        if row in names.SAFETY_ROWS:
-            continue
-        model = row not in REFERENCE_ROWS
-        test = sets[names.TEST]
-        chosen = {
-            names.TEST: test[names.OVERALL],
-            f"{names.TEST}_{names.WORD}": test[names.WORD],
-            f"{names.TEST}_{names.PERCEPTION}": test[names.PERCEPTION],
+    """The headline: the model's open-loop test metrics and its val pose success (what runs are
+    selected on). Five columns, so ``dvc exp show`` fits them beside the changed params."""
+    return {
+        names.TEST: _short(_overall(trajectory, names.MODEL, names.TEST), OPEN_LOOP),
+        names.VAL: _short(_overall(trajectory, names.MODEL, names.VAL), ("pose_success_pct",)),
+    }
+
+
+def zero_shot_table(trajectory: dict[str, Any]) -> dict[str, Any]:
+    """The model open loop on the held-out phrasings and layouts."""
+    return {split: _short(_overall(trajectory, names.MODEL, split), RATES) for split in ZERO_SHOT}
+
+
+def closed_loop_table(closed_loop: dict[str, Any]) -> dict[str, Any]:
+    """The model replanning on test, without the safety filter; its perception categories."""
+    model = closed_loop[names.MODEL]
+    return {
+        "closed_loop": {
+            names.TEST: _short(model[names.OVERALL], RATES + ("fpe_cm",)),
+            f"{names.TEST}_{names.PERCEPTION}": _short(model[names.PERCEPTION], ("pose_success_pct",)),
         }
-        chosen.update({s: r[names.OVERALL] for s, r in sets.items() if model and s != names.TEST})
-        out[row] = {s: _pick(m, HEADLINE + (DETAIL if model and s == names.TEST else ())) for s, m in chosen.items()}
-    return out
+    }
 
 
 def safety_table(summary: dict[str, Any]) -> dict[str, Any]:
-    """The model with and without the safety filter, open loop on test and the zero-shot sets and
-    closed loop, with the fallback rates and the filter's added latency."""
-    rows = (names.MODEL, *names.SAFETY_ROWS)
-    trajectory = summary["trajectory"]
-    open_loop = {
-        split: {row: _pick(trajectory[row][split][names.OVERALL], HEADLINE + SAFETY) for row in rows if row in trajectory}
-        for split in SAFETY_SETS
-    }
-    open_loop[f"{names.TEST}_{names.PERCEPTION}"] = {
-        row: _pick(trajectory[row][names.TEST][names.PERCEPTION], HEADLINE + SAFETY) for row in rows if row in trajectory
-    }
+    """The model with the safety filter: open loop on test, closed loop on test and the zero-shot
+    sets, with the rate of plans (open loop) or episodes (closed loop) that fell back."""
     closed = {names.TEST: summary["closed_loop"], **summary.get("closed_loop_zero_shot", {})}
-    table = {
-        "open_loop": open_loop,
-        "closed_loop": {
-            split: {r: _pick(results[r][names.OVERALL], HEADLINE + SAFETY) for r in rows if r in results}
-            for split, results in closed.items()
-            if results
-        },
+    return {
+        "safety": {
+            "open_loop": {names.TEST: _short(_overall(summary["trajectory"], names.MODEL_SAFETY, names.TEST), FILTERED)},
+            "closed_loop": {
+                split: _short(results[names.MODEL_SAFETY][names.OVERALL], FILTERED)
+                for split, results in closed.items()
+                if results and names.MODEL_SAFETY in results
+            },
+        }
     }
-    latency = summary["latency"]["safety"]
-    table["latency"] = {"filter_p50_ms": latency["filter"]["p50_ms"], "filter_p95_ms": latency["filter"]["p95_ms"], "samples": latency["samples"]}
-    return {"safety": table}
+
+
+def reference_table(trajectory: dict[str, Any]) -> dict[str, Any]:
+    """The expert and blind rows on test (and the future-LiDAR model's, where evaluated): they
+    change with the data, not with the planner's params."""
+    rows = (*REFERENCE_ROWS, *((names.FUTURE_MODEL,) if names.FUTURE_MODEL in trajectory else ()))
+    return {
+        row: {
+            names.TEST: _short(_overall(trajectory, row, names.TEST), OPEN_LOOP),
+            f"{names.TEST}_{names.PERCEPTION}": _short(_overall(trajectory, row, names.TEST, names.PERCEPTION), ("pose_success_pct",)),
+        }
+        for row in rows
+    }
+
+
+def embedding_table(embedding: dict[str, Any]) -> dict[str, Any]:
+    """Recall@1 of the text and each modality, and zero-shot category accuracy, per set."""
+    return {
+        "embedding": {
+            split: {
+                "recall1": {d: r["recall_at_1_pct"] for d, r in results["sample"].items() if "text" in d},
+                "zero_shot_acc": results["zero_shot_accuracy_pct"],
+            }
+            for split, results in embedding.items()
+        }
+    }
 
 
 def metrics_files(summary: dict[str, Any]) -> dict[str, Any]:
-    """The compact tables of ``dvc metrics show``, one file per concern; all else is in summary.json."""
-    closed = {
-        f"{row}{suffix}": _pick(r[part], HEADLINE)
-        for row, r in summary["closed_loop"].items()
-        if row not in names.SAFETY_ROWS
-        for suffix, part in (("", names.OVERALL), (f"_{names.PERCEPTION}", names.PERCEPTION))
-        if row == names.MODEL or not suffix
-    }
-    embedding = {
-        split: {
-            "recall_at_1_pct": {direction: r["recall_at_1_pct"] for direction, r in results["sample"].items()},
-            "zero_shot_accuracy_pct": results["zero_shot_accuracy_pct"],
-        }
-        for split, results in summary["embedding"].items()
-    }
-    plan = summary["latency"]["plan"]
-    latency = {"plan_p50_ms": plan["p50_ms"], "plan_p95_ms": plan["p95_ms"], "threads": summary["latency"]["threads"]}
-    # Each file's content sits under its own key, so the flattened columns say where they come from.
+    """The headline tables of ``metrics/``, one file per concern (``dvc metrics show``, ``dvc exp
+    show``); everything else, per category and timing included, is in ``eval/``."""
+    trajectory = summary["trajectory"]
     return {
-        "trajectory.json": trajectory_table(summary["trajectory"]),
-        "closed_loop.json": {"closed_loop": closed},
+        "trajectory.json": trajectory_table(trajectory),
+        "zero_shot.json": zero_shot_table(trajectory),
+        "closed_loop.json": closed_loop_table(summary["closed_loop"]),
         "safety.json": safety_table(summary),
-        "embedding.json": {"embedding": embedding},
-        "latency.json": {"latency": latency},
+        "reference.json": reference_table(trajectory),
+        "embedding.json": embedding_table(summary["embedding"]),
     }
+
+
+def latency_table(summary: dict[str, Any]) -> dict[str, Any]:
+    """Planning and safety-filter latency (batch 1, CPU): timing, so kept out of ``metrics/``."""
+    latency = summary["latency"]
+    plan, screen = latency["plan"], latency["safety"]["filter"]
+    return {
+        "plan_p50_ms": plan["p50_ms"],
+        "plan_p95_ms": plan["p95_ms"],
+        "filter_p50_ms": screen["p50_ms"],
+        "filter_p95_ms": screen["p95_ms"],
+        "threads": latency["threads"],
+    }
+
+
+def flat_metrics(files: dict[str, Any]) -> dict[str, float]:
+    """The metrics files as one level of dotted names (``test.pose_success``), as MLflow logs them."""
+    flat: dict[str, float] = {}
+
+    def walk(tree: Any, prefix: str) -> None:
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                walk(value, f"{prefix}{key}.")
+            else:
+                flat[f"{prefix}{key}"] = float(value)
+
+    for content in files.values():
+        walk(content, "")
+    return flat
 
 
 def check_finite(tree: Any, where: str = "summary") -> None:

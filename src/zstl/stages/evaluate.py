@@ -1,10 +1,13 @@
 """Stage ``evaluate``: trajectory metrics (open and closed loop, with and without the safety
 filter, beside the expert and blind reference rows), embedding retrieval and latency.
 
-Writes the compact tables of ``evaluation.summary`` to ``--metrics-dir`` and, to ``--out``,
-``summary.json`` (every metric, per category too) and ``<set>.npz`` (the model's per-sample
-plans, for the plot stage). ``--out`` is replaced as a whole, atomically; nothing is written
-when a metric is not finite.
+Writes the headline tables of ``evaluation.summary`` to ``--metrics-dir`` and, to ``--out``,
+``summary.json`` (every metric, per category too), ``latency.json`` and ``<set>.npz`` (the
+model's per-sample plans, for the plot stage). ``--out`` is replaced as a whole, atomically;
+nothing is written when a metric is not finite.
+
+One MLflow stage run (``zstl.tracking``) records the sets evaluated (with their DVC hashes),
+the headline metrics as ``eval/<name>`` (on the pipeline run too) and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -15,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from zstl import atomic, keys, names
+from zstl import atomic, keys, names, tracking
 from zstl.checkpoint import load_model
-from zstl.config import load_params
+from zstl.config import load_params, to_dict
 from zstl.data import load
 from zstl.errors import UserError
 from zstl.evaluation import pipeline, summary
@@ -36,10 +39,23 @@ def _models(trajectory_dir: Path, future_trajectory: Path | None) -> dict[str, t
     return models
 
 
+# The stage's params in dvc.yaml, logged to its MLflow run.
+TRACKED_PARAMS = (
+    "seed", "evaluate", "safety", "data.dt", "data.v_max", "data.w_max", "data.robot_radius", "data.arena_size",
+    "data.collision_substeps", "data.camera", "data.held_out_phrasings", "lidar.num_rays", "lidar.max_range",
+)  # fmt: skip
+CONTEXTS = {names.VAL: "validation", names.TEST: "testing", names.ZS_INSTRUCTIONS: "zero-shot", names.ZS_LAYOUTS: "zero-shot"}
+
+
+def _set_paths(splits: Path, generated: Path) -> dict[str, Path]:
+    return {s: splits / s if s in (names.VAL, names.TEST) else generated / s for s in pipeline.SETS}
+
+
 def _write_out(out: Path, result: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]]) -> None:
-    """``summary.json`` and one ``<set>.npz`` per set, swapped in as a whole."""
+    """``summary.json``, ``latency.json`` and one ``<set>.npz`` per set, swapped in as a whole."""
     with atomic.replace_dir(out) as build:
         atomic.write_json(build / "summary.json", result)
+        atomic.write_json(build / "latency.json", summary.latency_table(result))
         for split, values in arrays.items():
             buf = io.BytesIO()
             np.savez_compressed(buf, **values)
@@ -57,14 +73,21 @@ def run(
     out: Path,
 ) -> dict[str, Any]:
     params = load_params(params_path)
-    sets = {s: load(splits / s if s in (names.VAL, names.TEST) else generated / s) for s in pipeline.SETS}
+    paths = _set_paths(splits, generated)
+    sets = {s: load(path) for s, path in paths.items()}
     train = load(splits / "train", columns=[keys.CATEGORY, keys.TASK_PARAMS, keys.ACTIONS])
     embedding_model, embedding_params = load_model(embedding, "embedding")
     models = _models(trajectory, future_trajectory)
-    result, arrays = pipeline.evaluate(params, sets, train, models, (embedding_model, embedding_params.lidar.context))
-    summary.check_finite(result)
-    for name, content in summary.metrics_files(result).items():
-        atomic.write_json(metrics_dir / name, content)
-    _write_out(out, result, arrays)
+    every = tracking.flatten(to_dict(params))
+    datasets = {s: (path, CONTEXTS[s]) for s, path in paths.items()}
+    with tracking.start_run("evaluate", tracking.select(every, TRACKED_PARAMS), pipeline_params=every, datasets=datasets) as run:
+        result, arrays = pipeline.evaluate(params, sets, train, models, (embedding_model, embedding_params.lidar.context))
+        summary.check_finite(result)
+        files = summary.metrics_files(result)
+        for name, content in files.items():
+            atomic.write_json(metrics_dir / name, content)
+        _write_out(out, result, arrays)
+        run.log_headline(summary.flat_metrics(files))
+        run.log_artifact(out / "summary.json")
     print(summary.headline(result))
     return result

@@ -3,7 +3,8 @@
 Writes ``--out``/figures/*.png (declared as DVC plots), ``--out``/per_category.csv (the
 model's per-category test metrics, also a DVC plot) and ``--out``/report.md, which
 shows every figure and the metrics against the paper's numbers. Each file is written
-atomically; figures of an earlier run that this run does not draw are removed.
+atomically; figures of an earlier run that this run does not draw are removed. One MLflow
+stage run (``zstl.tracking``) keeps the report and the figures as artifacts.
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from zstl import plots, report
-from zstl.config import load_params
+from zstl import plots, report, tracking
+from zstl.config import load_params, to_dict
 from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.errors import UserError
 from zstl.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
@@ -32,20 +33,30 @@ def _read_eval(directory: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     return json.loads(summary_path.read_text()), {s: plots.load_predictions(directory / f"{s}.npz") for s in SETS}
 
 
-def _data_section(metrics_dir: Path) -> dict[str, Any]:
-    """Split sizes and generation throughput from the earlier stages' metrics, where present."""
+def _data_section(logs: Path) -> dict[str, Any]:
+    """Split sizes and generation throughput from the earlier stages' logs, where present."""
     found = {}
     for name in ("split", "generate"):
-        path = metrics_dir / f"{name}.json"
+        path = logs / f"{name}.json"
         if path.is_file():
             found[name] = json.loads(path.read_text())
     return found
 
 
-def run(params_path: Path, eval: Path, metrics_dir: Path, logs: Path, out: Path) -> dict[str, str]:
+def run(params_path: Path, eval: Path, logs: Path, out: Path) -> dict[str, str]:
     params = load_params(params_path)
+    every = tracking.flatten(to_dict(params))
+    with tracking.start_run("plot", tracking.select(every, ("plot",)), pipeline_params=every) as run:
+        drawn = _draw(params, eval, logs, out)
+        run.log_artifact(out / "report.md")
+        for path in drawn.values():
+            run.log_artifact(Path(path), "figures")
+    return drawn
+
+
+def _draw(params: Any, eval: Path, logs: Path, out: Path) -> dict[str, str]:
     summary, predictions = _read_eval(eval)
-    summary["data"] = _data_section(metrics_dir)
+    summary["data"] = _data_section(logs)
     training_logs = {name: plots.read_log(logs / file) for name, file in LOGS.items()}
     jobs = plots.figure_jobs(summary, predictions, training_logs, params.plot.gallery_per_category)
     figures_dir = out / "figures"

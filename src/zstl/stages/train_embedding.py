@@ -28,4 +28,4 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path) -> 
     # DDP must be told when a modality is in no pair: its encoder then gets no gradient.
     unused = set(pair_modalities(cfg.pairs)) != set(MODALITIES)
     objective = build_embedding_objective(params)
-    return run_job(job, model, objective, train_data, val_data, ctx, tracked=TRACKED_PARAMS, find_unused=unused)
+    return run_job(job, model, objective, train_data, val_data, ctx, tracked=TRACKED_PARAMS, datasets={"train": (train, "training"), "val": (val, "validation")}, find_unused=unused)

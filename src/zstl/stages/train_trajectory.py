@@ -56,4 +56,4 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, emb
         train_data, val_data = (with_depth_features(s, model.depth.feature_map, cfg.batch_size) for s in (train_data, val_data))
     run_id = fingerprint("trajectory", params, train_data, val_data, source)
     job = Job(STAGE, "trajectory", cfg, params, run_id, out, log_csv, amp=cfg.amp)
-    return run_job(job, model, build_trajectory_objective(params), train_data, val_data, ctx, tracked=TRACKED_PARAMS)
+    return run_job(job, model, build_trajectory_objective(params), train_data, val_data, ctx, tracked=TRACKED_PARAMS, datasets={"train": (train, "training"), "val": (val, "validation")})
