@@ -5,7 +5,8 @@ sample of a dataset (``--data DIR --sample-id ID``). The robot's depth image and
 history are rendered from the scene with ``sim.sensors``, exactly as the generator
 renders them; for a dataset sample the stored sensors are used. The plan is screened
 by the LiDAR-only safety filter (``zstl.safety``, on by default from ``safety.enabled``)
-and printed as JSON, and optionally drawn.
+and printed as JSON, and optionally drawn. ``scene_sample``, ``plan`` and ``summary`` are
+the steps for one sample; ``zstl.serving`` serves the same steps as an MLflow model.
 
 Scene file: the scene fields of ``sim.scene_json`` and::
 
@@ -31,6 +32,7 @@ or within the robot radius of an obstacle, an empty, over-long or all-unknown in
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -62,20 +64,27 @@ MAX_WORDS = 30
 
 def _read_json(path: Path) -> dict[str, Any]:
     try:
-        obj = json.loads(Path(path).read_text())
+        text = Path(path).read_text()
     except FileNotFoundError:
         raise UserError(f"scene file not found: {path}") from None
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{path} is not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"cannot read scene file {path}: {exc}") from None
+    return parse_scene_json(text, str(path))
+
+
+def parse_scene_json(text: str, where: str) -> dict[str, Any]:
+    """The scene object of a scene JSON text, its fields checked; ``where`` names it in errors."""
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{where} is not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}") from None
     if not isinstance(obj, dict):
-        raise UserError(f"{path}: the scene must be a JSON object with the fields {list(INPUT_FIELDS)}")
+        raise UserError(f"{where}: the scene must be a JSON object with the fields {list(INPUT_FIELDS)}")
     unknown = sorted(set(obj) - set(INPUT_FIELDS))
     if unknown:
-        raise UserError(f"{path}: unknown field(s) {', '.join(unknown)}; allowed: {', '.join(INPUT_FIELDS)}")
+        raise UserError(f"{where}: unknown field(s) {', '.join(unknown)}; allowed: {', '.join(INPUT_FIELDS)}")
     if "start" not in obj:
-        raise UserError(f"{path}: the field 'start' ([x, y, theta]) is required")
+        raise UserError(f"{where}: the field 'start' ([x, y, theta]) is required")
     return obj
 
 
@@ -88,22 +97,28 @@ def _check_primitive_count(obj: dict[str, Any], limit: int, where: str) -> None:
 def read_scene_file(
     path: Path, default_arena: float, robot_radius: float, max_primitives: int
 ) -> tuple[Scene, np.ndarray, np.ndarray]:
-    """Parse and check a scene JSON file.
+    """Parse and check a scene JSON file (``scene_from_json`` on its contents)."""
+    return scene_from_json(_read_json(path), default_arena, robot_radius, max_primitives, str(path))
+
+
+def scene_from_json(
+    obj: dict[str, Any], default_arena: float, robot_radius: float, max_primitives: int, where: str
+) -> tuple[Scene, np.ndarray, np.ndarray]:
+    """Check a parsed scene object (``parse_scene_json``); ``where`` names it in errors.
 
     Returns:
         the scene, the start pose (3,) and the approach poses (P, 3) ending at the start.
     """
-    obj = _read_json(path)
-    _check_primitive_count(obj, max_primitives, str(path))
-    scene = scene_from_dict(obj, default_arena, where=str(path))
-    start = number_rows([obj["start"]], f"{path}: start", 3, "x, y, theta")[0]
-    approach = number_rows(obj.get("approach", []), f"{path}: approach", 3, "x, y, theta")
+    _check_primitive_count(obj, max_primitives, where)
+    scene = scene_from_dict(obj, default_arena, where=where)
+    start = number_rows([obj["start"]], f"{where}: start", 3, "x, y, theta")[0]
+    approach = number_rows(obj.get("approach", []), f"{where}: approach", 3, "x, y, theta")
     if len(approach) > keys.NUM_SCANS - 1:
         raise UserError(
-            f"{path}: approach has {len(approach)} poses; at most {keys.NUM_SCANS - 1} are used, give the latest ones"
+            f"{where}: approach has {len(approach)} poses; at most {keys.NUM_SCANS - 1} are used, give the latest ones"
         )
-    check_inside(scene, approach, f"{path}: approach")
-    check_start(scene, start, robot_radius, str(path))
+    check_inside(scene, approach, f"{where}: approach")
+    check_start(scene, start, robot_radius, where)
     return scene, start, np.concatenate([approach, start[None]])
 
 
@@ -162,6 +177,13 @@ def check_tokens(text: str, tokenizer: Any, max_length: int) -> None:
         raise UserError(f"every token of the instruction {text!r} is unknown to the text model: give it in English words")
 
 
+def checked_instruction(instruction: str, params: Params, tokenizer: Any) -> str:
+    """The instruction, whitespace-normalised, after ``check_instruction`` and ``check_tokens``."""
+    text = check_instruction(instruction, params.predict)
+    check_tokens(text, tokenizer, params.text.max_length)
+    return text
+
+
 # ----- the command --------------------------------------------------------------------
 
 
@@ -183,15 +205,24 @@ def _dataset_sample(data: Path, sample_id: str, lidar_context: str, arena: float
     }
 
 
-def _scene_sample(path: Path, params: Params, checkpoint: Path) -> dict[str, Any]:
-    """A scene file's scene and poses; its sensors are rendered later, once the input is known to be valid."""
+def check_scene_context(params: Params, checkpoint: Path | str) -> None:
+    """A scene gives the LiDAR history only: a model trained on another ``lidar.context`` can't plan for it."""
     if params.lidar.context != "history":
         raise UserError(
             f"{checkpoint} was trained with lidar.context={params.lidar.context}, which needs the expert's future path: use --data and --sample-id"
         )
+
+
+def scene_sample(obj: dict[str, Any], params: Params, where: str) -> dict[str, Any]:
+    """A parsed scene object (``parse_scene_json``), checked, with its depth and LiDAR history rendered:
+    the sample ``plan`` takes. ``where`` names the scene in errors and in the plan's ``source``."""
     world = params.data
-    scene, start, approach = read_scene_file(path, world.arena_size, world.robot_radius, params.predict.max_primitives)
-    return {"scene": scene, "start": start, "approach": approach, "source": str(path)}
+    scene, start, approach = scene_from_json(obj, world.arena_size, world.robot_radius, params.predict.max_primitives, where)
+    depth, scans = sense(scene, approach, world.camera, params.lidar)
+    return {
+        "scene": scene, "start": start, "approach": approach, "depth": depth, "lidar": scans, "history": scans,
+        "source": where,
+    }  # fmt: skip
 
 
 def _check_sources(scene: Path | None, data: Path | None, sample_id: str | None) -> None:
@@ -218,16 +249,42 @@ def _screen(sample: dict[str, Any], mu: torch.Tensor, log_var: torch.Tensor, sta
     return filter_plan(mu, log_var, start, scans, poses, world, params.lidar.max_range, params.safety, substeps)
 
 
-def _result(text: str, sample: dict, mu, log_var, commands, poses, screened: Screened | None, params: Params) -> dict:
-    clearance = path_clearance(poses, sample["scene"].batch, params.data.collision_substeps)
+@dataclass(frozen=True)
+class Planned:
+    """One sample's plan and what was executed from its start (a batch of one)."""
+
+    mu: torch.Tensor  # (1, T, 3) normalised commands
+    log_var: torch.Tensor  # (1, T, 3)
+    start: torch.Tensor  # (1, 3) float64
+    commands: torch.Tensor  # (1, T, 3): mu clamped, or the filter's choice
+    poses: torch.Tensor  # (1, T + 1, 3): execute(commands) from start
+    screened: Screened | None  # None when the filter is off
+
+
+def plan(model: torch.nn.Module, params: Params, sample: dict[str, Any], text: str, use_safety: bool) -> Planned:
+    """Plan for one sample (``scene_sample`` or a dataset sample) and a checked instruction, screen the
+    plan with the safety filter when ``use_safety``, and execute it."""
+    obs = Observation(np.zeros(1, dtype=int), np.zeros(1, dtype=int), [text], sample["depth"][None], sample["lidar"][None])
+    mu, log_var = model_policy(model)(obs)
+    start = torch.as_tensor(sample["start"][None], dtype=torch.float64)
+    screened = _screen(sample, mu, log_var, start, params) if use_safety else None
+    commands = screened.commands if screened is not None else mu.clamp(-1.0, 1.0)
+    poses = execute(commands, start, params.data)  # (1, T + 1, 3)
+    return Planned(mu, log_var, start, commands, poses, screened)
+
+
+def summary(text: str, sample: dict[str, Any], planned: Planned, params: Params) -> dict[str, Any]:
+    """The plan as ``zstl predict`` prints it (see the module docstring), rounded to 5 decimals."""
+    clearance = path_clearance(planned.poses, sample["scene"].batch, params.data.collision_substeps)
+    screened = planned.screened
     return {
         "instruction": text,
         "source": sample["source"],
         "start": np.round(sample["start"], 5).tolist(),
-        "mu": np.round(mu[0].numpy(), 5).tolist(),
-        "sigma": np.round(torch.exp(0.5 * log_var[0]).numpy(), 5).tolist(),
-        "commands": np.round(commands[0].numpy(), 5).tolist(),
-        "poses": np.round(poses[0].numpy(), 5).tolist(),
+        "mu": np.round(planned.mu[0].numpy(), 5).tolist(),
+        "sigma": np.round(torch.exp(0.5 * planned.log_var[0]).numpy(), 5).tolist(),
+        "commands": np.round(planned.commands[0].numpy(), 5).tolist(),
+        "poses": np.round(planned.poses[0].numpy(), 5).tolist(),
         "min_clearance_m": round(float(clearance[0]), 5),
         "collision_free": bool(collision_free(clearance, params.data.robot_radius)[0]),
         "filtered": bool(screened.filtered[0]) if screened is not None else False,
@@ -247,38 +304,30 @@ def run(
 ) -> dict:
     _check_sources(scene, data, sample_id)
     state, params = read_checkpoint(checkpoint, "trajectory")
-    text = check_instruction(instruction, params.predict)
-    check_tokens(text, load_tokenizer(params.text.model), params.text.max_length)
+    text = checked_instruction(instruction, params, load_tokenizer(params.text.model))
     use_safety = _safety_flag(safety, params)
-    world = params.data
     if scene is not None:
-        sample = _scene_sample(scene, params, checkpoint)
-        sample["depth"], sample["lidar"] = sense(sample["scene"], sample["approach"], world.camera, params.lidar)
-        sample["history"] = sample["lidar"]
+        check_scene_context(params, checkpoint)
+        sample = scene_sample(_read_json(scene), params, str(scene))
     else:
-        sample = _dataset_sample(data, sample_id, params.lidar.context, world.arena_size)
-    model = model_from(state, params)
-    obs = Observation(np.zeros(1, dtype=int), np.zeros(1, dtype=int), [text], sample["depth"][None], sample["lidar"][None])
-    mu, log_var = model_policy(model)(obs)
-    start = torch.as_tensor(sample["start"][None], dtype=torch.float64)
-    screened = _screen(sample, mu, log_var, start, params) if use_safety else None
-    commands = screened.commands if screened is not None else mu.clamp(-1.0, 1.0)
-    poses = execute(commands, start, world)  # (1, T + 1, 3)
-    result = _result(text, sample, mu, log_var, commands, poses, screened, params)
+        sample = _dataset_sample(data, sample_id, params.lidar.context, params.data.arena_size)
+    planned = plan(model_from(state, params), params, sample, text, use_safety)
+    result = summary(text, sample, planned, params)
     if png is not None:
-        _draw(png, sample, text, mu, log_var, start, poses, screened, params)
+        _draw(png, sample, text, planned, params)
     print(json.dumps(result))
     return result
 
 
-def _draw(png: Path, sample: dict, text: str, mu, log_var, start, poses, screened: Screened | None, params: Params) -> None:
+def _draw(png: Path, sample: dict, text: str, planned: Planned, params: Params) -> None:
     from zstl.plots import plan_figure, save_png  # matplotlib loads only when a figure is asked for
 
-    world = params.data
-    cov = position_spread(mu, log_var, start, torch.ones(mu.shape[:2], dtype=mu.dtype), world)[0]
+    world, screened = params.data, planned.screened
+    ones = torch.ones(planned.mu.shape[:2], dtype=planned.mu.dtype)
+    cov = position_spread(planned.mu, planned.log_var, planned.start, ones, world)[0]
     candidates = None if screened is None else (screened.candidate_poses[0].numpy(), screened.clear[0].numpy())
     figure = plan_figure(
-        sample["scene"], sample["approach"], poses[0].numpy(), cov.numpy(), sample["depth"], text, world.robot_radius,
-        candidates=candidates,
+        sample["scene"], sample["approach"], planned.poses[0].numpy(), cov.numpy(), sample["depth"], text,
+        world.robot_radius, candidates=candidates,
     )  # fmt: skip
     save_png(figure, png, dpi=110)
