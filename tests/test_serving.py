@@ -1,0 +1,235 @@
+"""``zstl.serving``: the planner logged and registered in MLflow plans as ``zstl predict`` does, in
+process and through ``mlflow models serve``; its checkpoint is stored once; bad input gets a clear error."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+from typing import Iterator
+
+import mlflow
+import numpy as np
+import pandas as pd
+import pytest
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+
+from eval_fixtures import tiny_models  # noqa: F401  (fixture)
+from zstl import keys, serving
+from zstl.checkpoint import BEST
+from zstl.cli import main
+from zstl.errors import UserError
+
+# The example of the README's section "Planning for your own scene".
+README_SCENE = {
+    "arena_size": 8.0,
+    "segments": [[-4, -4, 4, -4]],
+    "walls": [[0.0, 2.4, 4.0, 0.8, 0.0]],
+    "boxes": [[1.5, 0.2, 0.2, 0.3, 0.5]],
+    "circles": [[-1.0, -1.0, 0.25]],
+    "start": [-2.0, 0.0, 0.0],
+    "approach": [[-2.5, 0.0, 0.0], [-2.25, 0.0, 0.0]],
+}
+INSTRUCTION = "take the next left"
+WALL_AHEAD = {"walls": [[0.75, 0.0, 0.05, 2.0, 0.0]], "start": [0.0, 0.0, 0.0]}  # the untrained plan drives into it
+URI = "models:/zstl-planner@candidate"
+SERVER_START_S = 120
+
+
+@pytest.fixture(scope="module")
+def store(tiny_models: dict, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
+    """A sqlite tracking store with the tiny trajectory model published in it; MLflow's global
+    tracking and registry URIs are restored afterwards."""
+    root = tmp_path_factory.mktemp("mlflow")
+    uri = f"sqlite:///{root}/mlflow.db"
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    experiment = client.create_experiment("zstl", artifact_location=(root / "mlartifacts").as_uri())
+    run = client.create_run(experiment)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(mlflow.tracking._tracking_service.utils, "_tracking_uri", None)
+        patch.setattr(mlflow.tracking._model_registry.utils, "_registry_uri", None)
+        version = serving.publish(client, run.info.run_id, tiny_models["trajectory"], uri)
+        yield {"uri": uri, "client": client, "run": run.info.run_id, "version": version, "root": root}
+
+
+def _frame(*rows: tuple[object, str]) -> pd.DataFrame:
+    scenes = [s if isinstance(s, str) else json.dumps(s) for s, _ in rows]
+    return pd.DataFrame({serving.SCENE: scenes, serving.INSTRUCTION: [text for _, text in rows]})
+
+
+def _check_shapes(plan: dict) -> None:
+    assert np.asarray(plan["mu"]).shape == np.asarray(plan["sigma"]).shape == (keys.HORIZON, 3)
+    assert np.asarray(plan["commands"]).shape == (keys.HORIZON, 3)
+    assert np.asarray(plan["poses"]).shape == (keys.HORIZON + 1, 3)
+
+
+def test_the_registered_planner_plans_as_zstl_predict(
+    store: dict, tiny_models: dict, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    version = store["client"].get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS)
+    assert version.version == store["version"].version
+    model = mlflow.pyfunc.load_model(URI)
+    plans = model.predict(_frame((README_SCENE, INSTRUCTION), (README_SCENE, "turn around")))
+    assert len(plans) == 2 and plans[0]["instruction"] == INSTRUCTION and plans[1]["instruction"] == "turn around"
+    _check_shapes(plans[0])
+    scene_file = tmp_path / "scene.json"
+    scene_file.write_text(json.dumps(README_SCENE, indent=2))
+    args = ["predict", "--checkpoint", str(tiny_models["trajectory"]), "--scene", str(scene_file), "--instruction", INSTRUCTION]
+    assert main(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert {k: v for k, v in plans[0].items() if k != "source"} == {k: v for k, v in printed.items() if k != "source"}
+    assert plans[0]["mu"] != plans[1]["mu"]
+
+
+def test_the_signature_names_the_plan_fields_and_the_safety_param(store: dict) -> None:
+    model = mlflow.pyfunc.load_model(URI)
+    signature = model.metadata.signature
+    assert json.loads(serving.EXAMPLE_SCENE) == README_SCENE
+    assert signature.inputs.input_names() == [serving.SCENE, serving.INSTRUCTION]
+    plan = model.predict(serving.example_input())[0]
+    assert signature.outputs.input_names() == list(plan)
+    assert signature.params.to_dict() == [{"name": "safety", "default": True, "shape": None, "type": "boolean"}]
+    off = model.predict(serving.example_input(), params={"safety": False})[0]
+    assert off["mu"] == plan["mu"] and not off["filtered"] and off["candidates_clear"] == 0
+    assert off["commands"] == np.clip(off["mu"], -1, 1).tolist()
+    walled = _frame((WALL_AHEAD, "go around the obstacle ahead"))
+    on, off = model.predict(walled)[0], model.predict(walled, params={"safety": False})[0]
+    assert on["collision_free"] and on["filtered"] and not off["collision_free"]
+
+
+def test_the_logged_checkpoint_is_a_hard_link_to_the_source(store: dict, tiny_models: dict) -> None:
+    source = tiny_models["trajectory"] / BEST
+    logged = store["client"].get_logged_model(store["version"].source.removeprefix("models:/"))
+    copy = serving.local_directory(logged.artifact_location) / "artifacts" / BEST
+    assert copy.stat().st_ino == source.stat().st_ino and source.stat().st_nlink >= 2
+    plan = mlflow.pyfunc.load_model(URI).predict(serving.example_input())[0]
+    _check_shapes(plan)
+
+
+def test_link_copy_leaves_the_copy_where_it_cannot_link(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    source, copy, other = tmp_path / "source.pt", tmp_path / "copy.pt", tmp_path / "other.pt"
+    source.write_bytes(b"weights")
+    copy.write_bytes(b"weights")
+    other.write_bytes(b"changed")
+    assert not serving.link_copy(other, source) and other.read_bytes() == b"changed"
+
+    def no_link(*args: object) -> None:
+        raise OSError(18, "Invalid cross-device link")
+
+    monkeypatch.setattr(os, "link", no_link)
+    assert not serving.link_copy(copy, source)
+    assert copy.stat().st_ino != source.stat().st_ino and copy.read_bytes() == b"weights"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["copy.pt", "other.pt", "source.pt"]
+    monkeypatch.undo()
+    assert serving.link_copy(copy, source) and copy.stat().st_ino == source.stat().st_ino
+    assert serving.local_directory("s3://bucket/models") is None
+
+
+@pytest.mark.parametrize(
+    ("scene", "instruction", "message"),
+    [
+        ('{"start": [0, 0', INSTRUCTION, "row 1: scene is not valid JSON"),
+        ({**README_SCENE, "start": [9.0, 0.0, 0.0]}, INSTRUCTION, "row 1: scene: start (9.000, 0.000) puts the robot outside"),
+        ({**README_SCENE, "start": [1.5, 0.2, 0.0]}, INSTRUCTION, "row 1: scene: start (1.500, 0.200) is inside an obstacle"),
+        ({**README_SCENE, "doors": []}, INSTRUCTION, "row 1: scene: unknown field(s) doors"),
+        (README_SCENE, "   ", "row 1: the instruction is empty"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(store: dict, scene: object, instruction: str, message: str) -> None:
+    model = mlflow.pyfunc.load_model(URI)
+    with pytest.raises(MlflowException) as raised:
+        model.predict(_frame((README_SCENE, INSTRUCTION), (scene, instruction)))
+    assert message in raised.value.message and raised.value.error_code == "INVALID_PARAMETER_VALUE"
+
+
+def test_a_model_that_cannot_plan_for_scenes_is_not_logged(store: dict, tiny_models: dict) -> None:
+    client = store["client"]
+    before = client.search_logged_models([client.get_run(store["run"]).info.experiment_id])
+    with pytest.raises(UserError, match="lidar.context=future"):
+        serving.log_planner(client, store["run"], tiny_models["future"])
+    assert len(client.search_logged_models([client.get_run(store["run"]).info.experiment_id])) == len(before)
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _post(url: str, body: dict) -> tuple[int, dict]:
+    request = urllib.request.Request(url, json.dumps(body).encode(), {"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(request, timeout=60) as response:
+            return response.status, json.load(response)
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.load(exc)
+
+
+def _wait_for_ping(server: subprocess.Popen, url: str, stderr: Path) -> None:
+    deadline = time.monotonic() + SERVER_START_S
+    while time.monotonic() < deadline:
+        if server.poll() is not None:
+            pytest.fail(f"mlflow models serve exited with {server.returncode}:\n{stderr.read_text()[-4000:]}")
+        try:
+            with urllib.request.urlopen(f"{url}/ping", timeout=2) as response:
+                if response.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.5)
+    pytest.fail(f"mlflow models serve did not answer /ping in {SERVER_START_S} s:\n{stderr.read_text()[-4000:]}")
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _stop(server: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """End the server and its uvicorn worker, which outlives it by a second or two: its whole process group."""
+    if _group_alive(server.pid):
+        os.killpg(server.pid, signal.SIGTERM)
+    deadline = time.monotonic() + timeout_s
+    while _group_alive(server.pid) and time.monotonic() < deadline:
+        server.poll()  # reaps the server once it exits
+        time.sleep(0.1)
+    if _group_alive(server.pid):
+        os.killpg(server.pid, signal.SIGKILL)
+    server.wait()
+
+
+def test_the_planner_serves_plans_and_clear_errors(store: dict, tmp_path: Path) -> None:
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    mlflow_cli = Path(sys.executable).with_name("mlflow")
+    command = [str(mlflow_cli), "models", "serve", "-m", URI, "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port)]
+    env = {**os.environ, "MLFLOW_TRACKING_URI": store["uri"]}
+    stderr = tmp_path / "serve.err"
+    with open(stderr, "w") as err:
+        server = subprocess.Popen(command, env=env, cwd=tmp_path, stdout=err, stderr=err, start_new_session=True)
+    try:
+        _wait_for_ping(server, url, stderr)
+        rows = _frame((README_SCENE, INSTRUCTION), (WALL_AHEAD, "go around the obstacle ahead")).to_dict("records")
+        status, answer = _post(f"{url}/invocations", {"dataframe_records": rows})
+        assert status == 200 and list(answer) == ["predictions"] and len(answer["predictions"]) == 2
+        for plan, start in zip(answer["predictions"], (README_SCENE["start"], WALL_AHEAD["start"])):
+            _check_shapes(plan)
+            assert plan["collision_free"] and plan["poses"][0] == start  # the safety filter is on by default
+        bad = {**README_SCENE, "start": [9.0, 0.0, 0.0]}
+        status, answer = _post(f"{url}/invocations", {"dataframe_records": _frame((bad, INSTRUCTION)).to_dict("records")})
+        assert status == 400 and answer["error_code"] == "INVALID_PARAMETER_VALUE"
+        assert "row 0: scene: start (9.000, 0.000) puts the robot outside the 8 m arena" in answer["message"]
+        assert server.poll() is None
+    finally:
+        _stop(server)
+    assert not _group_alive(server.pid)
