@@ -12,10 +12,10 @@ cache. Every row's training is an MLflow run tagged ``dvc_exp_name=abl-<row>``.
 Two rows run at once with one thread each: on a 2-core CPU that trains about a third
 faster than one row at a time on two threads.
 
-``table`` reads the metrics of every experiment from ``dvc exp show --json``
-(``metrics/trajectory.json``; the ``final`` row is the workspace) and the
-train-trajectory time from MLflow (the sum of the per-epoch ``seconds``; for ``final``,
-``logs/train_trajectory.csv``). Select on the ``val`` column; the test and zero-shot
+``table`` reads the metrics of every experiment from the ``summary.json`` that its
+evaluate run logged to MLflow (the ``final`` row: the workspace's ``eval/summary.json``)
+and the train-trajectory time from MLflow (the sum of the per-epoch
+``trajectory/seconds``; for ``final``, ``logs/train_trajectory.csv``). Select on the ``val`` column; the test and zero-shot
 columns are reported, not tuned on.
 """
 
@@ -25,6 +25,7 @@ import csv
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -77,51 +78,51 @@ def queue_and_run(rows: list[str], jobs: int) -> None:
     print(status)
 
 
-def _experiments() -> dict[str, dict[str, Any]]:
-    """Experiment name (``workspace`` for the workspace) -> its metrics files' contents."""
-    shown = json.loads(
-        subprocess.run(["dvc", "exp", "show", "--json", "--all-commits"], cwd=REPO, capture_output=True, text=True, check=True).stdout
-    )
-    found: dict[str, dict[str, Any]] = {}
-
-    def visit(node: Any) -> None:
-        if isinstance(node, dict):
-            data, name = node.get("data"), node.get("name") or node.get("rev")
-            if isinstance(data, dict) and name and "metrics" in data:
-                found.setdefault(name, {k: v.get("data", {}) for k, v in (data.get("metrics") or {}).items()})
-            for value in node.values():
-                visit(value)
-        elif isinstance(node, list):
-            for value in node:
-                visit(value)
-
-    visit(shown)
-    return found
-
-
 def _succeeded() -> set[str]:
     """Names of the queued experiments that ran to the end (queued and running ones show the baseline's metrics)."""
     status = subprocess.run(["dvc", "queue", "status"], cwd=REPO, capture_output=True, text=True).stdout
     return {line.split()[1] for line in status.splitlines() if line.split()[-1:] == ["Success"]}
 
 
-def _mlflow_train_seconds(name: str) -> float | None:
-    """Sum of the per-epoch ``seconds`` of the latest train-trajectory run tagged ``name``."""
-    import mlflow
+def _latest_run(name: str, stage: str) -> Any:
+    """The latest MLflow run of ``stage`` tagged ``dvc_exp_name = name``, or None."""
     from mlflow.tracking import MlflowClient
 
-    from zstl.tracking import tracking_uri
+    from zstl.tracking import EXPERIMENT, tracking_uri
 
     client = MlflowClient(tracking_uri=tracking_uri(REPO))
-    runs = mlflow.search_runs(
-        experiment_names=["zstl"],
-        filter_string=f"tags.dvc_exp_name = '{name}' and tags.stage = 'train-trajectory'",
-        order_by=["start_time DESC"],
-        output_format="list",
-    ) if client.get_experiment_by_name("zstl") else []
-    if not runs:
+    experiment = client.get_experiment_by_name(EXPERIMENT)
+    if experiment is None:
         return None
-    return sum(m.value for m in client.get_metric_history(runs[0].info.run_id, "seconds"))
+    runs = client.search_runs(
+        [experiment.experiment_id],
+        filter_string=f"tags.dvc_exp_name = '{name}' and tags.stage = '{stage}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
+    return (client, runs[0]) if runs else None
+
+
+def _mlflow_train_seconds(name: str) -> float | None:
+    """Sum of the per-epoch ``seconds`` of the latest train-trajectory run tagged ``name``."""
+    found = _latest_run(name, "train-trajectory")
+    if found is None:
+        return None
+    client, run = found
+    return sum(m.value for m in client.get_metric_history(run.info.run_id, "trajectory/seconds"))
+
+
+def _summary(name: str) -> dict[str, Any] | None:
+    """The evaluate summary of experiment ``name`` (``workspace``: ``eval/summary.json``)."""
+    if name == "workspace":
+        path = REPO / "eval" / "summary.json"
+        return json.loads(path.read_text()) if path.is_file() else None
+    found = _latest_run(name, "evaluate")
+    if found is None:
+        return None
+    client, run = found
+    with tempfile.TemporaryDirectory() as scratch:
+        return json.loads(Path(client.download_artifacts(run.info.run_id, "summary.json", scratch)).read_text())
 
 
 def _csv_train_seconds() -> float:
@@ -152,18 +153,17 @@ HEADER = (
 
 
 def table() -> str:
-    import mlflow
-
-    mlflow.set_tracking_uri(__import__("zstl.tracking", fromlist=["tracking_uri"]).tracking_uri(REPO))
-    experiments, done = _experiments(), _succeeded()
+    done = _succeeded()
     lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
     for row in ROWS:
         name = "workspace" if row == "final" else _name(row)
         if name != "workspace" and name not in done:
             continue
-        metrics = experiments.get(name, {}).get("metrics/trajectory.json", {}).get("model")
-        if not metrics:
+        summary = _summary(name)
+        if not summary:
             continue
+        metrics = {split: parts["overall"] for split, parts in summary["trajectory"]["model"].items()}
+        metrics.update({f"test_{part}": summary["trajectory"]["model"]["test"][part] for part in ("word", "perception")})
         seconds = _csv_train_seconds() if row == "final" else _mlflow_train_seconds(name)
         t, w, p = metrics["test"], metrics["test_word"], metrics["test_perception"]
         cells = [

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import yaml
+from mlflow.tracking import MlflowClient
 
 from conftest import tiny_params_dict
 
@@ -34,6 +35,21 @@ def _run(repo: Path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(args, cwd=repo, env=env, capture_output=True, text=True, timeout=600)
 
 
+def _check_tracking(repo: Path) -> None:
+    """One pipeline run named ``workspace``, with the four tracked stages nested in it and the
+    headline metrics of evaluate on it."""
+    client = MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("zstl")
+    assert experiment.artifact_location == (repo / "mlartifacts").as_uri()
+    runs = {r.data.tags["stage"]: r for r in client.search_runs([experiment.experiment_id])}
+    assert set(runs) == {"pipeline", "train-embedding", "train-trajectory", "evaluate", "plot"}
+    pipeline = runs.pop("pipeline")
+    assert pipeline.info.run_name == "workspace" and pipeline.info.status == "FINISHED"
+    assert {r.data.tags["mlflow.parentRunId"] for r in runs.values()} == {pipeline.info.run_id}
+    assert {"eval/test.pose_success", "eval/val.pose_success"} <= set(pipeline.data.metrics)
+    assert "report.md" in {a.path for a in client.list_artifacts(runs["plot"].info.run_id)}
+
+
 def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
     repo = tmp_path / "repo"
     shutil.copytree(REPO / "src", repo / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
@@ -51,15 +67,17 @@ def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
     lock = yaml.safe_load((repo / "dvc.lock").read_text())
     assert set(STAGES) <= set(lock["stages"])
 
-    for name in ("trajectory", "closed_loop", "embedding", "latency"):
+    for name in ("trajectory", "zero_shot", "closed_loop", "safety", "reference", "embedding"):
         assert (repo / "metrics" / f"{name}.json").is_file()
+    assert (repo / "eval" / "latency.json").is_file() and (repo / "logs" / "split.json").is_file()
     assert (repo / "plots" / "report.md").read_text().count("![") >= 14
     assert len(list((repo / "plots" / "figures").glob("*.png"))) >= 14
 
     shown = _run(repo, str(BIN / "dvc"), "metrics", "show")
     assert (
-        shown.returncode == 0 and "metrics/trajectory.json" in shown.stdout and "model.test.success_pct" in shown.stdout
+        shown.returncode == 0 and "metrics/trajectory.json" in shown.stdout and "test.pose_success" in shown.stdout
     )
+    _check_tracking(repo)
     rendered = _run(repo, str(BIN / "dvc"), "plots", "show", "-o", str(tmp_path / "dvc_plots"))
     assert rendered.returncode == 0, rendered.stderr[-2000:]
     assert len(list((tmp_path / "dvc_plots" / "static").glob("*fig6_fpe_histogram.png"))) == 1

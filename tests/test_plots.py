@@ -30,7 +30,7 @@ def plotted(evaluated: dict, tmp_path_factory: pytest.TempPathFactory, tiny_data
     (root / "logs").mkdir()
     (root / "logs" / "train_trajectory.csv").write_text(TRAJECTORY_CSV)
     (root / "logs" / "train_embedding.csv").write_text(EMBEDDING_CSV)
-    plot_stage.run(tiny_dataset["params"], evaluated["eval"], evaluated["metrics"], root / "logs", root / "plots")
+    plot_stage.run(tiny_dataset["params"], evaluated["eval"], root / "logs", root / "plots")
     return root / "plots"
 
 

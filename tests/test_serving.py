@@ -114,6 +114,18 @@ def test_the_logged_checkpoint_is_a_hard_link_to_the_source(store: dict, tiny_mo
     _check_shapes(plan)
 
 
+def test_the_link_goes_to_the_dvc_cache_where_dvc_stores_the_checkpoint(tmp_path: Path) -> None:
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=tmp_path, check=True, env=env)
+    (tmp_path / "model").mkdir()
+    (tmp_path / "model" / BEST).write_bytes(b"weights" * 100)
+    assert serving.dvc_cache_object(tmp_path / "model" / BEST) == tmp_path / "model" / BEST  # not in the cache yet
+    subprocess.run([sys.executable, "-m", "dvc", "add", "-q", "model"], cwd=tmp_path, check=True, env=env)
+    stored = serving.dvc_cache_object(tmp_path / "model" / BEST)
+    assert stored.is_relative_to(tmp_path / ".dvc" / "cache") and stored.read_bytes() == b"weights" * 100
+    assert serving.dvc_cache_object(tmp_path.parent / "elsewhere.pt") == tmp_path.parent / "elsewhere.pt"
+
+
 def test_link_copy_leaves_the_copy_where_it_cannot_link(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     source, copy, other = tmp_path / "source.pt", tmp_path / "copy.pt", tmp_path / "other.pt"
     source.write_bytes(b"weights")

@@ -1,12 +1,16 @@
+import json
 import os
+import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+import yaml
 from mlflow.tracking import MlflowClient
 
-from zstl import tracking
+from zstl import cli, tracking
 
 
 @pytest.fixture
@@ -40,6 +44,18 @@ def test_flatten_and_select_stage_params():
     assert tracking.select({"w_c": 1, "w_coll": 2}, ("w_c",)) == {"w_c": 1}
 
 
+def _client(repo: Path) -> MlflowClient:
+    return MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
+
+
+def _runs(client: MlflowClient) -> dict[str, list]:
+    """The runs of the zstl experiment by their ``stage`` tag, oldest first."""
+    runs: dict[str, list] = {}
+    for run in sorted(client.search_runs([client.get_experiment_by_name(tracking.EXPERIMENT).experiment_id]), key=lambda r: r.info.start_time):
+        runs.setdefault(run.data.tags["stage"], []).append(run)
+    return runs
+
+
 def test_run_lands_in_the_repo_database_with_tags_params_and_metrics(repo, monkeypatch):
     monkeypatch.setenv("DVC_EXP_NAME", "exp-1")
     with tracking.start_run("train-trajectory", {"w_coll": 2.1, "trajectory.lr": 1e-4}) as run:
@@ -47,17 +63,113 @@ def test_run_lands_in_the_repo_database_with_tags_params_and_metrics(repo, monke
         run.log_metrics({"val_total": 1.2}, step=2)
         (repo / "a.csv").write_text("epoch\n1\n")
         run.log_artifact(repo / "a.csv")
-    client = MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
+    client = _client(repo)
     experiment = client.get_experiment_by_name(tracking.EXPERIMENT)
     assert experiment.artifact_location == (repo / "mlartifacts").as_uri()
-    (result,) = client.search_runs([experiment.experiment_id])
-    assert result.info.status == "FINISHED"
-    assert result.data.tags["stage"] == "train-trajectory" and result.data.tags["dvc_exp_name"] == "exp-1"
+    assert experiment.tags[tracking.KIND_TAG] == "custom_model_development"  # the UI opens on runs
+    (result,) = _runs(client)["train-trajectory"]
+    assert result.info.status == "FINISHED" and result.info.run_name == "train-trajectory exp-1"
+    assert result.data.tags["dvc_exp_name"] == "exp-1"
     assert len(result.data.tags["git_commit"]) in (40, len("unknown"))
     assert result.data.params == {"w_coll": "2.1", "trajectory.lr": "0.0001"}
-    assert [m.value for m in client.get_metric_history(result.info.run_id, "val_total")] == [1.5, 1.2]
+    assert [m.value for m in client.get_metric_history(result.info.run_id, "trajectory/val_total")] == [1.5, 1.2]
+    assert "val_total" not in result.data.metrics  # namespaced by the stage
     assert [a.path for a in client.list_artifacts(result.info.run_id)] == ["a.csv"]
     assert Path(repo / "mlartifacts").is_dir()
+
+
+def test_stages_of_one_pipeline_nest_in_one_pipeline_run(repo):
+    every = {"w_coll": 2.1, "evaluate.batch_size": 8}
+    with tracking.start_run("train-trajectory", {"w_coll": 2.1}, pipeline_params=every) as run:
+        run.log_metrics({"val_total": 1.0}, step=1)
+    with tracking.start_run("evaluate", {"evaluate.batch_size": 8}, pipeline_params=every) as run:
+        run.log_headline({"test.pose_success": 67.5})
+    runs = _runs(_client(repo))
+    (pipeline,) = runs["pipeline"]  # this process is the pipeline: no dvc above it
+    assert pipeline.info.run_name == tracking.WORKSPACE and pipeline.info.status == "FINISHED"
+    assert pipeline.data.params == {"w_coll": "2.1", "evaluate.batch_size": "8"}
+    assert pipeline.data.metrics == {"eval/test.pose_success": 67.5}  # the headline, compared across pipelines
+    for stage in ("train-trajectory", "evaluate"):
+        (run,) = runs[stage]
+        assert run.data.tags[tracking.PARENT_TAG] == pipeline.info.run_id
+    assert runs["evaluate"][0].data.metrics == {"eval/test.pose_success": 67.5}
+
+
+def test_the_pipeline_is_the_nearest_dvc_ancestor(tmp_path):
+    """A process under a program named ``dvc`` (as ``dvc repro`` runs a stage: dvc -> shell ->
+    zstl) finds that program's pid; one under no dvc finds itself."""
+    fake = tmp_path / "dvc"
+    child = "import subprocess, sys; subprocess.run([sys.executable, '-c', 'from zstl import tracking; print(tracking.pipeline_pid())'])"
+    fake.write_text(f"#!{sys.executable}\nimport os, subprocess, sys\nprint(os.getpid()); sys.stdout.flush()\nsubprocess.run(['sh', '-c', sys.argv[1]])\n")
+    fake.chmod(0o755)
+    out = subprocess.run([str(fake), f"{sys.executable} -c \"{child}\""], capture_output=True, text=True, check=True)
+    dvc_pid, found = out.stdout.split()
+    assert found == dvc_pid
+    assert tracking.pipeline_pid() == os.getpid()
+
+
+def test_datasets_are_logged_with_the_hash_dvc_records(repo, tmp_path):
+    data = repo / "data" / "train"
+    data.mkdir(parents=True)
+    (data / "shard-000.parquet").write_bytes(b"rows")
+    (data / "meta.json").write_text("{}")
+    subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=repo, check=True)
+    subprocess.run([sys.executable, "-m", "dvc", "add", "-q", "data/train"], cwd=repo, check=True, env={**os.environ, "DVC_NO_ANALYTICS": "1"})
+    recorded = yaml.safe_load((repo / "data" / "train.dvc").read_text())["outs"][0]["md5"]
+    assert tracking.dvc_hash(data) == recorded and recorded.endswith(".dir")
+    with tracking.start_run("train-embedding", {}, datasets={"train": (data, "training")}):
+        pass
+    (run,) = _runs(_client(repo))["train-embedding"]
+    (logged,) = run.inputs.dataset_inputs
+    assert (logged.dataset.name, logged.dataset.digest) == ("train", recorded)
+    assert json.loads(logged.dataset.source) == {"uri": "data/train"}  # relative to the repo: survives a copy
+    assert [(t.key, t.value) for t in logged.tags] == [("mlflow.data.context", "training")]
+
+
+def test_system_metrics_are_sampled_while_a_stage_runs(repo):
+    with tracking.start_run("train-embedding", {}, system_metrics_s=0.2):
+        time.sleep(1.0)
+    (run,) = _runs(_client(repo))["train-embedding"]
+    assert {"system/cpu_utilization_percentage", "system/system_memory_usage_megabytes"} <= set(run.data.metrics)
+
+
+def test_a_copied_repo_writes_into_its_own_store(repo, tmp_path_factory, capsys):
+    with tracking.start_run("train-embedding", {}) as run:
+        (repo / "a.csv").write_text("old\n")
+        run.log_artifact(repo / "a.csv")
+    copy = tmp_path_factory.mktemp("copy") / "repo"
+    shutil.copytree(repo, copy)
+    original = sorted(p.relative_to(repo) for p in (repo / "mlartifacts").rglob("*"))
+    assert cli.main(["mlflow-reroot", "--root", str(copy)]) == 0
+    assert "artifact locations moved" in capsys.readouterr().out
+    client = _client(copy)
+    assert client.get_experiment_by_name(tracking.EXPERIMENT).artifact_location == (copy / "mlartifacts").as_uri()
+    for runs in _runs(client).values():
+        for old in runs:
+            assert old.info.artifact_uri.startswith((copy / "mlartifacts").as_uri())
+    (old,) = _runs(client)["train-embedding"]
+    assert Path(client.download_artifacts(old.info.run_id, "a.csv", str(tmp_path_factory.mktemp("dl")))).read_text() == "old\n"
+    os.chdir(copy)
+    with tracking.start_run("train-embedding", {}) as run:
+        (copy / "b.csv").write_text("new\n")
+        run.log_artifact(copy / "b.csv")
+    assert sorted(p.relative_to(repo) for p in (repo / "mlartifacts").rglob("*")) == original  # the original is untouched
+    assert len(list((copy / "mlartifacts").rglob("b.csv"))) == 1
+    assert cli.main(["mlflow-reroot", "--root", str(copy)]) == 0
+    assert "already points" in capsys.readouterr().out
+
+
+def test_a_store_moved_before_its_first_new_run_is_rerooted_by_the_run(repo, tmp_path_factory):
+    with tracking.start_run("train-embedding", {}):
+        pass
+    moved = tmp_path_factory.mktemp("moved") / "repo"
+    shutil.move(repo, moved)
+    os.chdir(moved)
+    with tracking.start_run("train-embedding", {}) as run:
+        (moved / "c.csv").write_text("c\n")
+        run.log_artifact(moved / "c.csv")
+    assert not repo.exists()
+    assert len(list((moved / "mlartifacts").rglob("c.csv"))) == 1
 
 
 def test_failed_stage_marks_its_run_failed_and_disabled_runs_record_nothing(repo):
@@ -67,14 +179,14 @@ def test_failed_stage_marks_its_run_failed_and_disabled_runs_record_nothing(repo
     with tracking.start_run("train-embedding", {}, enabled=False) as run:
         assert not run.active
         run.log_metrics({"x": 1.0}, step=0)
-    client = MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
-    runs = client.search_runs([client.get_experiment_by_name(tracking.EXPERIMENT).experiment_id])
-    assert [r.info.status for r in runs] == ["FAILED"]
+    runs = _runs(_client(repo))
+    assert [r.info.status for r in runs["train-embedding"]] == ["FAILED"]
+    assert [r.info.status for r in runs["pipeline"]] == ["FAILED"]  # no run for the disabled one
 
 
 def test_a_run_whose_process_died_is_marked_killed_when_the_next_run_starts(repo):
     client = MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
-    experiment = tracking.experiment_id(client, repo)
+    experiment = tracking.experiment_id(client)
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     owner = tracking.owner_tags()
@@ -92,6 +204,6 @@ def test_an_interrupted_stage_marks_its_run_killed(repo):
     with pytest.raises(KeyboardInterrupt):
         with tracking.start_run("train-embedding", {}):
             raise KeyboardInterrupt
-    client = MlflowClient(tracking_uri=f"sqlite:///{repo / 'mlflow.db'}")
-    (run,) = client.search_runs([client.get_experiment_by_name(tracking.EXPERIMENT).experiment_id])
-    assert run.info.status == "KILLED" and run.data.tags["zstl.pid"] == str(os.getpid())
+    runs = _runs(_client(repo))
+    (run,), (pipeline,) = runs["train-embedding"], runs["pipeline"]
+    assert run.info.status == pipeline.info.status == "KILLED" and run.data.tags["zstl.pid"] == str(os.getpid())

@@ -19,6 +19,7 @@ is then a hard link to the checkpoint, so its bytes are stored once.
 from __future__ import annotations
 
 import filecmp
+import hashlib
 import importlib.metadata
 import os
 from pathlib import Path
@@ -137,7 +138,7 @@ def log_planner(client: MlflowClient, run_id: str, checkpoint_dir: Path) -> Mode
         input_example=example,
         pip_requirements=requirements(),
     )
-    link_logged_checkpoint(client, logged.model_id, checkpoint)
+    link_logged_checkpoint(client, logged.model_id, dvc_cache_object(checkpoint))
     return info
 
 
@@ -169,6 +170,20 @@ def local_directory(uri: str) -> Path | None:
     if parsed.scheme not in ("", "file") or parsed.netloc not in ("", "localhost"):
         return None
     return Path(url2pathname(parsed.path))
+
+
+def dvc_cache_object(path: Path) -> Path:
+    """The file in the DVC cache that holds ``path``'s bytes (a DVC output's stored copy), where
+    ``path`` is in a DVC project whose cache has it; else ``path`` itself."""
+    from dvc.exceptions import NotDvcRepoError
+    from dvc.repo import Repo
+
+    try:
+        with Repo(Repo.find_root(str(Path(path).resolve().parent))) as repo:
+            stored = Path(repo.cache.local.oid_to_path(hashlib.md5(Path(path).read_bytes()).hexdigest()))
+    except (NotDvcRepoError, OSError):
+        return Path(path)
+    return stored if stored.is_file() and stored.stat().st_size == Path(path).stat().st_size else Path(path)
 
 
 def link_logged_checkpoint(client: MlflowClient, model_id: str, checkpoint: Path) -> bool:

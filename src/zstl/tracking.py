@@ -124,12 +124,12 @@ def dvc_hash(path: Path) -> str:
 
 def dataset_input(name: str, path: Path, context: str, root: Path) -> DatasetInput:
     """A dataset as MLflow records it: named by its split, digest = its DVC hash, source its
-    path under the repo root."""
-    path = Path(path).resolve()
-    files = [p for p in path.rglob("*") if p.is_file()] if path.is_dir() else [path]
-    source = path.relative_to(root).as_posix() if path.is_relative_to(root) else path.as_posix()
+    path as ``dvc.yaml`` names it (relative to the workspace, or else to the repo root)."""
+    path, full = Path(path), Path(path).resolve()
+    source = full.relative_to(root).as_posix() if path.is_absolute() and full.is_relative_to(root) else path.as_posix()
+    files = [p for p in full.rglob("*") if p.is_file()] if full.is_dir() else [full]
     profile = {"files": len(files), "bytes": sum(p.stat().st_size for p in files)}
-    dataset = Dataset(name, dvc_hash(path), "local", json.dumps({"uri": source}), profile=json.dumps(profile))
+    dataset = Dataset(name, dvc_hash(full), "local", json.dumps({"uri": source}), profile=json.dumps(profile))
     return DatasetInput(dataset, tags=[InputTag("mlflow.data.context", context)])
 
 

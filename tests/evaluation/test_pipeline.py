@@ -7,44 +7,45 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mlflow.tracking import MlflowClient
 
 from eval_fixtures import evaluated, tiny_models  # noqa: F401  (fixtures)
-from zstl import keys
+from zstl import keys, tracking
 from zstl.evaluation.embedding import PAIRS
 from zstl.errors import UserError
 from zstl.stages import evaluate as evaluate_stage
 
 
+def _metrics(evaluated: dict, name: str) -> dict:
+    return json.loads((evaluated["metrics"] / name).read_text())
+
+
 def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
-    trajectory = json.loads((evaluated["metrics"] / "trajectory.json").read_text())
-    assert set(trajectory) == {"model", "expert", "blind"}
-    assert set(trajectory["model"]) == {"val", "test", "test_word", "test_perception", "zs_instructions", "zs_layouts"}
-    assert set(trajectory["blind"]) == set(trajectory["expert"]) == {"test", "test_word", "test_perception"}
-    assert {"fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct", "heading_error_deg", "nll"} <= set(
-        trajectory["model"]["test"]
-    )
-    expert = trajectory["expert"]["test"]
-    assert expert["success_pct"] == expert["pose_success_pct"] == 100.0
-    assert expert["fpe_cm"] < 1e-3 and expert["heading_error_deg"] < 1e-3
-    closed = json.loads((evaluated["metrics"] / "closed_loop.json").read_text())["closed_loop"]
-    assert (
-        set(closed) == {"model", "model_perception", "expert", "model_open_loop"} and closed["expert"]["fpe_cm"] < 1e-3
-    )
-    embedding = json.loads((evaluated["metrics"] / "embedding.json").read_text())["embedding"]
+    assert sorted(p.name for p in evaluated["metrics"].iterdir()) == [
+        "closed_loop.json", "embedding.json", "reference.json", "safety.json", "trajectory.json", "zero_shot.json",
+    ]  # fmt: skip
+    trajectory = _metrics(evaluated, "trajectory.json")  # the five headline columns of `dvc exp show`
+    assert trajectory.keys() == {"test", "val"} and trajectory["val"].keys() == {"pose_success"}
+    assert trajectory["test"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
+    summary = json.loads((evaluated["eval"] / "summary.json").read_text())
+    assert trajectory["test"]["pose_success"] == summary["trajectory"]["model"]["test"]["overall"]["pose_success_pct"]
+    assert _metrics(evaluated, "zero_shot.json").keys() == {"zs_instructions", "zs_layouts"}
+    reference = _metrics(evaluated, "reference.json")
+    assert reference.keys() == {"expert", "blind"}
+    expert = reference["expert"]["test"]
+    assert expert["success"] == expert["pose_success"] == expert["collision_free"] == 100.0 and expert["fpe_cm"] < 1e-3
+    closed = _metrics(evaluated, "closed_loop.json")["closed_loop"]
+    assert closed.keys() == {"test", "test_perception"} and 0 <= closed["test"]["collision_free"] <= 100
+    embedding = _metrics(evaluated, "embedding.json")["embedding"]
     assert set(embedding) == {"test", "zs_instructions"}
-    assert set(embedding["test"]["recall_at_1_pct"]) == {
-        f"{a}_to_{b}" for p in PAIRS for a, b in (p, p[::-1])
-    }
-    safety = json.loads((evaluated["metrics"] / "safety.json").read_text())["safety"]
-    assert set(safety["open_loop"]) == {"test", "test_perception", "zs_instructions", "zs_layouts"}
-    assert set(safety["closed_loop"]) == {"test", "zs_instructions", "zs_layouts"}
-    for rows in (safety["open_loop"]["test"], *safety["closed_loop"].values()):
-        assert set(rows) == {"model", "model_safety", "model_oracle"}
-        assert {"collision_free_pct", "pose_success_pct", "success_pct", "fallback_pct"} <= set(rows["model_safety"])
-    assert safety["closed_loop"]["test"]["model_safety"]["fallback_replans_pct"] <= 100.0
-    assert 0 < safety["latency"]["filter_p50_ms"] <= safety["latency"]["filter_p95_ms"]
-    latency = json.loads((evaluated["metrics"] / "latency.json").read_text())["latency"]
+    assert set(embedding["test"]["recall1"]) == {f"{a}_to_{b}" for p in PAIRS for a, b in (p, p[::-1]) if "text" in (a, b)}
+    safety = _metrics(evaluated, "safety.json")["safety"]
+    assert set(safety["open_loop"]) == {"test"} and set(safety["closed_loop"]) == {"test", "zs_instructions", "zs_layouts"}
+    for row in (safety["open_loop"]["test"], *safety["closed_loop"].values()):
+        assert row.keys() == {"pose_success", "collision_free", "fallback"}
+    latency = json.loads((evaluated["eval"] / "latency.json").read_text())  # timing: out of metrics/
     assert 0 < latency["plan_p50_ms"] <= latency["plan_p95_ms"]
+    assert 0 < latency["filter_p50_ms"] <= latency["filter_p95_ms"]
     summary = json.loads((evaluated["eval"] / "summary.json").read_text())
     assert summary["meta"]["model_lidar_context"] == "history"
     assert set(summary["trajectory"]["model"]["test"]) == {"overall", "word", "perception", "per_category"}
@@ -73,9 +74,20 @@ def test_evaluate_reports_the_future_protocol_side_by_side(
     )
     summary = evaluate_stage.run(*args, tiny_models["future"], tmp_path / "metrics", tmp_path / "eval")
     assert set(summary["trajectory"]) == {"model", "model_safety", "model_oracle", "future_model", "expert", "blind"}
-    assert set(json.loads((tmp_path / "metrics" / "trajectory.json").read_text())["future_model"]) >= {
-        "test",
-        "zs_layouts",
-    }
+    future = json.loads((tmp_path / "metrics" / "reference.json").read_text())["future_model"]
+    assert future["test"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
     with pytest.raises(UserError, match="expected future"):
         evaluate_stage.run(*args, tiny_models["trajectory"], tmp_path / "metrics", tmp_path / "eval")
+
+
+def test_evaluate_logs_its_headline_datasets_and_summary_to_mlflow(evaluated: dict, mlflow_store: str) -> None:
+    client = MlflowClient(tracking_uri=mlflow_store)
+    experiment = client.get_experiment_by_name(tracking.EXPERIMENT).experiment_id
+    (run, *_) = client.search_runs([experiment], filter_string="tags.stage = 'evaluate' and attributes.status = 'FINISHED'")
+    trajectory = _metrics(evaluated, "trajectory.json")
+    assert run.data.metrics["eval/test.pose_success"] == trajectory["test"]["pose_success"]
+    assert run.data.metrics["eval/safety.closed_loop.test.collision_free"] == _metrics(evaluated, "safety.json")["safety"]["closed_loop"]["test"]["collision_free"]
+    assert {d.dataset.name for d in run.inputs.dataset_inputs} == {"val", "test", "zs_instructions", "zs_layouts"}
+    assert "summary.json" in {a.path for a in client.list_artifacts(run.info.run_id)}
+    pipeline = client.get_run(run.data.tags[tracking.PARENT_TAG])
+    assert pipeline.data.metrics["eval/test.pose_success"] == trajectory["test"]["pose_success"]
