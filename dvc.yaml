@@ -65,10 +65,8 @@ stages:
       - tau
     outs:
       - models/embedding
-    plots:
       - logs/train_embedding.csv:
           cache: false
-          x: epoch
 
   train-trajectory:
     cmd: >-
@@ -108,10 +106,8 @@ stages:
       - embedding.action_hidden
     outs:
       - models/trajectory
-    plots:
       - logs/train_trajectory.csv:
           cache: false
-          x: epoch
 
   evaluate:
     cmd: >-
@@ -185,10 +181,41 @@ stages:
       - plot
     outs:
       - plots/report.md
+      - plots/per_category.csv
     plots:
       - plots/figures
-      - plots/per_category.csv:
-          template: bar_horizontal
-          x: pose_success_pct
-          y: category
-          title: Test pose success per category (%)
+
+# `dvc plots show` / `dvc plots diff`: the training curves and the per-category bars, drawn
+# from the outputs above.
+plots:
+  - trajectory_total_loss:
+      title: Trajectory model, total loss per epoch
+      x: epoch
+      y:
+        logs/train_trajectory.csv: [train_total, val_total]
+      y_label: total loss
+  - trajectory_nll:
+      title: Trajectory model, Gaussian NLL per epoch
+      x: epoch
+      y:
+        logs/train_trajectory.csv: [train_nll, val_nll]
+      y_label: NLL
+  - trajectory_collision_loss:
+      title: Trajectory model, collision loss per epoch
+      x: epoch
+      y:
+        logs/train_trajectory.csv: [train_collision, val_collision]
+      y_label: collision loss
+  - embedding_total_loss:
+      title: Embedding model, total loss per epoch
+      x: epoch
+      y:
+        logs/train_embedding.csv: [train_total, val_total]
+      y_label: total loss
+  - per_category_pose_success:
+      title: Test pose success per category, model against the blind baseline (%)
+      template: grouped_bar_horizontal
+      x: pose_success_pct
+      y:
+        plots/per_category.csv: category
+      x_label: pose success (%)

@@ -45,6 +45,7 @@ def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
         (str(BIN / "dvc"), "config", "core.analytics", "false"),
     ):
         assert _run(repo, *command).returncode == 0
+    shutil.copytree(REPO / ".dvc" / "plots", repo / ".dvc" / "plots")  # the plot templates dvc.yaml names
 
     repro = _run(repo, str(BIN / "dvc"), "repro")
     assert repro.returncode == 0, repro.stdout[-3000:] + repro.stderr[-3000:]

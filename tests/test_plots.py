@@ -60,7 +60,23 @@ def test_plot_stage_report_links_every_figure_it_wrote(plotted: Path) -> None:
     links = [line.split("](")[1].rstrip(")") for line in report.splitlines() if line.startswith("![")]
     assert links and all((plotted / link).is_file() for link in links)
     assert len(links) == len(list((plotted / "figures").glob("*.png")))
-    assert (plotted / "per_category.csv").read_text().startswith("category,n,pose_success_pct,success_pct")
+    table = (plotted / "per_category.csv").read_text()
+    assert table.startswith("category,policy,n,pose_success_pct,success_pct")
+    assert {line.split(",")[1] for line in table.splitlines()[1:]} == {"model", "blind"}
+
+
+def test_per_category_table_is_long_format_over_the_rows_present() -> None:
+    metrics = dict(n=4, pose_success_pct=50.0, success_pct=25.0, collision_free_pct=100.0)
+    metrics |= dict(fpe_cm=3.0, heading_error_deg=2.0, mpe_cm=1.0, nll=-1.0)
+    per_category = {"forward": metrics, "stop": {**metrics, "pose_success_pct": 75.0}}
+    trajectory = {"model": {"test": {"per_category": per_category}}, "blind": {"val": {"per_category": per_category}}}
+    table = plots.per_category_table(trajectory)  # blind has no test set: left out
+    assert table[["category", "policy", "pose_success_pct"]].values.tolist() == [
+        ["forward", "model", 50.0],
+        ["stop", "model", 75.0],
+    ]
+    both = plots.per_category_table({**trajectory, "blind": {"test": {"per_category": per_category}}})
+    assert both["policy"].tolist() == ["model", "model", "blind", "blind"]
 
 
 def test_read_log_tolerates_missing_files_and_columns(tmp_path: Path) -> None:

@@ -348,11 +348,23 @@ def recall_figure(embedding: Mapping[str, Any]) -> Figure:
     return fig
 
 
-def per_category_table(trajectory: Mapping[str, Any], row: str = MODEL, split: str = TEST) -> pd.DataFrame:
-    """Per-category metrics of one row as a table (the CSV that ``dvc plots`` draws as bars)."""
-    per_category = trajectory[row][split][PER_CATEGORY]
+def per_category_table(
+    trajectory: Mapping[str, Any], rows: Sequence[str] = (MODEL, BLIND), split: str = TEST
+) -> pd.DataFrame:
+    """Per-category metrics of each row present, long format: one line per (category, policy).
+
+    The CSV that ``dvc plots`` draws as bars grouped by ``policy``; rows missing from
+    ``trajectory`` are left out.
+    """
     columns = ("n", "pose_success_pct", "success_pct", "collision_free_pct", "fpe_cm", "heading_error_deg", "mpe_cm", "nll")
-    return pd.DataFrame([{"category": c, **{k: per_category[c][k] for k in columns}} for c in per_category])
+    present = [row for row in rows if split in trajectory.get(row, {})]
+    return pd.DataFrame(
+        [
+            {"category": category, "policy": row, **{k: metrics[k] for k in columns}}
+            for row in present
+            for category, metrics in trajectory[row][split][PER_CATEGORY].items()
+        ]
+    )
 
 
 def figure_jobs(
