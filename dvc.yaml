@@ -182,11 +182,12 @@ stages:
     outs:
       - plots/report.md
       - plots/per_category.csv
+      - plots/dvc_plots_template.html
     plots:
       - plots/figures
 
 # `dvc plots show` / `dvc plots diff`: the training curves and the per-category bars, drawn
-# from the outputs above.
+# from the outputs above; .dvc/config points the page at plot's offline template.
 plots:
   - trajectory_total_loss:
       title: Trajectory model, total loss per epoch

@@ -45,6 +45,7 @@ def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
         (str(BIN / "dvc"), "config", "core.analytics", "false"),
     ):
         assert _run(repo, *command).returncode == 0
+    shutil.copy(REPO / ".dvc" / "config", repo / ".dvc" / "config")  # the offline plots page
     shutil.copytree(REPO / ".dvc" / "plots", repo / ".dvc" / "plots")  # the plot templates dvc.yaml names
 
     repro = _run(repo, str(BIN / "dvc"), "repro")
@@ -64,5 +65,7 @@ def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
     rendered = _run(repo, str(BIN / "dvc"), "plots", "show", "-o", str(tmp_path / "dvc_plots"))
     assert rendered.returncode == 0, rendered.stderr[-2000:]
     assert len(list((tmp_path / "dvc_plots" / "static").glob("*fig6_fpe_histogram.png"))) == 1
+    page = (tmp_path / "dvc_plots" / "index.html").read_text()
+    assert "vegaEmbed('#per_category_pose_success'" in page and "cdn.jsdelivr" not in page
     status = _run(repo, str(BIN / "dvc"), "status")
     assert status.returncode == 0 and "up to date" in status.stdout

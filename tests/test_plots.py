@@ -63,6 +63,7 @@ def test_plot_stage_report_links_every_figure_it_wrote(plotted: Path) -> None:
     table = (plotted / "per_category.csv").read_text()
     assert table.startswith("category,policy,n,pose_success_pct,success_pct")
     assert {line.split(",")[1] for line in table.splitlines()[1:]} == {"model", "blind"}
+    assert "{plot_divs}" in (plotted / plot_stage.DVC_PLOTS_TEMPLATE).read_text()
 
 
 def test_per_category_table_is_long_format_over_the_rows_present() -> None:

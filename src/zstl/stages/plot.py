@@ -1,9 +1,12 @@
 """Stage ``plot``: the paper's figures and the Markdown report, from evaluate's outputs and the training logs.
 
 Writes ``--out``/figures/*.png (declared as DVC plots), ``--out``/per_category.csv (the
-model's per-category test metrics, also a DVC plot) and ``--out``/report.md, which
-shows every figure and the metrics against the paper's numbers. Each file is written
-atomically; figures of an earlier run that this run does not draw are removed.
+model's and the blind baseline's per-category test metrics, drawn by ``dvc plots``),
+``--out``/report.md, which shows every figure and the metrics against the paper's
+numbers, and ``--out``/dvc_plots_template.html, the page that ``dvc plots show`` fills
+(``.dvc/config`` names it) with its charting libraries inlined, so that the charts draw
+offline. Each file is written atomically; figures of an earlier run that this run does
+not draw are removed.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from zstl import plots, report
+from zstl import plots, report, vega_offline
 from zstl.config import load_params
 from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.errors import UserError
@@ -20,6 +23,7 @@ from zstl.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
 
 SETS = (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS)
 LOGS = {"trajectory": "train_trajectory.csv", "embedding": "train_embedding.csv"}
+DVC_PLOTS_TEMPLATE = "dvc_plots_template.html"
 
 
 def _read_eval(directory: Path) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -56,6 +60,7 @@ def run(params_path: Path, eval: Path, metrics_dir: Path, logs: Path, out: Path)
     atomic_write_bytes(
         out / "per_category.csv", plots.per_category_table(summary["trajectory"]).to_csv(index=False).encode()
     )
+    vega_offline.write_template(out / DVC_PLOTS_TEMPLATE)
     markdown = report.report_markdown(summary, {caption: f"figures/{name}" for name, (caption, _) in jobs.items()})
     atomic_write_bytes(out / "report.md", markdown.encode())
     print(f"plot: {len(jobs)} figures and {out / 'report.md'}")
