@@ -1,10 +1,13 @@
 """Stage ``plot``: the paper's figures and the Markdown report, from evaluate's outputs and the training logs.
 
 Writes ``--out``/figures/*.png (declared as DVC plots), ``--out``/per_category.csv (the
-model's per-category test metrics, also a DVC plot) and ``--out``/report.md, which
-shows every figure and the metrics against the paper's numbers. Each file is written
-atomically; figures of an earlier run that this run does not draw are removed. One MLflow
-stage run (``zstl.tracking``) keeps the report and the figures as artifacts.
+model's and the blind baseline's per-category test metrics, drawn by ``dvc plots``),
+``--out``/report.md, which shows every figure and the metrics against the paper's
+numbers, and ``--out``/dvc_plots_template.html, the page that ``dvc plots show`` fills
+(``.dvc/config`` names it) with its charting libraries inlined, so that the charts draw
+offline. Each file is written atomically; figures of an earlier run that this run does
+not draw are removed. One MLflow stage run (``zstl.tracking``) keeps the report and the
+figures as artifacts.
 """
 
 from __future__ import annotations
@@ -13,14 +16,15 @@ import json
 from pathlib import Path
 from typing import Any
 
-from zstl import plots, report, tracking
-from zstl.config import load_params, to_dict
+from zstl import plots, report, tracking, vega_offline
+from zstl.config import Params, load_params, to_dict
 from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.errors import UserError
 from zstl.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
 
 SETS = (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS)
 LOGS = {"trajectory": "train_trajectory.csv", "embedding": "train_embedding.csv"}
+DVC_PLOTS_TEMPLATE = "dvc_plots_template.html"
 
 
 def _read_eval(directory: Path) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -54,7 +58,7 @@ def run(params_path: Path, eval: Path, logs: Path, out: Path) -> dict[str, str]:
     return drawn
 
 
-def _draw(params: Any, eval: Path, logs: Path, out: Path) -> dict[str, str]:
+def _draw(params: Params, eval: Path, logs: Path, out: Path) -> dict[str, str]:
     summary, predictions = _read_eval(eval)
     summary["data"] = _data_section(logs)
     training_logs = {name: plots.read_log(logs / file) for name, file in LOGS.items()}
@@ -67,6 +71,7 @@ def _draw(params: Any, eval: Path, logs: Path, out: Path) -> dict[str, str]:
     atomic_write_bytes(
         out / "per_category.csv", plots.per_category_table(summary["trajectory"]).to_csv(index=False).encode()
     )
+    vega_offline.write_template(out / DVC_PLOTS_TEMPLATE)
     markdown = report.report_markdown(summary, {caption: f"figures/{name}" for name, (caption, _) in jobs.items()})
     atomic_write_bytes(out / "report.md", markdown.encode())
     print(f"plot: {len(jobs)} figures and {out / 'report.md'}")
