@@ -7,7 +7,9 @@ model's per-sample plans, for the plot stage). ``--out`` is replaced as a whole,
 nothing is written when a metric is not finite.
 
 One MLflow stage run (``zstl.tracking``) records the sets evaluated (with their DVC hashes),
-the headline metrics as ``eval/<name>`` (on the pipeline run too) and ``summary.json``.
+the headline metrics as ``eval/<name>`` (on the pipeline run too) and ``summary.json``, and
+logs the trajectory planner as an MLflow model registered as ``zstl-planner@candidate``
+(``zstl.serving``).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from zstl import atomic, keys, names, tracking
+from zstl import atomic, keys, names, serving, tracking
 from zstl.checkpoint import load_model
 from zstl.config import load_params, to_dict
 from zstl.data import load
@@ -89,5 +91,7 @@ def run(
         _write_out(out, result, arrays)
         run.log_headline(summary.flat_metrics(files))
         run.log_artifact(out / "summary.json")
+        version = serving.publish(run.client, run.run_id, trajectory, run.client.tracking_uri)
     print(summary.headline(result))
+    print(f"evaluate: the planner is {serving.MODEL_NAME} version {version.version}, models:/{serving.MODEL_NAME}@{serving.ALIAS}")
     return result
