@@ -7,8 +7,8 @@ The MLflow UI draws its charts after the page has loaded, and its workflow switc
 ``chromium --screenshot`` catches spinners. This drives Chromium over the DevTools
 protocol: it loads URL, waits ``--wait`` seconds of real time, then runs each
 ``--step`` in order, waiting again after each: ``click:TEXT`` clicks the element whose
-text or ``aria-label`` is TEXT, ``type:TEXT`` types TEXT into the page's first search
-box, ``goto:URL`` loads another page in the same session (the UI keeps the choices
+text or ``aria-label`` is TEXT, ``type:TEXT`` types TEXT and Enter into the page's first
+search box, ``goto:URL`` loads another page in the same session (the UI keeps the choices
 clicked before). Then it saves the window. The images
 under ``docs/`` were taken with it; the README lists the commands.
 """
@@ -95,6 +95,8 @@ async def _shoot(port: int, url: str, out: Path, wait: float, steps: list[str]) 
                     if not await page.run(FOCUS_SEARCH, ""):
                         raise SystemExit("error: the page has no search box")
                     await page.call("Input.insertText", text=value)
+                    for kind in ("keyDown", "keyUp"):
+                        await page.call("Input.dispatchKeyEvent", type=kind, key="Enter", code="Enter", windowsVirtualKeyCode=13)
                 elif not await page.run(CLICK, value):
                     raise SystemExit(f"error: nothing on the page reads {value!r}")
                 await asyncio.sleep(wait)

@@ -28,16 +28,17 @@ from zstl.checkpoint import BEST
 from zstl.cli import main
 from zstl.errors import UserError
 
-# The example of the README's section "Planning for your own scene".
-README_SCENE = {
-    "arena_size": 8.0,
-    "segments": [[-4, -4, 4, -4]],
-    "walls": [[0.0, 2.4, 4.0, 0.8, 0.0]],
-    "boxes": [[1.5, 0.2, 0.2, 0.3, 0.5]],
-    "circles": [[-1.0, -1.0, 0.25]],
-    "start": [-2.0, 0.0, 0.0],
-    "approach": [[-2.5, 0.0, 0.0], [-2.25, 0.0, 0.0]],
-}
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _readme_scene() -> dict:
+    """The scene file of the README's section "Planning for your own scene": its first JSON block."""
+    text = (REPO / "README.md").read_text()
+    start = text.index("```json\n", text.index("## Planning for your own scene")) + len("```json\n")
+    return json.loads(text[start : text.index("```", start)])
+
+
+README_SCENE = _readme_scene()
 INSTRUCTION = "take the next left"
 WALL_AHEAD = {"walls": [[0.75, 0.0, 0.05, 2.0, 0.0]], "start": [0.0, 0.0, 0.0]}  # the untrained plan drives into it
 URI = "models:/zstl-planner@candidate"
