@@ -150,13 +150,9 @@ stages:
     outs:
       - eval
     metrics:
-      # Headline tables only, the first five columns of `dvc exp show`; per category, detail
-      # and timing are in eval/ (summary.json, latency.json).
+      # The headline only, so that `dvc exp show` fits it; every table is eval/tables.json,
+      # every metric eval/summary.json, timing eval/latency.json.
       - metrics/trajectory.json:
-          cache: false
-      - metrics/zero_shot.json:
-          cache: false
-      - metrics/closed_loop.json:
           cache: false
       - metrics/safety.json:
           cache: false

@@ -69,9 +69,10 @@ def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
     lock = yaml.safe_load((repo / "dvc.lock").read_text())
     assert set(STAGES) <= set(lock["stages"])
 
-    for name in ("trajectory", "zero_shot", "closed_loop", "safety", "reference", "embedding"):
+    for name in ("trajectory", "safety", "reference", "embedding"):
         assert (repo / "metrics" / f"{name}.json").is_file()
-    assert (repo / "eval" / "latency.json").is_file() and (repo / "logs" / "split.json").is_file()
+    assert all((repo / "eval" / f"{name}.json").is_file() for name in ("summary", "tables", "latency"))
+    assert (repo / "logs" / "split.json").is_file()
     assert (repo / "plots" / "report.md").read_text().count("![") >= 14
     assert len(list((repo / "plots" / "figures").glob("*.png"))) >= 14
 

@@ -22,26 +22,28 @@ def _metrics(evaluated: dict, name: str) -> dict:
 
 def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
     assert sorted(p.name for p in evaluated["metrics"].iterdir()) == [
-        "closed_loop.json", "embedding.json", "reference.json", "safety.json", "trajectory.json", "zero_shot.json",
+        "embedding.json", "reference.json", "safety.json", "trajectory.json",
     ]  # fmt: skip
-    trajectory = _metrics(evaluated, "trajectory.json")  # the five headline columns of `dvc exp show`
+    trajectory = _metrics(evaluated, "trajectory.json")  # the headline columns of `dvc exp show`
     assert trajectory.keys() == {"test", "val"} and trajectory["val"].keys() == {"pose_success"}
     assert trajectory["test"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
     summary = json.loads((evaluated["eval"] / "summary.json").read_text())
     assert trajectory["test"]["pose_success"] == summary["trajectory"]["model"]["test"]["overall"]["pose_success_pct"]
-    assert _metrics(evaluated, "zero_shot.json").keys() == {"zs_instructions", "zs_layouts"}
-    reference = _metrics(evaluated, "reference.json")
-    assert reference.keys() == {"expert", "blind"}
-    expert = reference["expert"]["test"]
-    assert expert["success"] == expert["pose_success"] == expert["collision_free"] == 100.0 and expert["fpe_cm"] < 1e-3
-    closed = _metrics(evaluated, "closed_loop.json")["closed_loop"]
-    assert closed.keys() == {"test", "test_perception"} and 0 <= closed["test"]["collision_free"] <= 100
-    embedding = _metrics(evaluated, "embedding.json")["embedding"]
-    assert set(embedding) == {"test", "zs_instructions"}
-    assert set(embedding["test"]["recall1"]) == {f"{a}_to_{b}" for p in PAIRS for a, b in (p, p[::-1]) if "text" in (a, b)}
+    assert _metrics(evaluated, "reference.json") == {"expert": {"pose_success": 100.0}, "blind": {"pose_success": pytest.approx(summary["trajectory"]["blind"]["test"]["overall"]["pose_success_pct"])}}
     safety = _metrics(evaluated, "safety.json")["safety"]
-    assert set(safety["open_loop"]) == {"test"} and set(safety["closed_loop"]) == {"test", "zs_instructions", "zs_layouts"}
-    for row in (safety["open_loop"]["test"], *safety["closed_loop"].values()):
+    assert safety == {"collision_free": summary["closed_loop"]["model_safety"]["overall"]["collision_free_pct"]}
+    assert 0 <= _metrics(evaluated, "embedding.json")["embedding"]["zero_shot_acc"] <= 100
+    tables = json.loads((evaluated["eval"] / "tables.json").read_text())  # the rest, short names
+    assert tables.keys() == {"open_loop", "closed_loop", "safety", "reference", "embedding"}
+    assert set(tables["open_loop"]) == {"val", "test", "test_word", "test_perception", "zs_instructions", "zs_layouts"}
+    assert tables["closed_loop"].keys() == {"test", "test_perception"}
+    expert = tables["reference"]["expert"]["test"]
+    assert expert["success"] == expert["pose_success"] == expert["collision_free"] == 100.0 and expert["fpe_cm"] < 1e-3
+    assert set(tables["embedding"]) == {"test", "zs_instructions"}
+    assert set(tables["embedding"]["test"]["recall1"]) == {f"{a}_to_{b}" for p in PAIRS for a, b in (p, p[::-1]) if "text" in (a, b)}
+    filtered = tables["safety"]
+    assert set(filtered["open_loop"]) == {"test"} and set(filtered["closed_loop"]) == {"test", "zs_instructions", "zs_layouts"}
+    for row in (filtered["open_loop"]["test"], *filtered["closed_loop"].values()):
         assert row.keys() == {"pose_success", "collision_free", "fallback"}
     latency = json.loads((evaluated["eval"] / "latency.json").read_text())  # timing: out of metrics/
     assert 0 < latency["plan_p50_ms"] <= latency["plan_p95_ms"]
@@ -74,7 +76,7 @@ def test_evaluate_reports_the_future_protocol_side_by_side(
     )
     summary = evaluate_stage.run(*args, tiny_models["future"], tmp_path / "metrics", tmp_path / "eval")
     assert set(summary["trajectory"]) == {"model", "model_safety", "model_oracle", "future_model", "expert", "blind"}
-    future = json.loads((tmp_path / "metrics" / "reference.json").read_text())["future_model"]
+    future = json.loads((tmp_path / "eval" / "tables.json").read_text())["reference"]["future_model"]
     assert future["test"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
     with pytest.raises(UserError, match="expected future"):
         evaluate_stage.run(*args, tiny_models["trajectory"], tmp_path / "metrics", tmp_path / "eval")
@@ -86,7 +88,8 @@ def test_evaluate_logs_its_headline_datasets_and_summary_to_mlflow(evaluated: di
     (run, *_) = client.search_runs([experiment], filter_string="tags.stage = 'evaluate' and attributes.status = 'FINISHED'")
     trajectory = _metrics(evaluated, "trajectory.json")
     assert run.data.metrics["eval/test.pose_success"] == trajectory["test"]["pose_success"]
-    assert run.data.metrics["eval/safety.closed_loop.test.collision_free"] == _metrics(evaluated, "safety.json")["safety"]["closed_loop"]["test"]["collision_free"]
+    assert run.data.metrics["eval/safety.collision_free"] == _metrics(evaluated, "safety.json")["safety"]["collision_free"]
+    assert "eval/open_loop.zs_layouts.pose_success" in run.data.metrics  # the tables, on the stage run
     assert {d.dataset.name for d in run.inputs.dataset_inputs} == {"val", "test", "zs_instructions", "zs_layouts"}
     assert "summary.json" in {a.path for a in client.list_artifacts(run.info.run_id)}
     pipeline = client.get_run(run.data.tags[tracking.PARENT_TAG])

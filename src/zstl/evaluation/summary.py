@@ -37,18 +37,16 @@ def _overall(trajectory: dict[str, Any], row: str, split: str, part: str = names
     return trajectory[row][split][part]
 
 
-def trajectory_table(trajectory: dict[str, Any]) -> dict[str, Any]:
-    """The headline: the model's open-loop test metrics and its val pose success (what runs are
-    selected on). Five columns, so ``dvc exp show`` fits them beside the changed params."""
-    return {
-        names.TEST: _short(_overall(trajectory, names.MODEL, names.TEST), OPEN_LOOP),
-        names.VAL: _short(_overall(trajectory, names.MODEL, names.VAL), ("pose_success_pct",)),
+def open_loop_table(trajectory: dict[str, Any]) -> dict[str, Any]:
+    """The model open loop on every set and test's two category groups."""
+    parts = {
+        names.VAL: _overall(trajectory, names.MODEL, names.VAL),
+        names.TEST: _overall(trajectory, names.MODEL, names.TEST),
+        f"{names.TEST}_{names.WORD}": _overall(trajectory, names.MODEL, names.TEST, names.WORD),
+        f"{names.TEST}_{names.PERCEPTION}": _overall(trajectory, names.MODEL, names.TEST, names.PERCEPTION),
     }
-
-
-def zero_shot_table(trajectory: dict[str, Any]) -> dict[str, Any]:
-    """The model open loop on the held-out phrasings and layouts."""
-    return {split: _short(_overall(trajectory, names.MODEL, split), RATES) for split in ZERO_SHOT}
+    parts.update({split: _overall(trajectory, names.MODEL, split) for split in ZERO_SHOT})
+    return {"open_loop": {split: _short(metrics, OPEN_LOOP + ("heading_error_deg",)) for split, metrics in parts.items()}}
 
 
 def closed_loop_table(closed_loop: dict[str, Any]) -> dict[str, Any]:
@@ -104,17 +102,36 @@ def embedding_table(embedding: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def metrics_files(summary: dict[str, Any]) -> dict[str, Any]:
-    """The headline tables of ``metrics/``, one file per concern (``dvc metrics show``, ``dvc exp
-    show``); everything else, per category and timing included, is in ``eval/``."""
+def tables(summary: dict[str, Any]) -> dict[str, Any]:
+    """Every aggregate table, short names (``eval/tables.json``; ``dvc metrics show
+    eval/tables.json`` prints it): open loop per set, closed loop, the safety filter, the
+    reference rows, embedding."""
     trajectory = summary["trajectory"]
     return {
-        "trajectory.json": trajectory_table(trajectory),
-        "zero_shot.json": zero_shot_table(trajectory),
-        "closed_loop.json": closed_loop_table(summary["closed_loop"]),
-        "safety.json": safety_table(summary),
-        "reference.json": reference_table(trajectory),
-        "embedding.json": embedding_table(summary["embedding"]),
+        **open_loop_table(trajectory),
+        **closed_loop_table(summary["closed_loop"]),
+        **safety_table(summary),
+        "reference": reference_table(trajectory),
+        **embedding_table(summary["embedding"]),
+    }
+
+
+def metrics_files(summary: dict[str, Any]) -> dict[str, Any]:
+    """The headline of ``metrics/`` (``dvc metrics show``, ``dvc exp show``): few enough columns
+    that ``dvc exp show`` fits them beside the changed params on 160 columns. The model's
+    open-loop test metrics and its val pose success (what runs are selected on), closed-loop
+    collision-free with the safety filter, the blind and expert pose success, and the
+    embedding's zero-shot category accuracy from text; the rest is ``tables``."""
+    table, test = tables(summary), _overall(summary["trajectory"], names.MODEL, names.TEST)
+    closed_test = table["safety"]["closed_loop"].get(names.TEST, {})
+    return {
+        "trajectory.json": {
+            names.TEST: _short(test, OPEN_LOOP),
+            names.VAL: {"pose_success": table["open_loop"][names.VAL]["pose_success"]},
+        },
+        "safety.json": {"safety": {k: closed_test[k] for k in ("collision_free",) if k in closed_test}},
+        "reference.json": {row: {"pose_success": table["reference"][row][names.TEST]["pose_success"]} for row in REFERENCE_ROWS},
+        "embedding.json": {"embedding": {"zero_shot_acc": table["embedding"][names.TEST]["zero_shot_acc"]["text"]}},
     }
 
 

@@ -2,12 +2,14 @@
 filter, beside the expert and blind reference rows), embedding retrieval and latency.
 
 Writes the headline tables of ``evaluation.summary`` to ``--metrics-dir`` and, to ``--out``,
-``summary.json`` (every metric, per category too), ``latency.json`` and ``<set>.npz`` (the
-model's per-sample plans, for the plot stage). ``--out`` is replaced as a whole, atomically;
+``summary.json`` (every metric, per category too), ``tables.json`` (every aggregate table,
+short names), ``latency.json`` and ``<set>.npz`` (the model's per-sample plans, for the
+plot stage). ``--out`` is replaced as a whole, atomically;
 nothing is written when a metric is not finite.
 
 One MLflow stage run (``zstl.tracking``) records the sets evaluated (with their DVC hashes),
-the headline metrics as ``eval/<name>`` (on the pipeline run too) and ``summary.json``, and
+the headline metrics as ``eval/<name>`` (on the pipeline run too) and the tables', and
+``summary.json``, and
 logs the trajectory planner as an MLflow model registered as ``zstl-planner@candidate``
 (``zstl.serving``).
 """
@@ -54,9 +56,10 @@ def _set_paths(splits: Path, generated: Path) -> dict[str, Path]:
 
 
 def _write_out(out: Path, result: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]]) -> None:
-    """``summary.json``, ``latency.json`` and one ``<set>.npz`` per set, swapped in as a whole."""
+    """``summary.json``, ``tables.json``, ``latency.json`` and one ``<set>.npz`` per set, swapped in as a whole."""
     with atomic.replace_dir(out) as build:
         atomic.write_json(build / "summary.json", result)
+        atomic.write_json(build / "tables.json", summary.tables(result))
         atomic.write_json(build / "latency.json", summary.latency_table(result))
         for split, values in arrays.items():
             buf = io.BytesIO()
@@ -90,6 +93,7 @@ def run(
             atomic.write_json(metrics_dir / name, content)
         _write_out(out, result, arrays)
         run.log_headline(summary.flat_metrics(files))
+        run.log_metrics(summary.flat_metrics({"tables.json": summary.tables(result)}), step=0)
         run.log_artifact(out / "summary.json")
         version = serving.publish(run.client, run.run_id, trajectory, run.client.tracking_uri)
     print(summary.headline(result))
