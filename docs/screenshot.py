@@ -1,13 +1,14 @@
 """Screenshot a web page in headless Chromium after it has rendered, after clicks and visits.
 
-    python docs/screenshot.py URL OUT.png [--wait S] [--size 1600x1000] [--step click:TEXT | type:TEXT | goto:URL ...]
+    python docs/screenshot.py URL OUT.png [--wait S] [--size 1600x1000] [--step click:TEXT | css:SELECTOR | type:TEXT | goto:URL ...]
 
 The MLflow UI draws its charts after the page has loaded, and its workflow switch
 ("GenAI" or "Model training") is a choice the user clicks, so a plain
 ``chromium --screenshot`` catches spinners. This drives Chromium over the DevTools
 protocol: it loads URL, waits ``--wait`` seconds of real time, then runs each
 ``--step`` in order, waiting again after each: ``click:TEXT`` clicks the element whose
-text or ``aria-label`` is TEXT, ``type:TEXT`` types TEXT and Enter into the page's first
+text or ``aria-label`` is TEXT, ``css:SELECTOR`` clicks every element it selects (up
+to 20, e.g. the buttons that unfold nested runs), ``type:TEXT`` types TEXT and Enter into the page's first
 search box, ``goto:URL`` loads another page in the same session (the UI keeps the choices
 clicked before). Then it saves the window. The images
 under ``docs/`` were taken with it; the README lists the commands.
@@ -37,6 +38,11 @@ CLICK = """(text) => {
   if (!hit) return false;
   (hit.closest('button, [role=button], [role=tab], a') || hit).click();
   return true;
+}"""
+CLICK_ALL = """(selector) => {
+  const nodes = [...document.querySelectorAll(selector)].slice(0, 20);
+  nodes.forEach((n) => n.click());
+  return nodes.length > 0;
 }"""
 FOCUS_SEARCH = """(unused) => {
   const box = document.querySelector('input[placeholder^="Search"], input[type=search]');
@@ -91,6 +97,9 @@ async def _shoot(port: int, url: str, out: Path, wait: float, steps: list[str]) 
                 action, _, value = step.partition(":")
                 if action == "goto":
                     await page.call("Page.navigate", url=value)
+                elif action == "css":
+                    if not await page.run(CLICK_ALL, value):
+                        raise SystemExit(f"error: nothing on the page matches {value!r}")
                 elif action == "type":
                     if not await page.run(FOCUS_SEARCH, ""):
                         raise SystemExit("error: the page has no search box")
@@ -110,11 +119,11 @@ def main() -> None:
     parser.add_argument("out", type=Path)
     parser.add_argument("--wait", type=float, default=8.0, help="seconds to wait after loading and after each click")
     parser.add_argument("--size", default="1600x1000", help="window size, WIDTHxHEIGHT")
-    parser.add_argument("--step", action="append", default=[], help="click:TEXT, type:TEXT or goto:URL, in order (repeatable)")
+    parser.add_argument("--step", action="append", default=[], help="click:TEXT, css:SELECTOR, type:TEXT or goto:URL, in order (repeatable)")
     args = parser.parse_args()
-    bad = [s for s in args.step if s.partition(":")[0] not in ("click", "type", "goto")]
+    bad = [s for s in args.step if s.partition(":")[0] not in ("click", "css", "type", "goto")]
     if bad:
-        parser.error(f"a step is click:TEXT, type:TEXT or goto:URL, got {bad[0]!r}")
+        parser.error(f"a step is click:TEXT, css:SELECTOR, type:TEXT or goto:URL, got {bad[0]!r}")
     browser = shutil.which("chromium") or shutil.which("chromium-browser")
     if browser is None:
         raise SystemExit("error: chromium not found (apt-get install -y chromium)")

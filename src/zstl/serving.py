@@ -22,6 +22,7 @@ import filecmp
 import hashlib
 import importlib.metadata
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
@@ -111,7 +112,9 @@ def planner_signature(artifacts: dict[str, str], example: pd.DataFrame) -> Model
     model = PlannerModel()
     model.load_context(PythonModelContext(artifacts=artifacts, model_config={}))
     output = model.predict(None, example)
-    return infer_signature(example, output, params={SAFETY: model.params.safety.enabled})
+    with warnings.catch_warnings():  # candidates_clear is a count: an integer column is meant
+        warnings.filterwarnings("ignore", message="Hint: Inferred schema contains integer column", category=UserWarning)
+        return infer_signature(example, output, params={SAFETY: model.params.safety.enabled})
 
 
 def log_planner(client: MlflowClient, run_id: str, checkpoint_dir: Path) -> ModelInfo:
