@@ -246,3 +246,12 @@ def test_the_planner_serves_plans_and_clear_errors(store: dict, tmp_path: Path) 
     finally:
         _stop(server)
     assert not _group_alive(server.pid)
+
+
+def test_an_experiment_gets_its_own_alias_and_leaves_candidate(store: dict, tiny_models: dict) -> None:
+    assert serving.alias_for(None) == serving.ALIAS and serving.alias_for("paler-axon") == "paler-axon"
+    client = store["client"]
+    before = client.get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS).version
+    version = serving.publish(client, store["run"], tiny_models["trajectory"], store["uri"], alias="paler-axon")
+    assert client.get_model_version_by_alias(serving.MODEL_NAME, "paler-axon").version == version.version
+    assert client.get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS).version == before != version.version

@@ -157,11 +157,18 @@ def register_planner(client: MlflowClient, info: ModelInfo, name: str = MODEL_NA
     return version
 
 
-def publish(client: MlflowClient, run_id: str, checkpoint_dir: Path, tracking_uri: str) -> ModelVersion:
-    """Log the planner to run ``run_id`` and register it: ``models:/zstl-planner@candidate``."""
+def alias_for(experiment: str | None) -> str:
+    """The alias a new version gets: ``candidate`` for the workspace's pipeline, the DVC
+    experiment's name for an experiment's (``dvc exp run``), so a sweep does not move
+    ``candidate`` and each experiment's planner stays servable as ``@<name>``."""
+    return experiment or ALIAS
+
+
+def publish(client: MlflowClient, run_id: str, checkpoint_dir: Path, tracking_uri: str, alias: str = ALIAS) -> ModelVersion:
+    """Log the planner to run ``run_id`` and register it as ``models:/zstl-planner@<alias>``."""
     mlflow.set_tracking_uri(tracking_uri)
     mlflow.set_registry_uri(tracking_uri)
-    return register_planner(client, log_planner(client, run_id, checkpoint_dir))
+    return register_planner(client, log_planner(client, run_id, checkpoint_dir), alias=alias)
 
 
 # ----- storing the checkpoint once ------------------------------------------------------

@@ -10,13 +10,15 @@ nothing is written when a metric is not finite.
 One MLflow stage run (``zstl.tracking``) records the sets evaluated (with their DVC hashes),
 the headline metrics as ``eval/<name>`` (on the pipeline run too) and the tables', and
 ``summary.json``, and
-logs the trajectory planner as an MLflow model registered as ``zstl-planner@candidate``
+logs the trajectory planner as an MLflow model registered as ``zstl-planner``, aliased
+``candidate`` for the workspace and by the experiment's name under ``dvc exp run``
 (``zstl.serving``).
 """
 
 from __future__ import annotations
 
 import io
+import os
 from pathlib import Path
 from typing import Any
 
@@ -95,7 +97,8 @@ def run(
         run.log_headline(summary.flat_metrics(files))
         run.log_metrics(summary.flat_metrics({"tables.json": summary.tables(result)}), step=0)
         run.log_artifact(out / "summary.json")
-        version = serving.publish(run.client, run.run_id, trajectory, run.client.tracking_uri)
+        alias = serving.alias_for(os.environ.get("DVC_EXP_NAME"))
+        version = serving.publish(run.client, run.run_id, trajectory, run.client.tracking_uri, alias)
     print(summary.headline(result))
-    print(f"evaluate: the planner is {serving.MODEL_NAME} version {version.version}, models:/{serving.MODEL_NAME}@{serving.ALIAS}")
+    print(f"evaluate: the planner is {serving.MODEL_NAME} version {version.version}, models:/{serving.MODEL_NAME}@{alias}")
     return result
