@@ -37,6 +37,12 @@ def test_repo_root_is_dvc_root_else_the_dvc_project_above(repo, monkeypatch, tmp
     assert tracking.repo_root() == other.resolve()
 
 
+def test_metrics_files_flatten_to_the_dotted_names_mlflow_logs():
+    files = {"trajectory.json": {"test": {"pose_success": 50.0}}, "safety.json": {"safety": {"closed_loop": {"test": {"fallback": 2}}}}}
+    flat = {k: v for content in files.values() for k, v in tracking.flatten(content).items()}
+    assert flat == {"test.pose_success": 50.0, "safety.closed_loop.test.fallback": 2.0}
+
+
 def test_flatten_and_select_stage_params():
     flat = tracking.flatten({"w_coll": 2.1, "trajectory": {"lr": 1e-4, "pairs": {"text-action": 1.0}}, "data": {"dt": 0.1}})
     assert flat == {"w_coll": 2.1, "trajectory.lr": 1e-4, "trajectory.pairs.text-action": 1.0, "data.dt": 0.1}

@@ -136,20 +136,23 @@ def dataset_input(name: str, path: Path, context: str, root: Path) -> DatasetInp
 # ----- processes --------------------------------------------------------------------------
 
 
-def process_start(pid: int) -> str:
-    """The start time of process ``pid`` in clock ticks since boot (Linux), so a reused pid is
-    told apart; ``""`` where unknown."""
+def _stat(pid: int, field: int) -> str:
+    """Field ``field`` of ``/proc/<pid>/stat`` after the command name (0: the state), or ``""``."""
     try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[field]
     except (OSError, IndexError):
         return ""
 
 
+def process_start(pid: int) -> str:
+    """The start time of process ``pid`` in clock ticks since boot (Linux), so a reused pid is
+    told apart; ``""`` where unknown."""
+    return _stat(pid, 19)
+
+
 def _parent_pid(pid: int) -> int:
-    try:
-        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
-    except (OSError, IndexError, ValueError):
-        return 0
+    parent = _stat(pid, 1)
+    return int(parent) if parent.isdigit() else 0
 
 
 def _is_dvc(pid: int) -> bool:

@@ -21,11 +21,6 @@ def test_check_finite_names_the_first_bad_metric() -> None:
         summary.check_finite({"latency": math.inf})
 
 
-def test_flat_metrics_are_the_dotted_names_of_the_files() -> None:
-    files = {"trajectory.json": {"test": {"pose_success": 50.0}}, "safety.json": {"safety": {"closed_loop": {"test": {"fallback": 2}}}}}
-    assert summary.flat_metrics(files) == {"test.pose_success": 50.0, "safety.closed_loop.test.fallback": 2.0}
-
-
 def test_evaluate_refuses_a_nan_metric_and_keeps_its_previous_outputs(
     evaluated: dict, tiny_dataset: dict, tiny_models: dict, monkeypatch: pytest.MonkeyPatch
 ) -> None:

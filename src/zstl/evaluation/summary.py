@@ -116,18 +116,17 @@ def tables(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def metrics_files(summary: dict[str, Any]) -> dict[str, Any]:
-    """The headline of ``metrics/`` (``dvc metrics show``, ``dvc exp show``): few enough columns
-    that ``dvc exp show`` fits them beside the changed params on 160 columns. The model's
-    open-loop test metrics and its val pose success (what runs are selected on), closed-loop
-    collision-free with the safety filter, the blind and expert pose success, and the
-    embedding's zero-shot category accuracy from text; the rest is ``tables``."""
-    table, test = tables(summary), _overall(summary["trajectory"], names.MODEL, names.TEST)
-    closed_test = table["safety"]["closed_loop"].get(names.TEST, {})
+def metrics_files(table: dict[str, Any]) -> dict[str, Any]:
+    """The headline of ``metrics/`` (``dvc metrics show``, ``dvc exp show``), picked from
+    ``tables``: few enough columns that ``dvc exp show`` fits them beside the changed params on
+    160 columns. The model's open-loop test metrics and its val pose success (what runs are
+    selected on), closed-loop collision-free with the safety filter, the blind and expert pose
+    success, and the embedding's zero-shot category accuracy from text."""
+    open_loop, closed_test = table["open_loop"], table["safety"]["closed_loop"].get(names.TEST, {})
     return {
         "trajectory.json": {
-            names.TEST: _short(test, OPEN_LOOP),
-            names.VAL: {"pose_success": table["open_loop"][names.VAL]["pose_success"]},
+            names.TEST: {SHORT[k]: open_loop[names.TEST][SHORT[k]] for k in OPEN_LOOP},
+            names.VAL: {"pose_success": open_loop[names.VAL]["pose_success"]},
         },
         "safety.json": {"safety": {k: closed_test[k] for k in ("collision_free",) if k in closed_test}},
         "reference.json": {row: {"pose_success": table["reference"][row][names.TEST]["pose_success"]} for row in REFERENCE_ROWS},
@@ -146,22 +145,6 @@ def latency_table(summary: dict[str, Any]) -> dict[str, Any]:
         "filter_p95_ms": screen["p95_ms"],
         "threads": latency["threads"],
     }
-
-
-def flat_metrics(files: dict[str, Any]) -> dict[str, float]:
-    """The metrics files as one level of dotted names (``test.pose_success``), as MLflow logs them."""
-    flat: dict[str, float] = {}
-
-    def walk(tree: Any, prefix: str) -> None:
-        for key, value in tree.items():
-            if isinstance(value, dict):
-                walk(value, f"{prefix}{key}.")
-            else:
-                flat[f"{prefix}{key}"] = float(value)
-
-    for content in files.values():
-        walk(content, "")
-    return flat
 
 
 def check_finite(tree: Any, where: str = "summary") -> None:

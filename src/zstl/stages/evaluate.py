@@ -1,18 +1,17 @@
 """Stage ``evaluate``: trajectory metrics (open and closed loop, with and without the safety
 filter, beside the expert and blind reference rows), embedding retrieval and latency.
 
-Writes the headline tables of ``evaluation.summary`` to ``--metrics-dir`` and, to ``--out``,
+Writes the headline of ``evaluation.summary`` to ``--metrics-dir`` and, to ``--out``,
 ``summary.json`` (every metric, per category too), ``tables.json`` (every aggregate table,
 short names), ``latency.json`` and ``<set>.npz`` (the model's per-sample plans, for the
-plot stage). ``--out`` is replaced as a whole, atomically;
-nothing is written when a metric is not finite.
+plot stage). ``--out`` is replaced as a whole, atomically; nothing is written when a
+metric is not finite.
 
-One MLflow stage run (``zstl.tracking``) records the sets evaluated (with their DVC hashes),
-the headline metrics as ``eval/<name>`` (on the pipeline run too) and the tables', and
-``summary.json``, and
-logs the trajectory planner as an MLflow model registered as ``zstl-planner``, aliased
-``candidate`` for the workspace and by the experiment's name under ``dvc exp run``
-(``zstl.serving``).
+One MLflow stage run (``zstl.tracking``) records the sets evaluated (with their DVC
+hashes), the headline metrics as ``eval/<name>`` (on the pipeline run too), the tables'
+metrics and ``summary.json``. The trajectory planner is logged as an MLflow model and
+registered as ``zstl-planner``, aliased ``candidate`` for the workspace and by the
+experiment's name under ``dvc exp run`` (``zstl.serving``).
 """
 
 from __future__ import annotations
@@ -57,11 +56,11 @@ def _set_paths(splits: Path, generated: Path) -> dict[str, Path]:
     return {s: splits / s if s in (names.VAL, names.TEST) else generated / s for s in pipeline.SETS}
 
 
-def _write_out(out: Path, result: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]]) -> None:
+def _write_out(out: Path, result: dict[str, Any], table: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]]) -> None:
     """``summary.json``, ``tables.json``, ``latency.json`` and one ``<set>.npz`` per set, swapped in as a whole."""
     with atomic.replace_dir(out) as build:
         atomic.write_json(build / "summary.json", result)
-        atomic.write_json(build / "tables.json", summary.tables(result))
+        atomic.write_json(build / "tables.json", table)
         atomic.write_json(build / "latency.json", summary.latency_table(result))
         for split, values in arrays.items():
             buf = io.BytesIO()
@@ -90,12 +89,13 @@ def run(
     with tracking.start_run("evaluate", tracking.select(every, TRACKED_PARAMS), pipeline_params=every, datasets=datasets) as run:
         result, arrays = pipeline.evaluate(params, sets, train, models, (embedding_model, embedding_params.lidar.context))
         summary.check_finite(result)
-        files = summary.metrics_files(result)
+        table = summary.tables(result)
+        files = summary.metrics_files(table)
         for name, content in files.items():
             atomic.write_json(metrics_dir / name, content)
-        _write_out(out, result, arrays)
-        run.log_headline(summary.flat_metrics(files))
-        run.log_metrics(summary.flat_metrics({"tables.json": summary.tables(result)}), step=0)
+        _write_out(out, result, table, arrays)
+        run.log_headline({k: v for content in files.values() for k, v in tracking.flatten(content).items()})
+        run.log_metrics(tracking.flatten(table), step=0)
         run.log_artifact(out / "summary.json")
         alias = serving.alias_for(os.environ.get("DVC_EXP_NAME"))
         version = serving.publish(run.client, run.run_id, trajectory, run.client.tracking_uri, alias)
