@@ -51,6 +51,7 @@ stages:
       - src/zstl/distributed.py
       - src/zstl/modalities.py
       - src/zstl/kinematics.py
+      - src/zstl/execution.py
       - src/zstl/data.py
       - src/zstl/sim
       - src/zstl/stages/train_embedding.py
@@ -83,6 +84,7 @@ stages:
       - src/zstl/distributed.py
       - src/zstl/modalities.py
       - src/zstl/kinematics.py
+      - src/zstl/execution.py
       - src/zstl/data.py
       - src/zstl/sim
       - src/zstl/stages/train_trajectory.py
@@ -96,6 +98,7 @@ stages:
       - w_coll
       - w_c
       - w_pose
+      - w_stop
       - tau
       - data.robot_radius
       - data.dt
@@ -122,6 +125,8 @@ stages:
       - src/zstl/metrics.py
       - src/zstl/evaluation
       - src/zstl/policy.py
+      - src/zstl/predict.py
+      - src/zstl/serving.py
       - src/zstl/safety.py
       - src/zstl/modalities.py
       - src/zstl/names.py
@@ -130,6 +135,7 @@ stages:
       - src/zstl/models
       - src/zstl/losses.py
       - src/zstl/kinematics.py
+      - src/zstl/execution.py
       - src/zstl/sim
       - src/zstl/data.py
       - src/zstl/atomic.py

@@ -10,6 +10,7 @@ w_t: 1.0
 w_coll: 2.1
 w_c: 0.1
 w_pose: 1.0        # pose loss: executed poses against the expert's, through the differentiable rollout
+w_stop: 1.0        # stop head: BCE of the per-step "still running" probability against the mask
 tau: 0.07
 
 data:
@@ -104,11 +105,17 @@ trajectory:
   text_layers: 1             # adapter Transformer layers
   film: true                 # the instruction modulates the decoder queries after every layer
   nll_beta: 0.5              # beta-NLL (0: the paper's NLL)
+  supervise_padding: false   # the steps after the expert's end trained as standing still (false: the paper's masked losses)
+  stop_head: false           # a per-step "still running" head; the plan ends at its first step under 0.5
 
 evaluate:
   success_threshold_cm: 10.0
   heading_threshold_deg: 10.0  # pose success: FPE below the threshold and heading error below this
   replan_every: 10
+  max_steps: 100             # closed loop's step budget: it replans until the planner stops, or this runs out
+  stop_speed: 0.05           # |v| and |omega| (normalised) under this: a step stands still
+  stopped_steps: 5           # "stopped": the last this many executed steps stand still
+  stop_tolerance_steps: 2    # a stop step within this many steps of the expert's is on time
   latency_runs: 50
   batch_size: 64
   closed_loop_samples: 200

@@ -3,9 +3,10 @@
     python benchmarks/paraphrases.py [--checkpoint models/trajectory] [--scenes 3]
 
 Prints, for each instruction, the heading change (degrees, left positive) and the
-forward displacement (m, in the start frame) of the executed plan after the number
-of steps the words ask for, beside what they ask for. The planner never saw these
-phrasings; they are a check by eye, not a set to tune on.
+forward displacement (m, in the start frame) where the executed plan ends (executed
+as ``zstl predict`` executes it, with no length given), and the step it stands still
+from, beside what the words ask for. The planner never saw these phrasings; they are a
+check by eye, not a set to tune on.
 """
 
 from __future__ import annotations
@@ -17,23 +18,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zstl import policy
+from zstl import metrics, policy
 from zstl.checkpoint import load_model
 from zstl.data import load
-from zstl.kinematics import execute
+from zstl.execution import execute_plan
 
-# instruction, heading change (deg), forward displacement (m; None: not fixed), steps executed
+# instruction, heading change (deg), forward displacement (m; None: not fixed)
 CASES = (
-    ("spin to the left by ninety degrees", 90, 0.0, 10),
-    ("make a quarter turn to your right", -90, 0.0, 10),
-    ("rotate clockwise forty five degrees", -45, 0.0, 5),
-    ("turn one hundred thirty five degrees left", 135, 0.0, 15),
-    ("please drive straight ahead for two meters", 0, 2.0, 20),
-    ("move back by one meter", 0, -1.0, 10),
-    ("go three meters forwards", 0, 3.0, 30),
-    ("don't move at all", 0, 0.0, 10),
-    ("head forward 1 m and then make a left", 90, None, 20),
-    ("turn yourself around", 180, 0.0, 20),
+    ("spin to the left by ninety degrees", 90, 0.0),
+    ("make a quarter turn to your right", -90, 0.0),
+    ("rotate clockwise forty five degrees", -45, 0.0),
+    ("turn one hundred thirty five degrees left", 135, 0.0),
+    ("please drive straight ahead for two meters", 0, 2.0),
+    ("move back by one meter", 0, -1.0),
+    ("go three meters forwards", 0, 3.0),
+    ("don't move at all", 0, 0.0),
+    ("head forward 1 m and then make a left", 90, None),
+    ("turn yourself around", 180, 0.0),
 )
 
 
@@ -45,19 +46,19 @@ def main() -> None:
     args = parser.parse_args()
     model, params = load_model(args.checkpoint, "trajectory")
     data, world = load(args.data), params.data
-    plan = policy.model_policy(model)
+    planner = policy.model_policy(model)
     rows = np.arange(args.scenes)
     stored = policy.stored_observation(data, rows, params.lidar.context)
-    for text, heading, forward, steps in CASES:
+    for text, heading, forward in CASES:
         obs = policy.Observation(stored.rows, stored.steps, [text] * len(rows), stored.depth, stored.lidar)
-        mu, _ = plan(obs)
-        mask = (torch.arange(mu.shape[1]) < steps).to(mu.dtype).expand(len(rows), -1)
-        start = torch.zeros(len(rows), 3, dtype=mu.dtype)
-        end = execute(mu, start, world, mask=mask)[:, steps]
+        plan = planner(obs)
+        commands, poses = execute_plan(plan, torch.zeros(len(rows), 3, dtype=plan.mu.dtype), world)
+        end, stops = poses[:, -1], metrics.stop_steps(commands, params.evaluate.stop_speed)
         got_heading = ", ".join(f"{math.degrees(h):+.0f}" for h in end[:, 2].tolist())
         got_forward = ", ".join(f"{x:+.2f}" for x in end[:, 0].tolist())
+        got_stop = ", ".join(str(int(s)) for s in stops)
         wanted = f"{heading:+d} deg" + ("" if forward is None else f", {forward:+.2f} m")
-        print(f"{text:44s} asks {wanted:18s} plans {got_heading} deg, {got_forward} m")
+        print(f"{text:44s} asks {wanted:18s} ends at {got_heading} deg, {got_forward} m; still from step {got_stop}")
 
 
 if __name__ == "__main__":

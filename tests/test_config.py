@@ -2,7 +2,7 @@ import pytest
 import yaml
 
 from zstl import keys
-from zstl.config import ConfigError, load_params, params_from_dict
+from zstl.config import ConfigError, load_params, params_from_checkpoint, params_from_dict
 from conftest import REPO
 
 
@@ -131,3 +131,17 @@ def test_params_are_frozen(params_dict):
     with pytest.raises(Exception):
         p.data.num_samples = 3  # type: ignore[misc]
     assert yaml.safe_dump(params_dict)
+
+
+def test_a_checkpoint_written_before_the_stop_settings_loads_without_stopping(params_dict):
+    """A checkpoint's params from before the stop settings existed get the values it was trained
+    with; params.yaml stays strict, and any other missing key is still refused."""
+    old = yaml.safe_load(yaml.safe_dump(params_dict))
+    del old["w_stop"], old["trajectory"]["supervise_padding"], old["trajectory"]["stop_head"], old["evaluate"]["max_steps"]
+    params = params_from_checkpoint(old)
+    assert not params.trajectory.supervise_padding and not params.trajectory.stop_head and params.w_stop == 0.0
+    with pytest.raises(ConfigError, match="missing key.*w_stop"):
+        params_from_dict(old)
+    del old["trajectory"]["lr"]
+    with pytest.raises(ConfigError, match="missing key.*trajectory.lr"):
+        params_from_checkpoint(old)

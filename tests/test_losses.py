@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from zstl.kinematics import execute, interpolate_positions, rollout
-from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, total_loss
+from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, stop_loss, total_loss
 from zstl.sim.geometry import SceneBatch, collision_free, path_clearance, sdf
 
 KIN = {"dt": 0.1, "v_max": 1.0, "w_max": math.pi / 2}
@@ -267,3 +267,17 @@ def test_total_loss_weights_the_terms():
     assert {k: v.item() for k, v in terms.items()} == pytest.approx(
         {"nll": 2.0, "collision": 0.5, "contrastive": 1.5, "total": total.item()}
     )
+
+
+def test_total_loss_adds_the_stop_term_when_given():
+    zero = torch.tensor(0.0)
+    total, terms = total_loss(zero, zero, zero, None, torch.tensor(0.25), w_t=1.0, w_coll=1.0, w_c=1.0, w_stop=2.0)
+    assert total.item() == pytest.approx(0.5) and terms["stop"].item() == pytest.approx(0.25)
+
+
+def test_stop_loss_is_the_bce_of_the_running_logits_against_the_mask():
+    mask = torch.tensor([[1.0, 1.0, 0.0, 0.0]])
+    confident = stop_loss(torch.tensor([[9.0, 9.0, -9.0, -9.0]]), mask)
+    wrong = stop_loss(torch.tensor([[-9.0, -9.0, 9.0, 9.0]]), mask)
+    assert confident.item() < 1e-3 and wrong.item() > 8.0
+    assert stop_loss(torch.zeros(1, 4), mask).item() == pytest.approx(math.log(2.0))

@@ -169,6 +169,28 @@ def test_class_similarity_is_the_mean_over_pairs() -> None:
     assert matrix[0, 1] == pytest.approx((a[labels == 0] @ b[labels == 1].T).mean())
 
 
+def test_stop_step_is_one_past_the_last_moving_step() -> None:
+    commands = torch.zeros(3, 6, 3)
+    commands[0, :4, 0] = 1.0
+    commands[1, 2, 2] = -0.5  # one turning step, then still
+    commands[1, 4, 0] = 0.01  # below the speed: standing still
+    assert metrics.stop_steps(commands, 0.05).tolist() == [4, 3, 0]
+    assert metrics.stopped(commands, 0.05, 2).tolist() == [True, True, True]
+    assert metrics.stopped(commands, 0.05, 3).tolist() == [False, True, True]
+    still_expert, moving_expert = torch.zeros(1, 6, 3), torch.ones(1, 6, 3)
+    assert not metrics.stopped(commands[:1], 0.05, 3, still_expert)[0]  # the expert stopped, the plan did not
+    assert metrics.stopped(commands[:1], 0.05, 3, moving_expert)[0]  # the task runs to the end: not asked to stop
+
+
+def test_overshoot_is_what_is_executed_after_the_experts_end() -> None:
+    commands = torch.zeros(2, 10, 3)
+    commands[:, :, 0] = 0.5
+    commands[:, :, 2] = -1.0
+    distance, turn = metrics.overshoot(commands, torch.tensor([10, 6]), metres_per_step=0.1, radians_per_step=0.1)
+    assert distance.tolist() == [0.0, pytest.approx(4 * 0.5 * 0.1 * 100)]
+    assert turn[0] == 0.0 and turn[1] == pytest.approx(float(np.degrees(0.4)))
+
+
 def test_latency_percentiles() -> None:
     result = metrics.latency_ms([0.001 * k for k in range(1, 101)])
     assert result["p50_ms"] == pytest.approx(50.5) and result["p95_ms"] == pytest.approx(95.05)

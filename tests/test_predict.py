@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from eval_fixtures import tiny_models  # noqa: F401  (fixture)
-from zstl import keys
+from zstl import checkpoint, keys, predict
 from zstl.cli import main
-from zstl.config import load_params
+from zstl.config import LidarConfig, Params, TextConfig, TrajectoryConfig, load_params
 from zstl.data import load, scene_at
+from zstl.kinematics import rollout
+from zstl.models import build_trajectory_model
 from zstl.policy import sense
-from zstl.predict import read_scene_file
+from zstl.predict import read_scene_file, scene_sample
+from zstl.sim.geometry import SceneBatch
+from zstl.train import build_trajectory_objective
 from zstl.sim.scene_json import scene_from_dict, scene_to_dict
 
 SCENE = {
@@ -46,6 +52,9 @@ def _check_plan(result: dict) -> None:
     assert np.asarray(result["sigma"]).shape == (keys.HORIZON, 3) and np.all(np.asarray(result["sigma"]) > 0)
     assert np.asarray(result["poses"]).shape == (keys.HORIZON + 1, 3)
     assert isinstance(result["collision_free"], bool)
+    assert 0 <= result["stop_step"] <= result["plan_steps"] <= keys.HORIZON and isinstance(result["stopped"], bool)
+    assert result["final_pose"] == result["poses"][-1]
+    assert np.all(np.asarray(result["commands"])[result["plan_steps"] :] == 0.0)  # nothing after the plan's end
 
 
 def test_predict_on_a_generated_scene(
@@ -199,3 +208,78 @@ def test_the_safety_filter_screens_the_plan(capsys: pytest.CaptureFixture, tiny_
     assert rc == 0 and off["mu"] == on["mu"] and off["commands"] == np.clip(off["mu"], -1, 1).tolist()
     assert not off["filtered"] and off["candidates_clear"] == 0 and not off["fallback"]
     assert on["filtered"] == (on["commands"] != off["commands"])
+
+
+def _turn_left_batch(sample: dict, fmap: torch.Tensor, b: int) -> dict:
+    """``b`` copies of one scene's observation with the expert's 10 steps of "turn left 90 degrees"."""
+    actions, mask = torch.zeros(b, keys.HORIZON, 3), torch.zeros(b, keys.HORIZON)
+    actions[:, :10, 2], mask[:, :10] = 1.0, 1.0  # 10 steps at pi/2 rad/s: 90 degrees
+    start = torch.zeros(b, 3)
+    empty = [np.zeros((0, 4))] * b
+    return {
+        "instruction": ["turn left 90 degrees"] * b,
+        "depth_features": fmap.expand(b, -1, -1, -1),
+        "lidar": torch.as_tensor(sample["lidar"], dtype=torch.float32).expand(b, -1, -1),
+        "actions": actions,
+        "mask": mask,
+        "start": start,
+        "expert_poses": rollout(actions, start, dt=0.1, v_max=1.0, w_max=math.pi / 2, mask=mask),
+        "scene": SceneBatch.from_arrays(empty, [np.zeros((0, 5))] * b, [np.zeros((0, 3))] * b),
+        "group": torch.zeros(b, dtype=torch.long),
+    }
+
+
+@pytest.mark.parametrize("stopping", [{"supervise_padding": True}, {"stop_head": True}])
+def test_a_tiny_model_trained_to_turn_left_90_degrees_stops_on_time_in_predict(
+    capsys: pytest.CaptureFixture, tmp_path: Path, stopping: dict
+) -> None:
+    """Seeded, seconds of training with the project's objective; ``zstl predict``, given no length,
+    stops turning within 2 steps of the expert's end (step 10) and ends facing 90 degrees left."""
+    torch.manual_seed(0)
+    params = Params(
+        w_coll=0.0,
+        text=TextConfig(model="tiny-random-bert"),
+        lidar=LidarConfig(channels=4),
+        trajectory=TrajectoryConfig(
+            dim=32, heads=2, layers=2, ffn_dim=64, dropout=0.0, text_pathway="adapter", text_tokens=2, film=True,
+            contrastive_pairs={}, freeze_vision=True, nll_beta=0.5, **stopping,
+        ),
+    )  # fmt: skip
+    model = build_trajectory_model(params)
+    sample = scene_sample(SCENE, params, "scene")
+    with torch.no_grad():
+        fmap = model.depth.feature_map(torch.as_tensor(sample["depth"], dtype=torch.float32)[None, None])
+    batch, objective = _turn_left_batch(sample, fmap, 8), build_trajectory_objective(params)
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=3e-3)
+    for _ in range(150):
+        loss, _ = objective(model.train()(batch), batch, model.logit_scale())
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    state = {"kind": "trajectory", "params": checkpoint.params_json(params), "model": model.state_dict()}
+    checkpoint.save(tmp_path / "model" / checkpoint.BEST, state)
+    rc, out, err = _predict(
+        capsys, tmp_path / "model", "--scene", str(_scene_file(tmp_path, SCENE)), "--safety", "off",
+        instruction="turn left 90 degrees",
+    )  # fmt: skip
+    assert rc == 0, err
+    result = json.loads(out)
+    assert abs(result["stop_step"] - 10) <= 2 and result["stopped"], result["stop_step"]
+    assert abs(math.degrees(result["final_pose"][2]) - 90.0) < 10.0, result["final_pose"]
+    assert np.abs(np.asarray(result["commands"])[result["stop_step"] :]).max() < params.evaluate.stop_speed
+
+
+def test_predict_never_reads_the_mask_of_the_sample(
+    capsys: pytest.CaptureFixture, tiny_models: dict, tiny_dataset: dict, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same plan and execution whatever the stored sample's mask says."""
+    data = tiny_dataset["generated"] / keys.ZS_LAYOUTS
+    sample = str(load(data, columns=[keys.SAMPLE_ID])[keys.SAMPLE_ID][2])
+    args = ("--data", str(data), "--sample-id", sample, "--safety", "on")
+    rc, honest, err = _predict(capsys, tiny_models["trajectory"], *args)
+    assert rc == 0, err
+    real_load = predict.load_data
+    monkeypatch.setattr(predict, "load_data", lambda path: {**real_load(path), keys.MASK: None})
+    rc, corrupted, err = _predict(capsys, tiny_models["trajectory"], *args)
+    assert rc == 0, err
+    assert json.loads(corrupted) == json.loads(honest)

@@ -70,6 +70,7 @@ def _check_shapes(plan: dict) -> None:
     assert np.asarray(plan["mu"]).shape == np.asarray(plan["sigma"]).shape == (keys.HORIZON, 3)
     assert np.asarray(plan["commands"]).shape == (keys.HORIZON, 3)
     assert np.asarray(plan["poses"]).shape == (keys.HORIZON + 1, 3)
+    assert {"plan_steps", "stop_step", "final_pose", "stopped"} <= set(plan)  # where the robot stops
 
 
 def test_the_registered_planner_plans_as_zstl_predict(

@@ -1,4 +1,5 @@
 import csv
+import dataclasses
 import hashlib
 import math
 import os
@@ -8,13 +9,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
 from train_fixtures import stage_args, tiny_train_params, trained, write_params  # noqa: F401
 from zstl import checkpoint, tracking, train
-from zstl.config import params_from_dict
+from zstl.config import Params, params_from_dict
 from zstl.distributed import resolve_device, setup
 from zstl.errors import UserError
 from zstl.losses import info_nce
@@ -188,3 +190,43 @@ def test_killed_run_resumes_to_the_uninterrupted_result(trained, tmp_path):
     timing = ("samples_per_s", "seconds")
     for row, reference in zip(read_csv(log_csv), read_csv(trained["embedding_csv"]), strict=True):
         assert {k: v for k, v in row.items() if k not in timing} == {k: v for k, v in reference.items() if k not in timing}
+
+
+def _stop_batch() -> dict:
+    """Two forward experts that end after 10 steps, in an empty arena."""
+    from zstl.kinematics import rollout
+    from zstl.sim.geometry import SceneBatch
+
+    actions, mask = torch.zeros(2, 50, 3), torch.zeros(2, 50)
+    actions[:, :10, 0], mask[:, :10] = 1.0, 1.0
+    start = torch.zeros(2, 3)
+    empty = [np.zeros((0, 4))] * 2
+    return {
+        "actions": actions,
+        "mask": mask,
+        "start": start,
+        "expert_poses": rollout(actions, start, dt=0.1, v_max=1.0, w_max=math.pi / 2, mask=mask),
+        "scene": SceneBatch.from_arrays(empty, [np.zeros((0, 5))] * 2, [np.zeros((0, 3))] * 2),
+        "group": torch.tensor([0, 0]),
+    }
+
+
+@pytest.mark.parametrize("stop_head", [False, True])
+def test_supervised_padding_trains_the_steps_after_the_experts_end(stop_head):
+    """A plan that matches the expert and then keeps driving costs nothing under the paper's masked
+    losses and costs NLL and pose error once the padded steps are supervised as standing still; the
+    stop head's term is the BCE against the mask."""
+    batch = _stop_batch()
+    driving = torch.zeros(2, 50, 3)
+    driving[..., 0] = 1.0  # the expert's command, never ending
+    outputs = {"mu": driving, "log_var": torch.zeros(2, 50, 3), "embeddings": {}, "running_logit": torch.zeros(2, 50)}
+    terms = {}
+    for padded in (False, True):
+        trajectory = dataclasses.replace(Params().trajectory, supervise_padding=padded, stop_head=stop_head, contrastive_pairs={})
+        params = dataclasses.replace(Params(), w_pose=1.0, trajectory=trajectory)
+        objective = train.build_trajectory_objective(params)
+        terms[padded] = objective(outputs, batch, torch.tensor(1.0))[1]
+        assert ("stop" in objective.terms) == stop_head == ("stop" in terms[padded])
+    assert terms[True]["pose"] > terms[False]["pose"] + 0.5 and terms[True]["nll"] > terms[False]["nll"]
+    if stop_head:
+        assert terms[True]["stop"].item() == pytest.approx(math.log(2.0))

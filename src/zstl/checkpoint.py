@@ -33,7 +33,7 @@ import torch
 from torch import nn
 
 from zstl.atomic import write_bytes
-from zstl.config import Params, params_from_dict, to_dict
+from zstl.config import Params, params_from_checkpoint, to_dict
 from zstl.errors import CheckpointError, UserError
 from zstl.models import build_embedding_model, build_trajectory_model
 
@@ -129,7 +129,7 @@ def params_json(params: Params) -> str:
 def params_of(state: dict[str, Any], path: Path | None = None) -> Params:
     """The params a checkpoint was trained with; ``CheckpointError`` (naming ``path``) if invalid."""
     try:
-        return params_from_dict(json.loads(state["params"]))
+        return params_from_checkpoint(json.loads(state["params"]))
     except (UserError, ValueError, TypeError) as exc:
         raise CheckpointError(f"checkpoint {path}: its params are not valid: {exc}") from None
 

@@ -30,6 +30,7 @@ this loader, so a checkpoint saved before the section existed lacks it.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 import types
@@ -304,6 +305,11 @@ class TrajectoryConfig(OptimConfig):
         nll_beta: beta of the beta-NLL (0: the plain NLL); each step's NLL is weighted
             by its detached predicted variance to the power beta, so a large learned
             variance does not stall the mean.
+        supervise_padding: the steps after the expert's end are trained as standing still
+            (zero commands; the NLL, pose and collision losses cover all T steps), so the
+            plan itself stops. False: the paper's masked losses.
+        stop_head: a per-step "still running" Bernoulli head, trained on the mask with
+            weight ``w_stop``; the plan ends at its first step under 0.5.
     """
 
     batch_size: Count = 16
@@ -326,6 +332,8 @@ class TrajectoryConfig(OptimConfig):
     text_layers: NonNegativeInt = 1
     film: bool = False
     nll_beta: Fraction = 0.0
+    supervise_padding: bool = False
+    stop_head: bool = False
 
     def __post_init__(self) -> None:
         _check(
@@ -343,6 +351,14 @@ class EvaluateConfig:
         success_threshold_cm: final position error below which a plan succeeds (10).
         heading_threshold_deg: pose success also needs the final heading error below this (10).
         replan_every: closed loop executes this many steps before observing again.
+        max_steps: closed loop's step budget: it replans until the planner stops (a plan
+            whose stop step falls within the steps about to be executed) or this many
+            steps are executed. At least ``data.horizon``.
+        stop_speed: a step stands still when its |v| and |omega| (normalised) are both
+            below this: the stop step of executed commands is the step after their last
+            moving one.
+        stopped_steps: a plan has *stopped* when its last this many executed steps stand still.
+        stop_tolerance_steps: a stop step within this many steps of the expert's counts as on time.
         closed_loop_samples: closed loop runs on this many test samples, evenly
             spaced through the split (all of them when it has fewer); 0 skips it.
         latency_runs: batch-1 forward passes timed for the latency figures.
@@ -352,6 +368,10 @@ class EvaluateConfig:
     success_threshold_cm: Positive = 10.0
     heading_threshold_deg: Annotated[float, Bound(ge=0.0, le=180.0)] = 10.0
     replan_every: Count = 10
+    max_steps: Annotated[int, Bound(ge=keys.HORIZON)] = 100
+    stop_speed: Annotated[float, Bound(gt=0.0, le=1.0)] = 0.05
+    stopped_steps: Annotated[int, Bound(ge=1, le=keys.HORIZON)] = 5
+    stop_tolerance_steps: NonNegativeInt = 2
     closed_loop_samples: NonNegativeInt = 200
     latency_runs: Count = 50
     batch_size: Count = 64
@@ -414,6 +434,7 @@ class Params:
     w_coll: NonNegative = 2.1
     w_c: NonNegative = 0.1
     w_pose: NonNegative = 0.0
+    w_stop: NonNegative = 1.0
     tau: Positive = 0.07
     data: DataConfig = field(default_factory=DataConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
@@ -496,6 +517,33 @@ def params_from_dict(raw: dict[str, Any]) -> Params:
     """Build and validate ``Params`` from a parsed params.yaml mapping."""
     _check(isinstance(raw, dict), "params must be a mapping at the top level")
     return _build(Params, raw)
+
+
+# Settings added after checkpoints were first written, with the values that reproduce what a
+# checkpoint without them was trained with (no stopping supervision, no stop head).
+ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
+    ("w_stop",): 0.0,
+    ("trajectory", "supervise_padding"): False,
+    ("trajectory", "stop_head"): False,
+    ("evaluate", "max_steps"): EvaluateConfig.max_steps,
+    ("evaluate", "stop_speed"): EvaluateConfig.stop_speed,
+    ("evaluate", "stopped_steps"): EvaluateConfig.stopped_steps,
+    ("evaluate", "stop_tolerance_steps"): EvaluateConfig.stop_tolerance_steps,
+}
+
+
+def params_from_checkpoint(raw: dict[str, Any]) -> Params:
+    """``params_from_dict`` of a checkpoint's params, the ``ADDED_SETTINGS`` it predates filled in;
+    anything else missing or unknown is refused as in params.yaml."""
+    _check(isinstance(raw, dict), "params must be a mapping at the top level")
+    filled = json.loads(json.dumps(raw))  # a deep copy
+    for path, value in ADDED_SETTINGS.items():
+        section = filled
+        for key in path[:-1]:
+            section = section.get(key) if isinstance(section, dict) else None
+        if isinstance(section, dict):
+            section.setdefault(path[-1], value)
+    return params_from_dict(filled)
 
 
 class _ParamsLoader(yaml.SafeLoader):

@@ -123,6 +123,12 @@ def pose_loss(
     return _weighted_mean(error, m + last * (m.sum(1, keepdim=True) > 0))
 
 
+def stop_loss(running_logit: Tensor, mask: Tensor) -> Tensor:
+    """Binary cross-entropy of the per-step "still running" logits (B, T) against the mask (B, T),
+    the mean over every step: the expert's valid steps are running, its padded ones are not."""
+    return F.binary_cross_entropy_with_logits(running_logit.float(), mask.float())
+
+
 def info_nce(a: Tensor, b: Tensor, logit_scale: Tensor | float, groups: Tensor | None = None) -> Tensor:
     """Symmetric InfoNCE, ``0.5 * (CE(a -> b) + CE(b -> a))``, logits ``scale * a @ b.T``.
 
@@ -166,14 +172,16 @@ def total_loss(
     collision: Tensor,
     contrastive: Tensor,
     pose: Tensor | None = None,
+    stop: Tensor | None = None,
     *,
     w_t: float,
     w_coll: float,
     w_c: float,
     w_pose: float = 0.0,
+    w_stop: float = 0.0,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """``w_t * nll + w_coll * collision + w_c * contrastive + w_pose * pose``, and the terms,
-    detached, for logging (``pose`` only when given).
+    """``w_t * nll + w_coll * collision + w_c * contrastive + w_pose * pose + w_stop * stop``, and the
+    terms, detached, for logging (``pose`` and ``stop`` only when given).
 
     The logged terms stay tensors (unweighted, on the device), so logging forces no sync.
     """
@@ -182,5 +190,8 @@ def total_loss(
     if pose is not None:
         total = total + w_pose * pose
         terms["pose"] = pose
+    if stop is not None:
+        total = total + w_stop * stop
+        terms["stop"] = stop
     terms["total"] = total
     return total, {k: v.detach() for k, v in terms.items()}

@@ -12,7 +12,11 @@ Trajectory metrics are per sample, so that they can be grouped by category:
   (``geometry.swept_sdf``), hence collision-free
   (no point with ``sdf < robot radius``) and success (final error under a threshold);
 * the NLL of ``losses.gaussian_nll`` and the calibration of the predicted sigma: the
-  fraction of true velocities inside the 1-sigma and 2-sigma intervals.
+  fraction of true velocities inside the 1-sigma and 2-sigma intervals;
+* stopping: the *stop step* of executed commands (the step after their last moving
+  one), its error against the expert's, the distance and turn executed after the
+  expert's last step (*overshoot*), and whether the last steps stand still where the
+  expert's do (*stopped*).
 
 Retrieval metrics take a similarity matrix and a boolean matrix of positives, so
 the same code serves sample-level and category-level retrieval in both directions.
@@ -30,6 +34,7 @@ from zstl.losses import gaussian_nll
 
 VELOCITY_CHANNELS = [0, 2]  # v and omega of [v, 0, omega]
 RECALL_KS = (1, 5, 10)
+MEDIANS = ("fpe_cm", "heading_error_deg", "overshoot_cm", "overshoot_deg", "stop_error_steps")
 
 
 def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
@@ -88,6 +93,41 @@ def heading_errors_deg(poses: Tensor, reference: Tensor, mask: Tensor) -> Tensor
     delta = poses[..., 2].gather(1, last) - reference[..., 2].gather(1, last)  # (N, 1)
     wrapped = torch.atan2(torch.sin(delta), torch.cos(delta)).abs()
     return torch.rad2deg(wrapped.squeeze(1))
+
+
+def moving(commands: Tensor, speed: float) -> Tensor:
+    """(N, T) bool: the steps of commands (N, T, 3) whose |v| or |omega| reaches ``speed``."""
+    return commands[..., VELOCITY_CHANNELS].abs().amax(dim=-1) >= speed
+
+
+def stop_steps(commands: Tensor, speed: float) -> Tensor:
+    """The stop step (N,) long of commands (N, T, 3): one past their last moving step, 0 when none moves."""
+    move = moving(commands, speed)
+    horizon = move.shape[1]
+    last_from_end = move.flip(1).to(torch.int8).argmax(dim=1)  # steps after the last moving one
+    return torch.where(move.any(dim=1), horizon - last_from_end, torch.zeros_like(last_from_end)).long()
+
+
+def stopped(commands: Tensor, speed: float, steps: int, expert: Tensor | None = None) -> Tensor:
+    """(N,) bool: the last ``steps`` of commands (N, T, 3) all stand still; with the ``expert``'s
+    commands (N, T, 3), only where the expert's do (a task that runs to the end is not asked to stop)."""
+    still = ~moving(commands[:, -steps:], speed).any(dim=1)
+    if expert is None:
+        return still
+    return still | moving(expert[:, -steps:], speed).any(dim=1)
+
+
+def overshoot(commands: Tensor, expert_end: Tensor, *, metres_per_step: float, radians_per_step: float) -> tuple[Tensor, Tensor]:
+    """Distance (cm) and turn (deg) executed after the expert's last step, (N,) each.
+
+    Args:
+        commands: (N, T, 3) executed normalised commands. expert_end: (N,) long, the step after
+            the expert's last step (its stop step). metres_per_step / radians_per_step: ``v_max * dt``, ``w_max * dt``.
+    """
+    after = (torch.arange(commands.shape[1])[None, :] >= expert_end[:, None]).to(commands.dtype)  # (N, T)
+    distance = (commands[..., 0].abs() * after).sum(1) * metres_per_step * 100.0
+    turn = torch.rad2deg((commands[..., 2].abs() * after).sum(1) * radians_per_step)
+    return distance, turn
 
 
 def per_sample_nll(mu: Tensor, log_var: Tensor, target: Tensor, mask: Tensor) -> Tensor:
@@ -181,8 +221,8 @@ def latency_ms(seconds: Sequence[float]) -> dict[str, float]:
 def summarize(per_sample: Mapping[str, np.ndarray], rates: Sequence[str]) -> dict[str, float]:
     """Means of per-sample metrics; the 0/1 or fractional ``rates`` become ``<name>_pct``.
 
-    Also the sample count ``n`` (alone when it is 0) and the medians of the final position
-    and heading errors.
+    Also the sample count ``n`` (alone when it is 0) and the medians (``<name>_median``) of
+    the final position and heading errors, the overshoot and the stop error.
     """
     n = len(next(iter(per_sample.values())))
     out: dict[str, float] = {"n": n}
@@ -194,7 +234,7 @@ def summarize(per_sample: Mapping[str, np.ndarray], rates: Sequence[str]) -> dic
             out[f"{name}_pct"] = float(100.0 * values.mean())
         else:
             out[name] = float(values.mean())
-    for name in ("fpe_cm", "heading_error_deg"):
+    for name in MEDIANS:
         if name in per_sample:
             out[f"{name}_median"] = float(np.median(per_sample[name]))
     return out

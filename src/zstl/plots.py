@@ -145,7 +145,8 @@ def plan_panel(
 def gallery(
     pred: Mapping[str, np.ndarray], rows: Sequence[Sequence[int]], row_labels: Sequence[str], radius: float, title: str
 ) -> Figure:
-    """A grid of plan panels: one row per list of sample indices."""
+    """A grid of plan panels: one row per list of sample indices, each the whole executed path
+    (with no ground-truth length: an overshoot shows) against the expert's."""
     columns = max([len(r) for r in rows] + [1])
     fig, axes = plt.subplots(len(rows), columns, figsize=(3.0 * columns, 3.2 * len(rows)), squeeze=False)
     for axes_row, indices, label in zip(axes, rows, row_labels):
@@ -153,17 +154,16 @@ def gallery(
             ax.axis("off")
         for ax, i in zip(axes_row, indices):
             ax.axis("on")
-            last = int(pred["mask"][i].sum()) + 1
             instruction = textwrap.fill(f'{label + ": " if label else ""}"{pred["instruction"][i]}"', 42)
             outcome = f"{pred['category'][i]}, FPE {pred['fpe_cm'][i]:.1f} cm, {'clear' if pred['collision_free'][i] else 'COLLIDES'}"
             caption = f"{instruction}\n{outcome}"
             plan_panel(
                 ax,
                 _scene(pred, i),
-                pred["pred_poses"][i][:last],
-                pred["position_cov"][i][:last],
+                pred["pred_poses"][i],
+                pred["position_cov"][i],
                 radius,
-                pred["expert_poses"][i][:last],
+                pred["expert_poses"][i],
                 caption,
             )
     handles, labels = axes[0][0].get_legend_handles_labels()
@@ -229,13 +229,12 @@ def draw_candidates(ax: Axes, paths: np.ndarray, clear: np.ndarray) -> None:
 def safety_figure(pred: Mapping[str, np.ndarray], radius: float) -> Figure:
     """One test scene with the safety filter's candidates: rejected grey, clear green, the chosen one bold."""
     i = int(pred["safety_example_index"])
-    steps = int(pred["mask"][i].sum())
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     draw_scene(ax, _scene(pred, i))
-    draw_candidates(ax, pred["safety_example_candidate_poses"][:, : steps + 1], pred["safety_example_candidate_clear"])
-    draw_path(ax, pred["expert_poses"][i][: steps + 1], EXPERT_COLOR, "expert")
-    draw_path(ax, pred["pred_poses"][i][: steps + 1], "tab:red", "plan (mu)")
-    draw_path(ax, pred["safety_poses"][i][: steps + 1], PREDICTED_COLOR, "executed (filtered)", radius=radius)
+    draw_candidates(ax, pred["safety_example_candidate_poses"], pred["safety_example_candidate_clear"])
+    draw_path(ax, pred["expert_poses"][i], EXPERT_COLOR, "expert")
+    draw_path(ax, pred["pred_poses"][i], "tab:red", "plan (mu)")
+    draw_path(ax, pred["safety_poses"][i], PREDICTED_COLOR, "executed (filtered)", radius=radius)
     draw_robot(ax, pred["expert_poses"][i][0], radius, "black")
     fallback = " (fallback: no candidate clear)" if pred["model_safety_fallback"][i] else ""
     ax.set_title(f'"{pred["instruction"][i]}"{fallback}', fontsize=9)
@@ -253,12 +252,14 @@ def plan_figure(
     instruction: str,
     radius: float,
     candidates: tuple[np.ndarray, np.ndarray] | None = None,
+    stop_step: int | None = None,
 ) -> Figure:
-    """``zstl predict --png``: the plan on the scene, beside the depth image the model saw.
+    """``zstl predict --png``: the executed plan on the scene, beside the depth image the model saw.
 
     ``candidates``: the safety filter's candidate paths (K, T + 1, 3), mu's first, and which
     were clear (K,), drawn under the plan: clear in green, rejected greyed out; ``poses``
-    is then what the filter executes, drawn beside mu's path.
+    is then what the filter executes, drawn beside mu's path. ``stop_step``: the step from
+    which the robot stands still, marked on the executed path.
     """
     fig, (top, cam) = plt.subplots(1, 2, figsize=(10, 5))
     draw_scene(top, scene)
@@ -270,6 +271,9 @@ def plan_figure(
     draw_band(top, mu_path, cov, PREDICTED_COLOR)
     draw_path(top, poses, PREDICTED_COLOR, "plan" if candidates is None else "executed", radius=radius)
     draw_robot(top, poses[0], radius, "black")
+    if stop_step is not None:
+        x, y = poses[stop_step, :2]
+        top.plot([x], [y], marker="X", color="black", markersize=9, linestyle="none", label=f"stops (step {stop_step})")
     top.legend(loc="lower left", fontsize=7)
     top.set_title(f'"{instruction}"', fontsize=9)
     cam.imshow(depth, cmap="gray", vmin=0, vmax=1)

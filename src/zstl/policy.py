@@ -1,8 +1,8 @@
 """Policies: what a robot senses, and the functions that turn it into a Gaussian plan.
 
 A *policy* maps an ``Observation`` (what the robot senses at its pose, and how many
-steps it has executed since the start pose) to a Gaussian plan ``(mu, log_var)`` of
-shape (B, T, 3). The trained trajectory model, the expert (its own commands replayed)
+steps it has executed since the start pose) to a ``Plan``: a Gaussian per step
+``(mu, log_var)`` of shape (B, T, 3) and the number of steps to execute (B,). The trained trajectory model, the expert (its own commands replayed)
 and the blind baseline (the training experts' mean commands per category and
 parameters, ignoring perception) are all policies; the evaluator, ``zstl predict``
 and the safety filter use them alike.
@@ -19,6 +19,7 @@ from torch import Tensor
 
 from zstl import keys
 from zstl.config import CameraConfig, LidarConfig
+from zstl.execution import Plan, full_length
 from zstl.models.trajectory import LOG_VAR_MAX, LOG_VAR_MIN
 from zstl.sim.scene import Scene
 from zstl.sim.sensors import depth_image, lidar_scans
@@ -50,8 +51,7 @@ class Observation:
     lidar: np.ndarray  # (B, 51, R) in [-1, 1]
 
 
-Plan = tuple[Tensor, Tensor]  # mu, log_var: (B, T, 3) float64
-Policy = Callable[[Observation], Plan]
+Policy = Callable[[Observation], Plan]  # mu, log_var float64
 
 
 def stored_observation(data: Mapping[str, Any], rows: np.ndarray, lidar_context: str) -> Observation:
@@ -86,7 +86,7 @@ def sense(scene: Scene, trail: np.ndarray, camera: CameraConfig, lidar: LidarCon
 
 
 def model_policy(model: torch.nn.Module) -> Policy:
-    """The trajectory model as a policy: depth, LiDAR and text in, (mu, log_var) out, on CPU."""
+    """The trajectory model as a policy: depth, LiDAR and text in, its plan out, on CPU."""
     model.eval()
 
     def plan(obs: Observation) -> Plan:
@@ -96,17 +96,19 @@ def model_policy(model: torch.nn.Module) -> Policy:
             "lidar": to_tensor(obs.lidar, torch.float32),  # (B, 51, R)
         }
         with torch.inference_mode():
-            mu, log_var = model.plan(batch)
-        return mu.double(), log_var.double()
+            mu, log_var, stop = model.plan(batch)
+        return Plan(mu.double(), log_var.double(), stop)
 
     return plan
 
 
 def replay_policy(mu: np.ndarray, log_var: np.ndarray) -> Policy:
-    """A fixed plan per dataset row (N, T, 3), advanced by the steps already executed."""
+    """A fixed plan per dataset row (N, T, 3), advanced by the steps already executed; it runs all
+    its steps (padded with zero commands), so it stops where its commands stand still."""
 
     def plan(obs: Observation) -> Plan:
-        return to_tensor(_advance(mu[obs.rows], obs.steps)), to_tensor(_advance(log_var[obs.rows], obs.steps))
+        advanced = to_tensor(_advance(mu[obs.rows], obs.steps))
+        return Plan(advanced, to_tensor(_advance(log_var[obs.rows], obs.steps)), full_length(advanced))
 
     return plan
 
@@ -121,13 +123,14 @@ def _advance(plans: np.ndarray, steps: np.ndarray) -> np.ndarray:
 
 
 def expert_policy(data: Mapping[str, Any]) -> Policy:
-    """The expert's own commands, with the smallest sigma the model can express."""
+    """The expert's own commands, zero-padded after its last step, with the smallest sigma the model can express."""
     actions = np.asarray(data[keys.ACTIONS], dtype=np.float64)
     return replay_policy(actions, np.full_like(actions, LOG_VAR_MIN))
 
 
 def blind_plans(train: Mapping[str, Any], data: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and log-variance (N, T, 3) of the training experts' commands per category and parameters.
+    """Mean and log-variance (N, T, 3) of the training experts' 50-step commands per category and
+    parameters, the zero-padded steps after each expert's end included.
 
     A (category, parameters) pair absent from the training set falls back to the
     category's mean, and one seen once takes the category's variance; a category

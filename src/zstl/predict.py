@@ -14,12 +14,19 @@ Scene file: the scene fields of ``sim.scene_json`` and::
       "approach": [[x, y, theta], ...]            optional: up to 50 poses driven through before
                                                   "start", oldest first; default: it stood still
 
+The plan is executed as the evaluator executes it (``zstl.execution``): its own steps,
+all 50 or up to the stop head's step, never a given length.
+
 Output (stdout)::
 
     {"instruction": str, "source": str, "start": [x, y, theta],
-     "mu": [[v, 0, omega]] * 50, "sigma": [[.., .., ..]] * 50,   the plan, normalised commands
-     "commands": [[v, 0, omega]] * 50,                          what is executed: mu, or the filter's choice
+     "mu": [[v, 0, omega]] * 50, "sigma": [[.., .., ..]] * 50,   the full plan, normalised commands
+     "plan_steps": int,                                         the steps the plan runs (its stop head's, else 50)
+     "commands": [[v, 0, omega]] * 50,                          what is executed: mu clamped, or the filter's
+                                                                choice, zero from the plan's end on
      "poses": [[x, y, theta]] * 51,                             execute(commands) from start
+     "stop_step": int, "final_pose": [x, y, theta],             the robot stands still from this step on
+     "stopped": bool,                                           its last evaluate.stopped_steps steps stand still
      "min_clearance_m": float, "collision_free": bool,          against the scene's true geometry
      "filtered": bool, "candidates_clear": int, "fallback": bool}   the filter's decision (false, 0, false when off)
 
@@ -39,13 +46,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from zstl import keys
+from zstl import keys, metrics
 from zstl.checkpoint import model_from, read_checkpoint
 from zstl.config import Params, PredictConfig
 from zstl.data import load as load_data
 from zstl.data import scene_at
 from zstl.errors import UserError
 from zstl.evaluation.trajectory import position_spread
+from zstl.execution import Plan, execute_plan, steps_mask
 from zstl.kinematics import execute
 from zstl.models.text import load_tokenizer
 from zstl.policy import Observation, history_poses, model_policy, sense
@@ -242,49 +250,62 @@ def _safety_flag(safety: str | None, params: Params) -> bool:
     return safety == "on"
 
 
-def _screen(sample: dict[str, Any], mu: torch.Tensor, log_var: torch.Tensor, start: torch.Tensor, params: Params) -> Screened:
-    """The safety filter on the plan, against the latest scans of the robot's LiDAR history."""
+def _screen(sample: dict[str, Any], planned: Plan, start: torch.Tensor, params: Params) -> Screened:
+    """The safety filter on the plan's executed steps, against the latest scans of the robot's LiDAR history."""
     scans, poses = sample["history"][None], history_poses(sample["approach"])[None]
     world, substeps = params.data, params.data.collision_substeps
-    return filter_plan(mu, log_var, start, scans, poses, world, params.lidar.max_range, params.safety, substeps)
+    executed = steps_mask(planned.stop, planned.mu.shape[1], planned.mu.dtype)
+    return filter_plan(
+        planned.mu, planned.log_var, start, scans, poses, world, params.lidar.max_range, params.safety, substeps, executed
+    )
 
 
 @dataclass(frozen=True)
 class Planned:
     """One sample's plan and what was executed from its start (a batch of one)."""
 
-    mu: torch.Tensor  # (1, T, 3) normalised commands
-    log_var: torch.Tensor  # (1, T, 3)
+    plan: Plan  # mu, log_var (1, T, 3) normalised commands; stop (1,): the steps the plan runs
     start: torch.Tensor  # (1, 3) float64
-    commands: torch.Tensor  # (1, T, 3): mu clamped, or the filter's choice
+    commands: torch.Tensor  # (1, T, 3): mu clamped, or the filter's choice, zero from the plan's stop
     poses: torch.Tensor  # (1, T + 1, 3): execute(commands) from start
     screened: Screened | None  # None when the filter is off
+
+    def stop_step(self, stop_speed: float) -> int:
+        """The step from which the executed commands stand still (``metrics.stop_steps``)."""
+        return int(metrics.stop_steps(self.commands, stop_speed)[0])
 
 
 def plan(model: torch.nn.Module, params: Params, sample: dict[str, Any], text: str, use_safety: bool) -> Planned:
     """Plan for one sample (``scene_sample`` or a dataset sample) and a checked instruction, screen the
-    plan with the safety filter when ``use_safety``, and execute it."""
+    plan with the safety filter when ``use_safety``, and execute it as the evaluator does."""
     obs = Observation(np.zeros(1, dtype=int), np.zeros(1, dtype=int), [text], sample["depth"][None], sample["lidar"][None])
-    mu, log_var = model_policy(model)(obs)
+    planned = model_policy(model)(obs)
     start = torch.as_tensor(sample["start"][None], dtype=torch.float64)
-    screened = _screen(sample, mu, log_var, start, params) if use_safety else None
-    commands = screened.commands if screened is not None else mu.clamp(-1.0, 1.0)
-    poses = execute(commands, start, params.data)  # (1, T + 1, 3)
-    return Planned(mu, log_var, start, commands, poses, screened)
+    if use_safety:
+        screened = _screen(sample, planned, start, params)
+        commands, poses = screened.commands, execute(screened.commands, start, params.data)
+    else:
+        screened, (commands, poses) = None, execute_plan(planned, start, params.data)
+    return Planned(planned, start, commands, poses, screened)
 
 
 def summary(text: str, sample: dict[str, Any], planned: Planned, params: Params) -> dict[str, Any]:
     """The plan as ``zstl predict`` prints it (see the module docstring), rounded to 5 decimals."""
     clearance = path_clearance(planned.poses, sample["scene"].batch, params.data.collision_substeps)
-    screened = planned.screened
+    screened, cfg = planned.screened, params.evaluate
+    stop = planned.stop_step(cfg.stop_speed)
     return {
         "instruction": text,
         "source": sample["source"],
         "start": np.round(sample["start"], 5).tolist(),
-        "mu": np.round(planned.mu[0].numpy(), 5).tolist(),
-        "sigma": np.round(torch.exp(0.5 * planned.log_var[0]).numpy(), 5).tolist(),
+        "mu": np.round(planned.plan.mu[0].numpy(), 5).tolist(),
+        "sigma": np.round(torch.exp(0.5 * planned.plan.log_var[0]).numpy(), 5).tolist(),
+        "plan_steps": int(planned.plan.stop[0]),
         "commands": np.round(planned.commands[0].numpy(), 5).tolist(),
         "poses": np.round(planned.poses[0].numpy(), 5).tolist(),
+        "stop_step": stop,
+        "final_pose": np.round(planned.poses[0, -1].numpy(), 5).tolist(),
+        "stopped": bool(metrics.stopped(planned.commands, cfg.stop_speed, cfg.stopped_steps)[0]),
         "min_clearance_m": round(float(clearance[0]), 5),
         "collision_free": bool(collision_free(clearance, params.data.robot_radius)[0]),
         "filtered": bool(screened.filtered[0]) if screened is not None else False,
@@ -322,12 +343,12 @@ def run(
 def _draw(png: Path, sample: dict, text: str, planned: Planned, params: Params) -> None:
     from zstl.plots import plan_figure, save_png  # matplotlib loads only when a figure is asked for
 
-    world, screened = params.data, planned.screened
-    ones = torch.ones(planned.mu.shape[:2], dtype=planned.mu.dtype)
-    cov = position_spread(planned.mu, planned.log_var, planned.start, ones, world)[0]
+    world, screened, mu = params.data, planned.screened, planned.plan.mu
+    executed = steps_mask(planned.plan.stop, mu.shape[1], mu.dtype)
+    cov = position_spread(mu, planned.plan.log_var, planned.start, executed, world)[0]
     candidates = None if screened is None else (screened.candidate_poses[0].numpy(), screened.clear[0].numpy())
     figure = plan_figure(
         sample["scene"], sample["approach"], planned.poses[0].numpy(), cov.numpy(), sample["depth"], text,
-        world.robot_radius, candidates=candidates,
+        world.robot_radius, candidates=candidates, stop_step=planned.stop_step(params.evaluate.stop_speed),
     )  # fmt: skip
     save_png(figure, png, dpi=110)

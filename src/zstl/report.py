@@ -1,7 +1,7 @@
 """The Markdown report of the ``plot`` stage: evaluate's metrics as tables against the paper's numbers.
 
 The report reads in this order: the protocol, the data, the headline against the
-paper, the perception-dependent categories against the blind baseline, the LiDAR
+paper, stopping per category, the perception-dependent categories against the blind baseline, the LiDAR
 protocols side by side, every set's open-loop metrics, the closed loop, the
 calibration of the predicted sigma, the embedding mode, latency, and every figure.
 It is drawn from ``summary.json`` only; the figures are ``zstl.plots``'.
@@ -21,6 +21,7 @@ from zstl.names import (
     MODEL_OPEN_LOOP,
     MODEL_ORACLE,
     MODEL_SAFETY,
+    MASKED_SUFFIX,
     OVERALL,
     PER_CATEGORY,
     PERCEPTION,
@@ -63,6 +64,21 @@ TRAJECTORY_COLUMNS = (
     ("nll", "NLL"),
     ("within_1sigma_pct", "in 1 sigma %"),
     ("within_2sigma_pct", "in 2 sigma %"),
+    ("stop_on_time_pct", "stop on time %"),
+    ("stopped_pct", "stopped %"),
+    ("overshoot_cm_median", "overshoot median cm"),
+    ("overshoot_deg_median", "overshoot median deg"),
+)
+STOP_COLUMNS = (
+    ("n", "n"),
+    ("stop_on_time_pct", "stop within tolerance %"),
+    ("stop_error_steps_median", "stop error median (steps)"),
+    ("stop_error_steps", "stop error mean (steps)"),
+    ("overshoot_cm_median", "overshoot median cm"),
+    ("overshoot_cm", "overshoot mean cm"),
+    ("overshoot_deg_median", "overshoot median deg"),
+    ("stopped_pct", "stopped %"),
+    ("pose_success_pct", "pose success %"),
 )
 
 
@@ -73,15 +89,22 @@ def _metric_rows(named: Mapping[str, Mapping[str, float]]) -> str:
     )
 
 
+def _rank(row: str) -> tuple[int, int]:
+    """Rows in the order of ``ROWS``, each protocol-masked row after all the rows with no label."""
+    masked = row.endswith(MASKED_SUFFIX)
+    base = row[: -len(MASKED_SUFFIX)] if masked else row
+    return int(masked), ROWS.index(base) if base in ROWS else len(ROWS)
+
+
 def _ordered(trajectory: Mapping[str, Any]) -> list[tuple[str, Any]]:
-    """Rows in the order model, future model, blind, expert (the summary's keys are sorted)."""
-    return sorted(
-        trajectory.items(),
-        key=lambda item: ROWS.index(item[0]) if item[0] in ROWS else len(ROWS),
-    )
+    """Rows in the order model, future model, blind, expert, then the paper's masked protocol's
+    (the summary's keys are sorted)."""
+    return sorted(trajectory.items(), key=lambda item: _rank(item[0]))
 
 
 def _label(row: str, meta: Mapping[str, Any]) -> str:
+    if row.endswith(MASKED_SUFFIX):
+        return f"{_label(row[: -len(MASKED_SUFFIX)], meta)}, the paper's masked protocol (told the expert's length)"
     return {
         MODEL: f"ours: model (lidar {meta.get('model_lidar_context', '?')})",
         FUTURE_MODEL: "ours: model (lidar future, the paper's protocol)",
@@ -109,6 +132,10 @@ def _headline(summary: Mapping[str, Any]) -> list[str]:
     verdict = ", ".join(f"{name} {'met' if ok else 'NOT met'}" for name, ok in checks)
     return [
         "## Headline: test set, open loop, against the paper",
+        "",
+        "Every plan is executed as a robot executes it: its own steps, up to its predicted stop, with no "
+        "ground-truth length. The rows marked *the paper's masked protocol* execute the same plans for the "
+        "expert's number of valid steps (the dataset's mask), as the paper evaluates; no robot has that length.",
         "",
         _table(["", "mean FPE (cm)", "collision-free (%)", "success (%)", "pose success (%)", "heading error (deg)"], rows),
         "",
@@ -201,6 +228,29 @@ def _protocol_section(trajectory: Mapping[str, Any]) -> list[str]:
     ]
 
 
+def _stopping_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) -> list[str]:
+    """Stopping per category on test, for the model and the blind baseline."""
+    named = {}
+    for row in (MODEL, BLIND):
+        if TEST not in trajectory.get(row, {}):
+            continue
+        named[f"{_label(row, meta)}, all"] = trajectory[row][TEST][OVERALL]
+        named.update({f"{row}, {c}": m for c, m in trajectory[row][TEST][PER_CATEGORY].items()})
+    rows = [[name, *(m.get(k) for k, _ in STOP_COLUMNS)] for name, m in named.items()]
+    return [
+        "## Stopping (test, open loop)",
+        "",
+        f"The stop step of executed commands is the step after their last one with |v| or |omega| of at least "
+        f"{meta.get('stop_speed', '?')} (normalised); its error is against the expert's own, and within "
+        f"{meta.get('stop_tolerance_steps', '?')} steps counts. Overshoot is the distance and turn executed after the "
+        f"expert's last step. *Stopped*: the last {meta.get('stopped_steps', '?')} executed steps stand still "
+        "wherever the expert's do.",
+        "",
+        _table(["", *(c[1] for c in STOP_COLUMNS)], rows),
+        "",
+    ]
+
+
 def _calibration_section(trajectory: Mapping[str, Any]) -> list[str]:
     rows = [
         [
@@ -242,7 +292,9 @@ def _closed_loop_section(summary: Mapping[str, Any]) -> list[str]:
         "",
         f"On {closed[MODEL][OVERALL]['n']} test samples: observe, plan, execute the first "
         f"{meta['replan_every']} steps, render a fresh depth image and LiDAR history at the new pose, repeat "
-        "until the ground-truth number of steps is executed. Each replan sees the full instruction again, so "
+        "until the planner stops (a plan that stands still, or ends at its stop head's step, within the steps "
+        f"about to be executed) or {meta.get('max_steps', '?')} steps are executed; the expert's length is never "
+        "used. Each replan sees the full instruction again, so "
         "multi-part open-loop instructions (e.g. forward_then_turn) can restart; perception-dependent ones benefit "
         "from fresh observations.",
         "",
@@ -371,7 +423,10 @@ def report_markdown(summary: Mapping[str, Any], figures: Mapping[str, str]) -> s
     parts = [
         "# zstl evaluation report",
         "",
-        f"Open loop executes each plan for the ground-truth number of steps (the mask). Success: final position "
+        f"Open loop executes each plan's own steps, up to its predicted stop, with no ground-truth length; the final "
+        f"pose is the pose after the last executed step, against the expert's final pose (the expert stands still "
+        f"after its last step). Rows marked *the paper's masked protocol* execute the plans for the expert's number "
+        f"of valid steps instead. Success: final position "
         f"error below {meta['success_threshold_cm']:g} cm. Pose success: success and a final heading error below "
         f"{meta.get('heading_threshold_deg', 10.0):g} degrees. Collision-free: the robot disc (radius {meta['robot_radius']:g} m) "
         f"never overlaps an obstacle along the path, checked at {meta['collision_substeps']} points per step.",
@@ -379,6 +434,7 @@ def report_markdown(summary: Mapping[str, Any], figures: Mapping[str, str]) -> s
     ]
     parts += _data_section(summary.get("data", {}))
     parts += _headline(summary)
+    parts += _stopping_section(trajectory, meta)
     parts += _perception_section(trajectory)
     parts += _protocol_section(trajectory)
     parts += _sets_section(trajectory, meta)

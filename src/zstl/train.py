@@ -1,8 +1,8 @@
 """The training loop shared by ``train-embedding`` and ``train-trajectory``.
 
 * **Objectives.** Embedding: the weighted sum of symmetric InfoNCE over
-  ``embedding.pairs``. Trajectory: ``w_t * NLL + w_coll * collision + w_c * contrastive``
-  (``losses.total_loss``). Contrastive features are gathered across ranks.
+  ``embedding.pairs``. Trajectory: ``w_t * NLL + w_coll * collision + w_c * contrastive +
+  w_pose * pose``, plus ``w_stop * stop`` with a stop head (``losses.total_loss``). Contrastive features are gathered across ranks.
 * **Optimisation.** AdamW over the trainable parameters; the schedule is stepped per
   batch: linear warm-up over ``warmup_epochs`` epochs' worth of steps, then cosine
   decay towards 0 at the last step. Optional L2 gradient clipping. AMP (float16
@@ -52,7 +52,7 @@ from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.distributed import Context
 from zstl.errors import UserError
 from zstl.info import parameter_counts
-from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, total_loss
+from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, stop_loss, total_loss
 from zstl.modalities import split_pair
 from zstl.models.text import TextEncoder
 from zstl.progress import is_terminal, progress
@@ -96,26 +96,41 @@ class EmbeddingObjective:
 
 @dataclass(frozen=True)
 class TrajectoryObjective:
-    """``w_t * NLL + w_coll * collision + w_c * contrastive`` on the trajectory model's outputs."""
+    """``w_t * NLL + w_coll * collision + w_c * contrastive + w_pose * pose (+ w_stop * stop)``.
+
+    With ``supervise_padding`` the NLL, collision and pose terms cover every step, the
+    expert's padded steps (zero commands, its final pose held) included, so the plan
+    learns to stand still once the task is done; otherwise they cover the mask's steps,
+    as in the paper. With a stop head, ``stop`` is the BCE of its logits against the mask.
+    """
 
     w_t: float
     w_coll: float
     w_c: float
     w_pose: float
+    w_stop: float
     nll_beta: float
+    supervise_padding: bool
+    stop_head: bool
     pairs: Mapping[str, float]
     collision: Mapping[str, float]  # keyword arguments of ``losses.collision_loss``
-    terms: tuple[str, ...] = ("nll", "collision", "contrastive", "pose", "total")
+
+    @property
+    def terms(self) -> tuple[str, ...]:
+        return ("nll", "collision", "contrastive", "pose", *(("stop",) if self.stop_head else ()), "total")
 
     def __call__(self, outputs: Mapping[str, Any], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         mu, log_var = outputs["mu"].float(), outputs["log_var"].float()  # (B, T, 3)
-        nll = gaussian_nll(mu, log_var, batch["actions"], batch["mask"], beta=self.nll_beta)
-        collision = collision_loss(mu, batch["start"], batch["scene"], batch["mask"], **self.collision)
+        steps = torch.ones_like(batch["mask"]) if self.supervise_padding else batch["mask"]  # (B, T)
+        nll = gaussian_nll(mu, log_var, batch["actions"], steps, beta=self.nll_beta)
+        collision = collision_loss(mu, batch["start"], batch["scene"], steps, **self.collision)
         embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs["embeddings"].items()}
         contrastive = contrastive_loss(embeddings, self.pairs, logit_scale, distributed.gather(batch["group"]))
         kinematic = {k: self.collision[k] for k in ("dt", "v_max", "w_max")}
-        pose = pose_loss(mu, batch["start"], batch["expert_poses"], batch["mask"], **kinematic) if self.w_pose else mu.new_zeros(())
-        return total_loss(nll, collision, contrastive, pose, w_t=self.w_t, w_coll=self.w_coll, w_c=self.w_c, w_pose=self.w_pose)
+        pose = pose_loss(mu, batch["start"], batch["expert_poses"], steps, **kinematic) if self.w_pose else mu.new_zeros(())
+        stop = stop_loss(outputs["running_logit"], batch["mask"]) if self.stop_head else None
+        weights = {"w_t": self.w_t, "w_coll": self.w_coll, "w_c": self.w_c, "w_pose": self.w_pose, "w_stop": self.w_stop}
+        return total_loss(nll, collision, contrastive, pose, stop, **weights)
 
 
 def build_embedding_objective(params: Params) -> EmbeddingObjective:
@@ -133,7 +148,16 @@ def build_trajectory_objective(params: Params) -> TrajectoryObjective:
         "epsilon": cfg.collision_epsilon,
     }
     return TrajectoryObjective(
-        params.w_t, params.w_coll, params.w_c, params.w_pose, cfg.nll_beta, dict(cfg.contrastive_pairs), collision
+        w_t=params.w_t,
+        w_coll=params.w_coll,
+        w_c=params.w_c,
+        w_pose=params.w_pose,
+        w_stop=params.w_stop,
+        nll_beta=cfg.nll_beta,
+        supervise_padding=cfg.supervise_padding,
+        stop_head=cfg.stop_head,
+        pairs=dict(cfg.contrastive_pairs),
+        collision=collision,
     )
 
 

@@ -1,4 +1,4 @@
-"""Closed loop executes what it plans, from fresh observations."""
+"""Closed loop executes what it plans, from fresh observations, until the planner stops."""
 
 from __future__ import annotations
 
@@ -10,37 +10,75 @@ from eval_fixtures import params, zs  # noqa: F401  (fixtures)
 from zstl import keys, policy
 from zstl.evaluation import closed_loop, trajectory
 from zstl.config import Params
+from zstl.execution import Plan
 from zstl.sim.instructions import CATEGORIES
 
 
 def test_expert_in_closed_loop_reproduces_its_path(zs: dict, params: Params) -> None:
     """Replaying the expert through observe/plan/execute rounds checks the executor."""
-    executed = closed_loop.closed_loop(
-        policy.expert_policy(zs), zs, params.data, params.lidar, replan_every=7, batch_size=4
+    executed = _run(policy.expert_policy(zs), zs, params, replan_every=7)
+    per_sample = trajectory.score(zs, executed.mu, executed.log_var, executed.commands, params.data, params.evaluate)[0]
+    overall = trajectory.aggregate(per_sample, zs[keys.CATEGORY])["overall"]
+    assert overall["fpe_cm"] < 1e-3 and overall["pose_success_pct"] == 100.0 and overall["collision_free_pct"] == 100.0
+    assert np.all(per_sample["stop_error_steps"] == 0) and np.all(per_sample["overshoot_cm"] == 0)
+    assert np.all(executed.steps < params.evaluate.max_steps)  # every robot halted on its own
+
+
+def _run(plan: policy.Policy, data: dict, params: Params, replan_every: int, guard=None) -> closed_loop.Executed:
+    cfg = params.evaluate
+    return closed_loop.closed_loop(
+        plan, data, params.data, params.lidar, replan_every, 4, guard, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed
     )
-    mu, log_var = executed.mu, executed.log_var
-    overall = trajectory.aggregate(
-        trajectory.score(zs, mu, log_var, params.data, params.evaluate)[0], zs[keys.CATEGORY]
-    )["overall"]
-    assert overall["fpe_cm"] < 1e-3 and overall["success_pct"] == 100.0 and overall["collision_free_pct"] == 100.0
+
+
+def _constant(speed: float, stop: int | None = None) -> tuple[policy.Policy, list]:
+    """A policy driving forward at ``speed`` whose task ends ``stop`` steps after the start (its plans run
+    all their steps when None), and its calls."""
+    calls = []
+
+    def plan(obs: policy.Observation) -> Plan:
+        calls.append((obs.steps.copy(), obs.depth.copy(), obs.lidar.copy()))
+        mu = torch.zeros(len(obs.rows), keys.HORIZON, 3, dtype=torch.float64)
+        mu[..., 0] = speed
+        left = np.full(len(obs.rows), keys.HORIZON) if stop is None else np.maximum(stop - obs.steps, 0)
+        ends = torch.as_tensor(left, dtype=torch.long)
+        return Plan(mu, torch.zeros_like(mu), ends)
+
+    return plan, calls
 
 
 def test_closed_loop_replans_from_fresh_observations(zs: dict, params: Params) -> None:
-    """A policy that always drives forward: the executor asks every k steps, and what it executes is the plan."""
-    calls = []
-
-    def forward(obs: policy.Observation) -> policy.Plan:
-        calls.append((obs.steps.copy(), obs.depth.copy(), obs.lidar.copy()))
-        mu = torch.zeros(len(obs.rows), keys.HORIZON, 3, dtype=torch.float64)
-        mu[..., 0] = 0.3
-        return mu, torch.zeros_like(mu)
-
+    """A policy that never stops driving forward: the executor asks every k steps until the step
+    budget runs out, and what it executes is the plan."""
+    forward, calls = _constant(0.3)
     i = CATEGORIES.index("follow_corridor")
     data = policy.subset(zs, [i])
-    mu = closed_loop.closed_loop(forward, data, params.data, params.lidar, replan_every=10, batch_size=4).mu
-    steps = int(zs[keys.MASK][i].sum())
-    assert [int(c[0][0]) for c in calls] == list(range(0, steps, 10))
-    assert torch.all(mu[0, :steps, 0] == 0.3)
+    executed = _run(forward, data, params, replan_every=10)
+    budget = params.evaluate.max_steps
+    assert [int(c[0][0]) for c in calls] == list(range(0, budget, 10))
+    assert torch.all(executed.commands[0, :, 0] == 0.3) and executed.steps[0] == budget
     assert np.array_equal(calls[0][2][0], zs[keys.LIDAR_HISTORY][i])  # first observation: the stored one
     assert not np.array_equal(calls[1][1], calls[0][1])  # later depth images are rendered at the new pose
     assert np.array_equal(calls[1][2][0][:-10], zs[keys.LIDAR_HISTORY][i][10:])  # the history window moves on
+
+
+def test_closed_loop_halts_when_the_plan_ends_and_never_reads_the_mask(zs: dict, params: Params) -> None:
+    """Plans that end after 13 steps: the robot replans at 0 and 10, halts within the second chunk,
+    and a corrupted mask changes nothing."""
+    i = CATEGORIES.index("forward")
+    data = policy.subset(zs, [i])
+    corrupt = {**data, keys.MASK: np.zeros_like(data[keys.MASK])}
+    runs = []
+    for d in (data, corrupt):
+        plan, calls = _constant(0.5, stop=13)
+        runs.append((_run(plan, d, params, replan_every=10), calls))
+    (executed, calls), (again, _) = runs
+    assert [int(c[0][0]) for c in calls] == [0, 10]
+    assert executed.steps[0] == 20 and int(torch.count_nonzero(executed.commands[0, :, 0])) == 13
+    assert torch.equal(executed.commands, again.commands) and np.array_equal(executed.steps, again.steps)
+
+
+def test_a_plan_standing_still_ends_the_episode_at_once(zs: dict, params: Params) -> None:
+    still, calls = _constant(0.0)
+    executed = _run(still, policy.subset(zs, [0]), params, replan_every=10)
+    assert len(calls) == 1 and executed.steps[0] == 10 and torch.all(executed.commands == 0)

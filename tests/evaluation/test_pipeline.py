@@ -25,20 +25,31 @@ def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
         "embedding.json", "reference.json", "safety.json", "trajectory.json",
     ]  # fmt: skip
     trajectory = _metrics(evaluated, "trajectory.json")  # the headline columns of `dvc exp show`
-    assert trajectory.keys() == {"test", "val"} and trajectory["val"].keys() == {"pose_success"}
-    assert trajectory["test"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
+    assert trajectory.keys() == {"test", "val", "test_masked"} and trajectory["val"].keys() == {"pose_success"}
+    assert trajectory["test"].keys() == {"pose_success", "success", "fpe_cm", "collision_free", "stop_on_time"}
     summary = json.loads((evaluated["eval"] / "summary.json").read_text())
     assert trajectory["test"]["pose_success"] == summary["trajectory"]["model"]["test"]["overall"]["pose_success_pct"]
+    masked = summary["trajectory"]["model_masked"]["test"]["overall"]["pose_success_pct"]
+    assert trajectory["test_masked"] == {"pose_success": masked}  # the paper's protocol, labelled
+    for row in ("expert", "expert_masked"):  # the evaluator's check, under both protocols
+        overall = summary["trajectory"][row]["test"]["overall"]
+        assert overall["pose_success_pct"] == 100.0 and overall["fpe_cm"] < 1e-3 and overall["heading_error_deg"] < 1e-3
+    assert summary["trajectory"]["expert"]["test"]["overall"]["stop_on_time_pct"] == 100.0
     assert _metrics(evaluated, "reference.json") == {"expert": {"pose_success": 100.0}, "blind": {"pose_success": pytest.approx(summary["trajectory"]["blind"]["test"]["overall"]["pose_success_pct"])}}
     safety = _metrics(evaluated, "safety.json")["safety"]
     assert safety == {"collision_free": summary["closed_loop"]["model_safety"]["overall"]["collision_free_pct"]}
     assert 0 <= _metrics(evaluated, "embedding.json")["embedding"]["zero_shot_acc"] <= 100
     tables = json.loads((evaluated["eval"] / "tables.json").read_text())  # the rest, short names
     assert tables.keys() == {"open_loop", "closed_loop", "safety", "reference", "embedding"}
-    assert set(tables["open_loop"]) == {"val", "test", "test_word", "test_perception", "zs_instructions", "zs_layouts"}
+    assert set(tables["open_loop"]) == {
+        "val", "test", "test_word", "test_perception", "zs_instructions", "zs_layouts", "val_masked", "test_masked",
+    }  # fmt: skip
+    assert {"stop_on_time", "stopped", "overshoot_cm_median", "overshoot_deg_median"} <= set(tables["open_loop"]["test"])
     assert tables["closed_loop"].keys() == {"test", "test_perception"}
     expert = tables["reference"]["expert"]["test"]
     assert expert["success"] == expert["pose_success"] == expert["collision_free"] == 100.0 and expert["fpe_cm"] < 1e-3
+    assert expert["stop_on_time"] == 100.0 and expert["overshoot_cm_median"] == expert["overshoot_deg_median"] == 0.0
+    assert tables["reference"]["expert"]["test_masked"]["pose_success"] == 100.0
     assert set(tables["embedding"]) == {"test", "zs_instructions"}
     assert set(tables["embedding"]["test"]["recall1"]) == {f"{a}_to_{b}" for p in PAIRS for a, b in (p, p[::-1]) if "text" in (a, b)}
     filtered = tables["safety"]

@@ -9,7 +9,7 @@ import torch
 from zstl.batches import BatchLoader, load_split
 from zstl.config import EmbeddingConfig, LidarConfig, Params, TextConfig, TrajectoryConfig
 from zstl.kinematics import execute
-from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, total_loss
+from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, stop_loss, total_loss
 from zstl.sim.geometry import collision_free, path_clearance
 from zstl.models.embedding import build_embedding_model
 from zstl.models.trajectory import LOG_VAR_MAX, build_trajectory_model, load_encoders_from_embedding
@@ -54,6 +54,25 @@ def test_output_shapes(encoder, decoder):
         torch.testing.assert_close(emb.norm(dim=-1), torch.ones(B))
 
 
+@pytest.mark.parametrize("decoder", ["transformer", "lstm"])
+def test_the_stop_head_ends_the_plan_at_its_first_step_under_one_half(decoder):
+    """Without a stop head the plan runs all 50 steps; with one, ``plan`` ends it where the running
+    probability first falls under 0.5."""
+    torch.manual_seed(0)
+    bare = build_trajectory_model(_params(decoder=decoder)).eval()
+    with torch.no_grad():
+        out, plan = bare(_batch()), bare.plan(_batch())
+    assert out["running_logit"] is None and plan.stop.tolist() == [50, 50]
+    model = build_trajectory_model(_params(decoder=decoder, stop_head=True)).eval()
+    with torch.no_grad():
+        model.decoder.running.weight.zero_()
+        model.decoder.running.bias.fill_(-1.0)  # every step: not running
+        assert model(_batch())["running_logit"].shape == (B, 50)
+        assert model.plan(_batch()).stop.tolist() == [0, 0]
+        model.decoder.running.bias.fill_(1.0)
+        assert model.plan(_batch()).stop.tolist() == [50, 50]
+
+
 def test_embeddings_follow_the_contrastive_pairs():
     model = build_trajectory_model(_params(contrastive_pairs={"depth-lidar": 1.0, "text-depth": 0.5}))
     assert model.action is None and "action" not in model.proj
@@ -75,14 +94,16 @@ def test_queries_give_distinct_steps():
 
 
 @pytest.mark.parametrize("decoder", ["transformer", "lstm"])
-def test_every_trainable_parameter_gets_a_gradient(decoder):
+@pytest.mark.parametrize("stop_head", [False, True])
+def test_every_trainable_parameter_gets_a_gradient(decoder, stop_head):
     torch.manual_seed(0)
-    model = build_trajectory_model(_params(decoder=decoder)).train()
+    model = build_trajectory_model(_params(decoder=decoder, stop_head=stop_head)).train()
     batch = _batch()
     out = model(batch)
     nll = gaussian_nll(out["mu"], out["log_var"], batch["actions"], batch["mask"])
     contrastive = contrastive_loss(out["embeddings"], {"text-action": 1.0}, model.logit_scale())
-    total, _ = total_loss(nll, torch.zeros(()), contrastive, w_t=1.0, w_coll=0.0, w_c=0.1)
+    stop = stop_loss(out["running_logit"], batch["mask"]) if stop_head else None
+    total, _ = total_loss(nll, torch.zeros(()), contrastive, None, stop, w_t=1.0, w_coll=0.0, w_c=0.1, w_stop=1.0)
     total.backward()
     assert not [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
 
@@ -219,7 +240,7 @@ def test_a_tiny_trained_model_turns_the_way_the_words_say():
     for _ in range(120):
         angles = (torch.randint(1, 4, (12,), generator=g) * 45 * (torch.randint(0, 2, (12,), generator=g) * 2 - 1)).tolist()
         batch = _turn_batch(angles, g)
-        mu, log_var = model.plan(batch)
+        mu, log_var, _ = model.plan(batch)
         nll = gaussian_nll(mu, log_var, batch["actions"], batch["mask"], beta=0.5)
         loss = nll + pose_loss(mu, batch["start"], batch["expert_poses"], batch["mask"], **kin)
         optimizer.zero_grad()
@@ -229,7 +250,7 @@ def test_a_tiny_trained_model_turns_the_way_the_words_say():
     scene = {**scene, "depth_features": scene["depth_features"][:1].expand(2, -1, -1, -1), "lidar": scene["lidar"][:1].expand(2, -1, -1)}
     scene["instruction"] = ["turn left 90 degrees", "turn right 90 degrees"]
     with torch.no_grad():
-        mu, _ = model.eval().plan(scene)
+        mu = model.eval().plan(scene).mu
     heading = rollout(mu.clamp(-1, 1), scene["start"], mask=scene["mask"], **kin)[:, -1, 2]
     left, right = torch.rad2deg(heading).tolist()
     assert left > 45 and right < -45, (left, right)

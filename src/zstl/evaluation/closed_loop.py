@@ -3,9 +3,11 @@
 Observe, plan, execute the first ``evaluate.replan_every`` steps, then observe again
 with ``sim.sensors``: a fresh depth image at the new pose and the LiDAR history of the
 last 51 poses (the scans rendered along the executed steps appended to the approach
-scans); repeat until the ground-truth number of steps is executed. With a guard, every
-plan is screened by the safety filter before its first steps are executed, against the
-scans the robot holds at that moment.
+scans); repeat until the planner stops (its plan stands still, or ends at its stop head's
+step, within the steps about to be executed) or the step budget ``evaluate.max_steps``
+runs out. The expert's length is never used. With a guard, every plan is screened by
+the safety filter before its first steps are executed, against the scans the robot
+holds at that moment.
 """
 
 from __future__ import annotations
@@ -17,11 +19,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from zstl import keys, names
+from zstl import keys, metrics, names
 from zstl.config import CameraConfig, DataConfig, EvaluateConfig, LidarConfig
 from zstl.data import scene_at
 from zstl.evaluation.guards import Guard
 from zstl.evaluation.trajectory import Scored, aggregate, score
+from zstl.execution import executed_commands, steps_mask
 from zstl.kinematics import execute
 from zstl.policy import Observation, Policy, expert_policy, model_policy, num_samples, subset, to_tensor
 from zstl.sim.scene import Scene
@@ -49,10 +52,12 @@ class _Robot:
 
 @dataclass(frozen=True)
 class Executed:
-    """What N robots executed in closed loop."""
+    """What N robots executed in closed loop, over the step budget M."""
 
-    mu: Tensor  # (N, T, 3) the executed commands, each from the plan made before it
-    log_var: Tensor  # (N, T, 3) their plans' log-variances
+    commands: Tensor  # (N, M, 3) the executed commands, zero after the robot halted
+    mu: Tensor  # (N, T, 3) over the expert's horizon, each step's mean from the last plan made at or before it
+    log_var: Tensor  # (N, T, 3) likewise
+    steps: np.ndarray  # (N,) steps executed until the robot halted (M when the budget ran out)
     filtered: np.ndarray  # (N,) float 0/1: some executed plan was not the planner's mu
     fallback: np.ndarray  # (N,) float 0/1: the filter's fallback fired at some replan
     fallback_replans: int  # replans at which it fired, over all robots
@@ -78,44 +83,56 @@ def closed_loop(
     replan_every: int,
     batch_size: int,
     guard: Guard | None = None,
+    *,
+    max_steps: int,
+    stop_speed: float,
 ) -> Executed:
-    """Receding-horizon execution of N samples.
+    """Receding-horizon execution of N samples, with no ground-truth length.
 
-    Every sample replans at steps 0, k, 2k, ... (k = ``replan_every``) from a fresh
-    observation until its ground-truth number of valid steps is executed; each
-    executed step keeps the command and log-variance of the plan it came from, so
-    ``score`` applies unchanged. A ``guard`` screens each plan for its remaining steps.
+    Every robot replans at steps 0, k, 2k, ... (k = ``replan_every``) from a fresh
+    observation and executes the first k steps of the plan's executed commands
+    (``execution.executed_commands``: up to its stop step). It halts after a chunk whose
+    plan stands still from within that chunk on (the plan's commands, from their stop
+    step ``metrics.stop_steps`` at ``stop_speed``, fall inside the k steps: the planner
+    is done), or when ``max_steps`` are executed. A ``guard`` screens each plan for
+    the steps it will execute, against the scans the robot holds at that moment.
     """
     n, horizon = num_samples(data), data[keys.ACTIONS].shape[1]
-    total = data[keys.MASK].sum(axis=1).round().astype(int)
     robots = [
         _Robot(scene_at(data, i, world.arena_size), data[keys.APPROACH_POSES][i], data[keys.LIDAR_HISTORY][i])
         for i in range(n)
     ]
+    commands_exec = torch.zeros(n, max_steps, 3, dtype=torch.float64)
     mu_exec, log_var_exec = (torch.zeros(n, horizon, 3, dtype=torch.float64) for _ in range(2))
+    halted, steps = np.zeros(n, dtype=bool), np.full(n, max_steps)
     filtered, fallback, fallback_replans, replans = np.zeros(n), np.zeros(n), 0, 0
-    for t in range(0, horizon, replan_every):
-        k = min(replan_every, horizon - t)
-        active = np.flatnonzero(total > t)
+    for t in range(0, max_steps, replan_every):
+        k = min(replan_every, max_steps - t)
+        active = np.flatnonzero(~halted)
         for a in range(0, len(active), batch_size):
             rows = active[a : a + batch_size]
-            mu, log_var = policy(_observe(robots, rows, t, data, world.camera))
+            plan = policy(_observe(robots, rows, t, data, world.camera))
             here = to_tensor(np.stack([robots[i].poses[-1] for i in rows]))
+            commands = executed_commands(plan)
             if guard is not None:
-                remaining = torch.as_tensor(total[rows] - t)[:, None] > torch.arange(horizon)[None, :]  # (B, T)
                 scans = np.stack([robots[i].scans[-keys.NUM_SCANS :] for i in rows])
                 scan_poses = np.stack([robots[i].poses[-keys.NUM_SCANS :] for i in rows])
-                screened = guard(rows, mu, log_var, here, scans, scan_poses, remaining.to(mu.dtype))
-                mu = screened.commands
+                executed = steps_mask(plan.stop, horizon, plan.mu.dtype)
+                screened = guard(rows, plan.mu, plan.log_var, here, scans, scan_poses, executed)
+                commands = screened.commands
                 filtered[rows] = np.maximum(filtered[rows], screened.filtered.numpy())
                 fallback[rows] = np.maximum(fallback[rows], screened.fallback.numpy())
                 fallback_replans += int(screened.fallback.sum())
             replans += len(rows)
-            mu_exec[rows, t : t + k], log_var_exec[rows, t : t + k] = mu[:, :k], log_var[:, :k]
-            poses = execute(mu[:, :k], here, world)
+            commands_exec[rows, t : t + k] = commands[:, :k]
+            if t < horizon:
+                mu_exec[rows, t:], log_var_exec[rows, t:] = plan.mu[:, : horizon - t], plan.log_var[:, : horizon - t]
+            done = (metrics.stop_steps(commands, stop_speed) <= k).numpy()
+            halted[rows[done]], steps[rows[done]] = True, t + k
+            poses = execute(commands[:, :k], here, world)
             for j, i in enumerate(rows):
                 robots[i].move(poses[j, 1:].numpy(), lidar)
-    return Executed(mu_exec, log_var_exec, filtered, fallback, fallback_replans, replans)
+    return Executed(commands_exec, mu_exec, log_var_exec, steps, filtered, fallback, fallback_replans, replans)
 
 
 def closed_loop_rows(n: int, count: int) -> np.ndarray:
@@ -145,8 +162,11 @@ def evaluate_closed_loop(
     runs.update({row: (model_policy(model), guard) for row, guard in guards.items()})
     results = {}
     for name, (policy, guard) in runs.items():
-        executed = closed_loop(policy, part, world, lidar, cfg.replan_every, cfg.batch_size, guard)
-        per_sample = score(part, executed.mu, executed.log_var, world, cfg)[0]
+        executed = closed_loop(
+            policy, part, world, lidar, cfg.replan_every, cfg.batch_size, guard, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed
+        )
+        per_sample = score(part, executed.mu, executed.log_var, executed.commands, world, cfg)[0]
+        per_sample["executed_steps"] = executed.steps.astype(np.float64)
         if guard is not None:
             per_sample.update(filtered=executed.filtered, fallback=executed.fallback)
         results[name] = aggregate(per_sample, part[keys.CATEGORY])

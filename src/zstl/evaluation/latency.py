@@ -10,6 +10,7 @@ import torch
 
 from zstl import keys, metrics
 from zstl.config import DataConfig, LidarConfig, SafetyConfig
+from zstl.execution import steps_mask
 from zstl.policy import model_policy, stored_observation, to_tensor
 from zstl.safety import filter_plan
 
@@ -57,11 +58,12 @@ def measure_safety_latency(
     policy, times = model_policy(model), []
     for i in range(min(runs, len(data[keys.SAMPLE_ID]))):
         rows = np.arange(i, i + 1)
-        mu, log_var = policy(stored_observation(data, rows, lidar.context))
+        plan = policy(stored_observation(data, rows, lidar.context))
         start, scans, poses = to_tensor(data[keys.START][rows]), data[keys.LIDAR_HISTORY][rows], data[keys.APPROACH_POSES][rows]
+        executed = steps_mask(plan.stop, plan.mu.shape[1], plan.mu.dtype)
 
         def screen() -> None:
-            filter_plan(mu, log_var, start, scans, poses, world, lidar.max_range, cfg, substeps)
+            filter_plan(plan.mu, plan.log_var, start, scans, poses, world, lidar.max_range, cfg, substeps, executed)
 
         times.extend(time_calls(screen, runs=1, warmup=1))
     return {"filter": metrics.latency_ms(times), "samples": cfg.samples, "threads": torch.get_num_threads(), "runs": len(times)}

@@ -21,8 +21,14 @@ SHORT = {
     "heading_error_deg": "heading_deg",
     "collision_free_pct": "collision_free",
     "fallback_pct": "fallback",
+    "stop_on_time_pct": "stop_on_time",
+    "stopped_pct": "stopped",
+    "overshoot_cm_median": "overshoot_cm_median",
+    "overshoot_deg_median": "overshoot_deg_median",
 }
 OPEN_LOOP = ("pose_success_pct", "success_pct", "fpe_cm", "collision_free_pct")
+STOPPING = ("stop_on_time_pct", "stopped_pct", "overshoot_cm_median", "overshoot_deg_median")
+MASKED = "masked"  # the paper's protocol, in the tables' names
 RATES = ("pose_success_pct", "success_pct", "collision_free_pct")
 FILTERED = ("pose_success_pct", "collision_free_pct", "fallback_pct")
 REFERENCE_ROWS = (names.EXPERT, names.BLIND)
@@ -46,7 +52,10 @@ def open_loop_table(trajectory: dict[str, Any]) -> dict[str, Any]:
         f"{names.TEST}_{names.PERCEPTION}": _overall(trajectory, names.MODEL, names.TEST, names.PERCEPTION),
     }
     parts.update({split: _overall(trajectory, names.MODEL, split) for split in ZERO_SHOT})
-    return {"open_loop": {split: _short(metrics, OPEN_LOOP + ("heading_error_deg",)) for split, metrics in parts.items()}}
+    table = {split: _short(metrics, OPEN_LOOP + ("heading_error_deg",) + STOPPING) for split, metrics in parts.items()}
+    masked = names.masked(names.MODEL)
+    table.update({f"{split}_{MASKED}": _short(_overall(trajectory, masked, split), OPEN_LOOP) for split in (names.VAL, names.TEST)})
+    return {"open_loop": table}
 
 
 def closed_loop_table(closed_loop: dict[str, Any]) -> dict[str, Any]:
@@ -54,7 +63,7 @@ def closed_loop_table(closed_loop: dict[str, Any]) -> dict[str, Any]:
     model = closed_loop[names.MODEL]
     return {
         "closed_loop": {
-            names.TEST: _short(model[names.OVERALL], RATES + ("fpe_cm",)),
+            names.TEST: _short(model[names.OVERALL], RATES + ("fpe_cm",) + STOPPING),
             f"{names.TEST}_{names.PERCEPTION}": _short(model[names.PERCEPTION], ("pose_success_pct",)),
         }
     }
@@ -82,8 +91,9 @@ def reference_table(trajectory: dict[str, Any]) -> dict[str, Any]:
     rows = (*REFERENCE_ROWS, *((names.FUTURE_MODEL,) if names.FUTURE_MODEL in trajectory else ()))
     return {
         row: {
-            names.TEST: _short(_overall(trajectory, row, names.TEST), OPEN_LOOP),
+            names.TEST: _short(_overall(trajectory, row, names.TEST), OPEN_LOOP + STOPPING),
             f"{names.TEST}_{names.PERCEPTION}": _short(_overall(trajectory, row, names.TEST, names.PERCEPTION), ("pose_success_pct",)),
+            f"{names.TEST}_{MASKED}": _short(_overall(trajectory, names.masked(row), names.TEST), OPEN_LOOP),
         }
         for row in rows
     }
@@ -120,13 +130,16 @@ def metrics_files(table: dict[str, Any]) -> dict[str, Any]:
     """The headline of ``metrics/`` (``dvc metrics show``, ``dvc exp show``), picked from
     ``tables``: few enough columns that ``dvc exp show`` fits them beside the changed params on
     160 columns. The model's open-loop test metrics and its val pose success (what runs are
-    selected on), closed-loop collision-free with the safety filter, the blind and expert pose
-    success, and the embedding's zero-shot category accuracy from text."""
+    selected on), all with no ground-truth length, with the stop on time and the test pose
+    success under the paper's masked protocol; closed-loop collision-free with the safety
+    filter, the blind and expert pose success, and the embedding's zero-shot category accuracy
+    from text."""
     open_loop, closed_test = table["open_loop"], table["safety"]["closed_loop"].get(names.TEST, {})
     return {
         "trajectory.json": {
-            names.TEST: {SHORT[k]: open_loop[names.TEST][SHORT[k]] for k in OPEN_LOOP},
+            names.TEST: {SHORT[k]: open_loop[names.TEST][SHORT[k]] for k in (*OPEN_LOOP, "stop_on_time_pct")},
             names.VAL: {"pose_success": open_loop[names.VAL]["pose_success"]},
+            f"{names.TEST}_{MASKED}": {"pose_success": open_loop[f"{names.TEST}_{MASKED}"]["pose_success"]},
         },
         "safety.json": {"safety": {k: closed_test[k] for k in ("collision_free",) if k in closed_test}},
         "reference.json": {row: {"pose_success": table["reference"][row][names.TEST]["pose_success"]} for row in REFERENCE_ROWS},
@@ -162,10 +175,12 @@ def check_finite(tree: Any, where: str = "summary") -> None:
 def headline(summary: dict[str, Any]) -> str:
     """The one line the stage prints: the model's test results, with the filter's closed loop beside."""
     test = summary["trajectory"][names.MODEL][names.TEST][names.OVERALL]
+    masked = summary["trajectory"][names.masked(names.MODEL)][names.TEST][names.OVERALL]
     line = (
-        f"evaluate: test pose success {test['pose_success_pct']:.1f}%, success {test['success_pct']:.1f}%, "
+        f"evaluate: test pose success {test['pose_success_pct']:.1f}% (the paper's masked protocol "
+        f"{masked['pose_success_pct']:.1f}%), success {test['success_pct']:.1f}%, "
         f"FPE {test['fpe_cm']:.2f} cm, heading error {test['heading_error_deg']:.1f} deg, "
-        f"collision-free {test['collision_free_pct']:.1f}%"
+        f"collision-free {test['collision_free_pct']:.1f}%, stop on time {test['stop_on_time_pct']:.1f}%"
     )
     closed = (summary["closed_loop"] or {}).get(names.MODEL_SAFETY)
     if closed:
@@ -180,6 +195,10 @@ def meta(params: Params, contexts: dict[str, str], closed_loop_note: str | None)
         "heading_threshold_deg": params.evaluate.heading_threshold_deg,
         "collision_substeps": params.data.collision_substeps,
         "replan_every": params.evaluate.replan_every,
+        "max_steps": params.evaluate.max_steps,
+        "stop_speed": params.evaluate.stop_speed,
+        "stopped_steps": params.evaluate.stopped_steps,
+        "stop_tolerance_steps": params.evaluate.stop_tolerance_steps,
         "robot_radius": params.data.robot_radius,
         "arena_size": params.data.arena_size,
         "model_lidar_context": contexts[names.MODEL],

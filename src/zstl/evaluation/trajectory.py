@@ -1,12 +1,17 @@
 """Open-loop evaluation of planning policies: plans, per-sample metrics, summaries, figure arrays.
 
-The plan made at the start pose from the stored sensors is executed for the
-ground-truth number of valid steps (the mask) with ``kinematics.execute`` and compared
-with the expert's stored poses. Reference rows come from the same code: the **expert**
-(its own commands replayed: 0 cm and 100% by construction, a check of the evaluator)
-and the **blind** baseline (``policy.blind_policy``). The model's plans are also
-scored through the safety filter (``guards``): screened against its own LiDAR, and,
-privileged, against the true scene.
+The plan made at the start pose from the stored sensors is executed as a robot
+executes it (``zstl.execution``): its own steps, all T or up to its predicted stop,
+never the dataset's mask. The executed poses are compared with the expert's, whose
+poses after its last step stand still; the final pose is the pose after the last
+executed step. ``score_masked`` keeps the paper's protocol beside it, labelled as
+such: the plan executed for the expert's number of valid steps (the mask).
+
+Reference rows come from the same code: the **expert** (its own zero-padded commands
+replayed: 0 cm and 100% by construction under both protocols, a check of the
+evaluator) and the **blind** baseline (``policy.blind_policy``). The model's plans are
+also scored through the safety filter (``guards``), which screens the steps that will
+be executed: against its own LiDAR, and, privileged, against the true scene.
 """
 
 from __future__ import annotations
@@ -23,48 +28,51 @@ from zstl import keys, metrics, names
 from zstl.config import DataConfig, EvaluateConfig
 from zstl.data import scene_at, scene_batch
 from zstl.evaluation.guards import Guard
+from zstl.execution import Plan, executed_commands, steps_mask
 from zstl.kinematics import execute
-from zstl.policy import Plan, Policy, blind_policy, expert_policy, model_policy, num_samples, stored_observation, to_tensor
+from zstl.policy import Policy, blind_policy, expert_policy, model_policy, num_samples, stored_observation, to_tensor
 from zstl.safety import Screened
 from zstl.sim.geometry import collision_free, path_clearance
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.scene_json import scene_to_dict
 
-RATES = ("collision_free", "success", "pose_success", "within_1sigma", "within_2sigma", "filtered", "fallback")
+RATES = (
+    "collision_free", "success", "pose_success", "within_1sigma", "within_2sigma", "filtered", "fallback",
+    "stop_on_time", "stopped",
+)  # fmt: skip
 
 
 def plan_open_loop(policy: Policy, data: Mapping[str, Any], lidar_context: str, batch_size: int) -> Plan:
-    """Plans (N, T, 3) made at the start poses from the stored sensors."""
+    """Plans (N, T, 3), with their stop steps (N,), made at the start poses from the stored sensors."""
     n = num_samples(data)
     plans = [
         policy(stored_observation(data, np.arange(a, min(a + batch_size, n)), lidar_context))
         for a in range(0, n, batch_size)
     ]
-    return torch.cat([p[0] for p in plans]), torch.cat([p[1] for p in plans])
+    return Plan(*(torch.cat(part) for part in zip(*plans)))
 
 
-def score(
-    data: Mapping[str, Any], mu: Tensor, log_var: Tensor, world: DataConfig, cfg: EvaluateConfig
-) -> tuple[dict[str, np.ndarray], Tensor]:
-    """Per-sample metrics of plans (N, T, 3) against the dataset's experts, and the executed poses.
+def _extend(values: Tensor, length: int, dim: int = 1) -> Tensor:
+    """``values`` padded along ``dim`` to ``length`` by repeating its last entry (a pose held still)."""
+    missing = length - values.shape[dim]
+    if missing <= 0:
+        return values
+    last = values.narrow(dim, values.shape[dim] - 1, 1)
+    return torch.cat([values, last.expand(*values.shape[:dim], missing, *values.shape[dim + 1 :])], dim=dim)
 
-    The commands are clamped to [-1, 1] (what the robot can execute) for the rollout
-    and the velocity errors; the NLL and calibration use the raw Gaussian.
 
-    Returns:
-        metric name -> (N,) array, and the executed poses (N, T + 1, 3).
-    """
-    target, mask = to_tensor(data[keys.ACTIONS]), to_tensor(data[keys.MASK])
-    commands = mu.clamp(-1.0, 1.0)
-    poses = execute(mu, to_tensor(data[keys.START]), world, mask=mask)
-    mse, mae = metrics.velocity_errors(commands, target, mask)
-    expert = to_tensor(data[keys.EXPERT_POSES])
+def _pad_zeros(values: Tensor, length: int) -> Tensor:
+    """(N, T, C) zero-padded along T to ``length`` steps (the expert stands still after its end)."""
+    return torch.cat([values, values.new_zeros(values.shape[0], length - values.shape[1], *values.shape[2:])], dim=1)
+
+
+def _pose_metrics(poses: Tensor, expert: Tensor, mask: Tensor, scenes: Any, world: DataConfig, cfg: EvaluateConfig) -> dict[str, Tensor]:
+    """Position, heading, clearance and success of executed poses (N, M + 1, 3) against the expert's,
+    the final pose being the one after the last step of ``mask`` (N, M)."""
     mpe, fpe = metrics.position_errors_cm(poses, expert, mask)
     heading = metrics.heading_errors_deg(poses, expert, mask)
-    clearance = path_clearance(poses, scene_batch(data, range(num_samples(data))), world.collision_substeps)
-    per_sample = {
-        "vel_mse": mse,
-        "vel_mae": mae,
+    clearance = path_clearance(poses, scenes, world.collision_substeps)
+    return {
         "mpe_cm": mpe,
         "fpe_cm": fpe,
         "min_clearance_m": clearance,
@@ -72,11 +80,89 @@ def score(
         "heading_error_deg": heading,
         "success": fpe < cfg.success_threshold_cm,
         "pose_success": (fpe < cfg.success_threshold_cm) & (heading < cfg.heading_threshold_deg),
+    }
+
+
+def _distribution_metrics(mu: Tensor, log_var: Tensor, target: Tensor, mask: Tensor) -> dict[str, Tensor]:
+    """NLL and sigma coverage of the plans (N, T, 3) against the expert's commands, over ``mask`` (N, T)."""
+    return {
         "nll": metrics.per_sample_nll(mu, log_var, target, mask),
         "within_1sigma": metrics.sigma_coverage(mu, log_var, target, mask, 1.0),
         "within_2sigma": metrics.sigma_coverage(mu, log_var, target, mask, 2.0),
     }
+
+
+def _stop_metrics(commands: Tensor, target: Tensor, world: DataConfig, cfg: EvaluateConfig) -> dict[str, Tensor]:
+    """Stop step, its error against the expert's, on time, overshoot and stopped, of executed commands
+    (N, M, 3) against the expert's zero-padded ones (N, M, 3). The expert's end is its own stop step,
+    found by the same rule, so the expert row scores exactly 0 and nothing reads the mask."""
+    stop, expert_end = metrics.stop_steps(commands, cfg.stop_speed), metrics.stop_steps(target, cfg.stop_speed)
+    error = stop - expert_end
+    distance, turn = metrics.overshoot(
+        commands, expert_end, metres_per_step=world.v_max * world.dt, radians_per_step=world.w_max * world.dt
+    )
+    return {
+        "stop_step": stop,
+        "stop_error_steps": error,
+        "stop_on_time": error.abs() <= cfg.stop_tolerance_steps,
+        "overshoot_cm": distance,
+        "overshoot_deg": turn,
+        "stopped": metrics.stopped(commands, cfg.stop_speed, cfg.stopped_steps, target),
+    }
+
+
+def score(
+    data: Mapping[str, Any], mu: Tensor, log_var: Tensor, commands: Tensor, world: DataConfig, cfg: EvaluateConfig
+) -> tuple[dict[str, np.ndarray], Tensor]:
+    """Per-sample metrics of executed commands against the dataset's experts, with no ground-truth length.
+
+    Every executed step counts: the final pose is the one after the last of the M
+    executed steps, compared with the expert's final pose (held after its last step);
+    velocity errors cover all M steps against the expert's zero-padded commands. The
+    NLL and calibration score the plan's Gaussian (mu, log_var (N, T, 3), its raw mean)
+    on all T steps of the expert's zero-padded commands. The dataset's mask is not read.
+
+    Args:
+        commands: (N, M, 3) what was executed, M >= T (``execution.executed_commands``,
+            the safety filter's choice, or closed loop's steps).
+
+    Returns:
+        metric name -> (N,) array, and the executed poses (N, M + 1, 3).
+    """
+    n, m = commands.shape[:2]
+    actions = to_tensor(data[keys.ACTIONS])
+    target = _pad_zeros(actions, m)  # (N, M, 3)
+    expert = _extend(to_tensor(data[keys.EXPERT_POSES]), m + 1)  # (N, M + 1, 3)
+    every_step = torch.ones(n, m, dtype=commands.dtype)
+    poses = execute(commands, to_tensor(data[keys.START]), world)
+    mse, mae = metrics.velocity_errors(commands, target, every_step)
+    per_sample = {
+        "vel_mse": mse,
+        "vel_mae": mae,
+        **_pose_metrics(poses, expert, every_step, scene_batch(data, range(n)), world, cfg),
+        **_distribution_metrics(mu, log_var, actions, torch.ones(actions.shape[:2], dtype=actions.dtype)),
+        **_stop_metrics(commands, target, world, cfg),
+    }
     return {k: v.double().numpy() for k, v in per_sample.items()}, poses
+
+
+def score_masked(
+    data: Mapping[str, Any], mu: Tensor, log_var: Tensor, world: DataConfig, cfg: EvaluateConfig
+) -> dict[str, np.ndarray]:
+    """Per-sample metrics under the paper's protocol: plans (N, T, 3) executed for the expert's number
+    of valid steps (the dataset's mask, a label no robot has), errors and NLL over those steps."""
+    target, mask = to_tensor(data[keys.ACTIONS]), to_tensor(data[keys.MASK])
+    commands = mu.clamp(-1.0, 1.0)
+    poses = execute(mu, to_tensor(data[keys.START]), world, mask=mask)
+    mse, mae = metrics.velocity_errors(commands, target, mask)
+    expert = to_tensor(data[keys.EXPERT_POSES])
+    per_sample = {
+        "vel_mse": mse,
+        "vel_mae": mae,
+        **_pose_metrics(poses, expert, mask, scene_batch(data, range(num_samples(data))), world, cfg),
+        **_distribution_metrics(mu, log_var, target, mask),
+    }
+    return {k: v.double().numpy() for k, v in per_sample.items()}
 
 
 def aggregate(per_sample: Mapping[str, np.ndarray], categories: np.ndarray) -> dict[str, Any]:
@@ -123,26 +209,28 @@ def _example(parts: list[Screened]) -> dict[str, np.ndarray]:
 
 
 def guard_open_loop(
-    guard: Guard, data: Mapping[str, Any], mu: Tensor, log_var: Tensor, batch_size: int
+    guard: Guard, data: Mapping[str, Any], plan: Plan, batch_size: int
 ) -> tuple[Tensor, dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Plans (N, T, 3) screened at their start poses with the stored scans, for the steps the evaluator executes.
+    """Plans (N, T, 3) screened at their start poses with the stored scans, for the steps they will execute
+    (up to their own stop steps).
 
     Returns:
         the executed commands (N, T, 3); per sample: ``filtered`` (not mu), ``fallback``
         (no candidate was clear) and ``candidates_clear`` (a count); and one example's candidates.
     """
     n, parts = num_samples(data), []
+    executed = steps_mask(plan.stop, plan.mu.shape[1], plan.mu.dtype)  # (N, T)
     for a in range(0, n, batch_size):
         rows = np.arange(a, min(a + batch_size, n))
         parts.append(
             guard(
                 rows,
-                mu[rows],
-                log_var[rows],
+                plan.mu[rows],
+                plan.log_var[rows],
                 to_tensor(data[keys.START][rows]),
                 data[keys.LIDAR_HISTORY][rows],
                 data[keys.APPROACH_POSES][rows],
-                to_tensor(data[keys.MASK][rows]),
+                executed[rows],
             )
         )
     extra = {
@@ -155,11 +243,11 @@ def guard_open_loop(
 
 @dataclass(frozen=True)
 class Scored:
-    """One policy on one dataset: per-sample metrics, the plans and the executed poses."""
+    """One policy on one dataset: per-sample metrics, the plan, what was executed and the poses reached."""
 
     per_sample: dict[str, np.ndarray]
-    mu: Tensor  # (N, T, 3)
-    log_var: Tensor  # (N, T, 3)
+    plan: Plan  # mu, log_var (N, T, 3), stop (N,)
+    commands: Tensor  # (N, T, 3) executed
     poses: Tensor  # (N, T + 1, 3)
     example: dict[str, np.ndarray] | None = None  # a guarded row's example candidates
 
@@ -179,9 +267,9 @@ def _guarded_rows(
     """The model's plans through each guard, scored like any row."""
     rows = {}
     for row, guard in guards.items():
-        commands, extra, example = guard_open_loop(guard, data, model.mu, model.log_var, cfg.batch_size)
-        per_sample, poses = score(data, commands, model.log_var, world, cfg)
-        rows[row] = Scored({**per_sample, **extra}, commands, model.log_var, poses, example)
+        commands, extra, example = guard_open_loop(guard, data, model.plan, cfg.batch_size)
+        per_sample, poses = score(data, commands, model.plan.log_var, commands, world, cfg)
+        rows[row] = Scored({**per_sample, **extra}, model.plan, commands, poses, example)
     return rows
 
 
@@ -194,22 +282,27 @@ def evaluate_open_loop(
     cfg: EvaluateConfig,
 ) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Scored]]]:
     """Every model (name -> (model, its lidar.context)), the expert, the blind baseline and the
-    safety-filtered model (set -> row -> guard) on every set.
+    safety-filtered model (set -> row -> guard) on every set, with no ground-truth length; and
+    the models, the expert and the blind baseline under the paper's masked protocol
+    (rows ``names.masked(row)``).
 
     Returns:
-        row -> set -> ``aggregate`` results, and set -> row -> ``Scored``.
+        row -> set -> ``aggregate`` results, and set -> row -> ``Scored`` (the no-label rows).
     """
     results: dict[str, dict[str, Any]] = {}
     scored: dict[str, dict[str, Scored]] = {}
     for split, data in sets.items():
-        scored[split] = {}
+        scored[split], masked = {}, {}
         for row, (policy, context) in _policies(models, data, train).items():
-            mu, log_var = plan_open_loop(policy, data, context, cfg.batch_size)
-            per_sample, poses = score(data, mu, log_var, world, cfg)
-            scored[split][row] = Scored(per_sample, mu, log_var, poses)
+            plan = plan_open_loop(policy, data, context, cfg.batch_size)
+            commands = executed_commands(plan)
+            per_sample, poses = score(data, plan.mu, plan.log_var, commands, world, cfg)
+            scored[split][row] = Scored(per_sample, plan, commands, poses)
+            masked[names.masked(row)] = score_masked(data, plan.mu, plan.log_var, world, cfg)
         scored[split].update(_guarded_rows(scored[split][names.MODEL], guards.get(split, {}), data, world, cfg))
-        for row, s in scored[split].items():
-            results.setdefault(row, {})[split] = aggregate(s.per_sample, data[keys.CATEGORY])
+        rows = {**{row: s.per_sample for row, s in scored[split].items()}, **masked}
+        for row, per_sample in rows.items():
+            results.setdefault(row, {})[split] = aggregate(per_sample, data[keys.CATEGORY])
     return results, scored
 
 
@@ -219,7 +312,7 @@ def prediction_arrays(data: Mapping[str, Any], rows: Mapping[str, Scored], world
     The model's metrics keep their names; every other row's (``blind``, ...) are prefixed with it.
     """
     model = rows[names.MODEL]
-    start, mask = to_tensor(data[keys.START]), to_tensor(data[keys.MASK])
+    start, executed = to_tensor(data[keys.START]), steps_mask(model.plan.stop, model.plan.mu.shape[1])
     n = num_samples(data)
     arrays = {
         "sample_id": np.asarray(data[keys.SAMPLE_ID]).astype(str),
@@ -232,9 +325,9 @@ def prediction_arrays(data: Mapping[str, Any], rows: Mapping[str, Scored], world
         "mask": np.asarray(data[keys.MASK]),
         "expert_poses": np.asarray(data[keys.EXPERT_POSES]),
         "pred_poses": model.poses.float().numpy(),
-        "mu": model.mu.float().numpy(),
-        "sigma": torch.exp(0.5 * model.log_var).float().numpy(),
-        "position_cov": position_spread(model.mu, model.log_var, start, mask, world).float().numpy(),
+        "mu": model.plan.mu.float().numpy(),
+        "sigma": torch.exp(0.5 * model.plan.log_var).float().numpy(),
+        "position_cov": position_spread(model.plan.mu, model.plan.log_var, start, executed, world).float().numpy(),
     }
     if names.MODEL_SAFETY in rows:
         guarded = rows[names.MODEL_SAFETY]

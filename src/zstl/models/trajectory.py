@@ -16,7 +16,9 @@ queries only through cross-attention, and on the CPU budget the decoder learned 
 ignore it, predicting the same plan for every instruction. With ``film``, the
 instruction (the mean of its tokens) also modulates the queries after every layer
 (``FiLM``). The alternative is an autoregressive LSTM. Both end in ``GaussianHead``: linear mean
-and log-variance, the log-variance clamped to [-10, 2].
+and log-variance, the log-variance clamped to [-10, 2]. With ``stop_head``, a linear
+``running`` logit per step says whether the task is still running there (trained on the
+dataset's mask); the plan ends at its first step under 0.5 (``zstl.execution``).
 
 The mean is not squashed with tanh: expert commands sit exactly at the bounds +-1
 (full speed), which a tanh only reaches at infinite pre-activation, and the NLL stays
@@ -38,6 +40,7 @@ from torch import Tensor, nn
 
 from zstl import keys
 from zstl.config import Params, TrajectoryConfig
+from zstl.execution import Plan, full_length, stop_from_running
 from zstl.modalities import MODALITIES, pair_modalities
 from zstl.models.encoders import RESNET_STRIDE, ActionEncoder, DepthEncoder, LidarEncoder, Projection
 from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
@@ -123,22 +126,44 @@ class FiLM(nn.Module):
         return x * (1.0 + gamma) + beta
 
 
+Decoded = tuple[Tensor, Tensor, Tensor | None]  # mu, log_var (B, T, 3); running logit (B, T) or None
+
+
+def running_head(dim: int, enabled: bool) -> nn.Linear | None:
+    """The stop head: one "still running" logit per step, or None."""
+    return nn.Linear(dim, 1) if enabled else None
+
+
+def _running(head: nn.Linear | None, h: Tensor) -> Tensor | None:
+    return None if head is None else head(h).squeeze(-1)  # (B, T)
+
+
 class TransformerDecoder(nn.Module):
-    """Learnable queries attending to the context: (B, N, d) -> mu, log_var (B, T, 3).
+    """Learnable queries attending to the context: (B, N, d) -> mu, log_var (B, T, 3), running (B, T) | None.
 
     With ``film``, the instruction modulates the queries after every layer.
     """
 
     def __init__(
-        self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int, ffn_dim: int = 2048, film: bool = False
+        self,
+        *,
+        dim: int,
+        heads: int,
+        layers: int,
+        dropout: float,
+        num_steps: int,
+        ffn_dim: int = 2048,
+        film: bool = False,
+        stop_head: bool = False,
     ) -> None:
         super().__init__()
         self.queries = nn.Embedding(num_steps, dim)
         self.layers = nn.ModuleList(DecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(layers))
         self.film = nn.ModuleList(FiLM(dim) for _ in range(layers)) if film else None
         self.head = GaussianHead(dim)
+        self.running = running_head(dim, stop_head)
 
-    def forward(self, context: Tensor, instruction: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(self, context: Tensor, instruction: Tensor) -> Decoded:
         """context (B, N, d), instruction (B, 1, d): the projected text token."""
         query_pos = self.queries.weight.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, T, d)
         tgt = instruction.expand_as(query_pos)  # every query starts from the instruction
@@ -146,7 +171,7 @@ class TransformerDecoder(nn.Module):
             tgt = layer(tgt, query_pos, context)
             if self.film is not None:
                 tgt = self.film[i](tgt, instruction)
-        return self.head(tgt)
+        return (*self.head(tgt), _running(self.running, tgt))
 
 
 class TextAdapter(nn.Module):
@@ -184,30 +209,34 @@ class LSTMDecoder(nn.Module):
     LSTM output (the instruction token at t = 0).
     """
 
-    def __init__(self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int) -> None:
+    def __init__(
+        self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int, stop_head: bool = False
+    ) -> None:
         super().__init__()
         self.attend = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
         self.inp = nn.Linear(dim + 3, dim)
         self.lstm = nn.LSTM(dim, dim, num_layers=layers, batch_first=True, dropout=dropout if layers > 1 else 0.0)
         self.dropout = nn.Dropout(dropout)
         self.head = GaussianHead(dim)
+        self.running = running_head(dim, stop_head)
         self.num_steps = num_steps
 
-    def forward(self, context: Tensor, instruction: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(self, context: Tensor, instruction: Tensor) -> Decoded:
         """context (B, N, d), instruction (B, 1, d): the projected text token, the first
         attention query and part of every step's input."""
         query = instruction  # (B, 1, d)
         prev_mu = context.new_zeros(context.shape[0], 1, 3)
         state = None
-        mus, log_vars = [], []
+        mus, log_vars, outputs = [], [], []
         for _ in range(self.num_steps):
             pooled = self.attend(query, context, context, need_weights=False)[0]  # (B, 1, d)
             step_input = torch.cat([pooled + instruction, prev_mu], dim=-1)  # the instruction at every step
             query, state = self.lstm(self.inp(step_input), state)
-            prev_mu, log_var = self.head(self.dropout(query))
+            outputs.append(self.dropout(query))
+            prev_mu, log_var = self.head(outputs[-1])
             mus.append(prev_mu)
             log_vars.append(log_var)
-        return torch.cat(mus, dim=1), torch.cat(log_vars, dim=1)
+        return torch.cat(mus, dim=1), torch.cat(log_vars, dim=1), _running(self.running, torch.cat(outputs, dim=1))
 
 
 def build_decoder(cfg: TrajectoryConfig, num_steps: int = keys.HORIZON) -> nn.Module:
@@ -220,12 +249,16 @@ def build_decoder(cfg: TrajectoryConfig, num_steps: int = keys.HORIZON) -> nn.Mo
             num_steps=num_steps,
             ffn_dim=cfg.ffn_dim,
             film=cfg.film,
+            stop_head=cfg.stop_head,
         )
-    return LSTMDecoder(dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps)
+    return LSTMDecoder(
+        dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps, stop_head=cfg.stop_head
+    )
 
 
 class TrajectoryModel(nn.Module):
-    """forward(batch) -> {"mu": (B,T,3), "log_var": (B,T,3), "embeddings": {modality: (B,dim)}}.
+    """forward(batch) -> {"mu": (B,T,3), "log_var": (B,T,3), "running_logit": (B,T) | None,
+    "embeddings": {modality: (B,dim)}}.
 
     The batch needs "instruction", "lidar" and "depth" or precomputed "depth_features"
     (B, 512, 7, 7); "actions" and "mask" only when "action" is a contrastive modality.
@@ -293,19 +326,20 @@ class TrajectoryModel(nn.Module):
             out[m] = F.normalize(pooled, dim=-1)
         return out
 
-    def decode(self, tokens: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """Projected tokens -> mu, log_var (B, T, 3)."""
+    def decode(self, tokens: Mapping[str, Tensor]) -> Decoded:
+        """Projected tokens -> mu, log_var (B, T, 3) and the running logit (B, T), None without a stop head."""
         context = self.context(tokens["depth"], tokens["lidar"], tokens["text"])  # (B, 100 + K, d)
         return self.decoder(context, tokens["text"].mean(dim=1, keepdim=True))
 
-    def plan(self, batch: Mapping[str, Any]) -> tuple[Tensor, Tensor]:
-        """The Gaussian plan alone: no contrastive embeddings, so no expert actions needed."""
-        return self.decode(self.tokens(batch))
+    def plan(self, batch: Mapping[str, Any]) -> Plan:
+        """The plan alone, with its stop step: no contrastive embeddings, so no expert actions needed."""
+        mu, log_var, running = self.decode(self.tokens(batch))
+        return Plan(mu, log_var, full_length(mu) if running is None else stop_from_running(running))
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         tokens = self.tokens(batch)
-        mu, log_var = self.decode(tokens)
-        return {"mu": mu, "log_var": log_var, "embeddings": self.embeddings(tokens, batch)}
+        mu, log_var, running = self.decode(tokens)
+        return {"mu": mu, "log_var": log_var, "running_logit": running, "embeddings": self.embeddings(tokens, batch)}
 
 
 def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -> TrajectoryModel:
