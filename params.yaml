@@ -50,7 +50,7 @@ text:
   freeze: true
 
 vision:
-  weights: null              # optional local ResNet-18 state dict
+  weights:                   # optional local ResNet-18 state dict
   cpu_bf16: true             # bfloat16 backbone on CPUs with AMX / AVX-512 BF16
 
 lidar:
@@ -74,9 +74,9 @@ embedding:
   epochs: 6                  # paper: 50 (CPU budget; see README)
   warmup_epochs: 5
   grad_clip: 1.0
-  early_stopping_patience: null
+  early_stopping_patience:
   device: auto               # auto | cpu | cuda
-  num_threads: null          # null: the cores this process may use
+  num_threads:               # null: the cores this process may use
 
 trajectory:
   dim: 256
@@ -91,9 +91,9 @@ trajectory:
   epochs: 40                 # paper: 50 (CPU budget; see README)
   warmup_epochs: 2
   grad_clip: 1.0
-  early_stopping_patience: null
+  early_stopping_patience:
   device: auto
-  num_threads: null
+  num_threads:
   amp: true                  # CUDA only
   freeze_vision: true        # freeze ResNet-18 (from train-embedding) and cache its feature maps once
   init_from_embedding: true  # encoders start from models/embedding
@@ -106,7 +106,7 @@ trajectory:
   film: true                 # the instruction modulates the decoder queries after every layer
   nll_beta: 0.5              # beta-NLL (0: the paper's NLL)
   supervise_padding: false   # the steps after the expert's end trained as standing still (false: the paper's masked losses)
-  stop_head: false           # a per-step "still running" head; the plan ends at its first step under 0.5
+  stop_head: true            # a per-step "still running" head; the plan ends at its first step under 0.5
 
 evaluate:
   success_threshold_cm: 10.0

@@ -3,6 +3,8 @@
     dvc repro                                     # the committed config: the `final` row
     python benchmarks/ablation.py run [ROW ...]   # queue the other rows and run them, 2 at a time
     python benchmarks/ablation.py table           # print the Markdown table of what ran
+    python benchmarks/ablation.py run-stop        # the stopping mechanisms, one at a time on 2 threads
+    python benchmarks/ablation.py stop-table      # their table: no length given, and the paper's masked protocol
 
 Each row is the committed ``params.yaml`` with the ``-S`` overrides listed in ``ROWS``,
 queued as ``dvc exp run --queue -n abl-<row> -S ...`` and run by ``dvc queue start``,
@@ -12,8 +14,9 @@ cache. Every row's training is an MLflow run tagged ``dvc_exp_name=abl-<row>``.
 Two rows run at once with one thread each: on a 2-core CPU that trains about a third
 faster than one row at a time on two threads.
 
-``table`` reads the metrics of every experiment from the ``summary.json`` that its
-evaluate run logged to MLflow (the ``final`` row: the workspace's ``eval/summary.json``)
+Every metric is the protocol a robot runs (no length given), beside the paper's masked
+protocol's test pose success where the run has it. ``table`` reads the metrics of every
+experiment from the ``summary.json`` that its evaluate run logged to MLflow (the ``final`` row: the workspace's ``eval/summary.json``)
 and the train-trajectory time from MLflow (the sum of the per-epoch
 ``trajectory/seconds``; for ``final``, ``logs/train_trajectory.csv``). Select on the ``val`` column; the test and zero-shot
 columns are reported, not tuned on.
@@ -57,15 +60,25 @@ ROWS: dict[str, dict[str, str]] = {
 }
 
 
+# How the planner says it is done (experiments ``stop-<row>``): each row sets both switches.
+STOP_ROWS: dict[str, dict[str, str]] = {
+    "none": {"trajectory.supervise_padding": "false", "trajectory.stop_head": "false"},
+    "pad": {"trajectory.supervise_padding": "true", "trajectory.stop_head": "false"},
+    "head": {"trajectory.supervise_padding": "false", "trajectory.stop_head": "true"},
+    "both": {"trajectory.supervise_padding": "true", "trajectory.stop_head": "true"},
+}
+
 
 def _name(row: str) -> str:
     return "abl-" + "".join(c if c.isalnum() or c == "-" else "-" for c in row)
 
 
-def queue_and_run(rows: list[str], jobs: int) -> None:
-    for row in rows:
-        command = ["dvc", "exp", "run", "--queue", "-n", _name(row), "-S", "trajectory.num_threads=1"]
-        for key, value in ROWS[row].items():
+def queue_and_run(rows: dict[str, dict[str, str]], jobs: int) -> None:
+    """Queue one experiment per name -> overrides and run them ``jobs`` at a time (one thread each
+    when more than one runs at once)."""
+    for name, overrides in rows.items():
+        command = ["dvc", "exp", "run", "--queue", "-n", name, *(["-S", "trajectory.num_threads=1"] if jobs > 1 else [])]
+        for key, value in overrides.items():
             command += ["-S", f"{key}={value}"]
         print("+", " ".join(command), flush=True)
         subprocess.run(command, cwd=REPO, check=True)
@@ -138,6 +151,8 @@ HEADER = (
     "row",
     "val pose %",
     "test pose %",
+    "test pose %, masked",
+    "test stop on time %",
     "test success %",
     "word pose %",
     "word success %",
@@ -170,6 +185,8 @@ def table() -> str:
             row,
             metrics["val"]["pose_success_pct"],
             t["pose_success_pct"],
+            summary["trajectory"].get("model_masked", {}).get("test", {}).get("overall", {}).get("pose_success_pct"),
+            t.get("stop_on_time_pct"),
             t["success_pct"],
             w["pose_success_pct"],
             w["success_pct"],
@@ -186,16 +203,65 @@ def table() -> str:
     return "\n".join(lines)
 
 
+STOP_HEADER = (
+    "stopping",
+    "val pose %",
+    "test pose %",
+    "test pose %, masked",
+    "test stop on time %",
+    "overshoot median cm / deg",
+    "test FPE cm",
+    "test collision-free %",
+    "closed loop pose % / executed steps",
+    "zs_instructions pose %",
+    "train-trajectory s",
+)
+
+
+def stop_table() -> str:
+    """The stopping rows: the model open loop with no length given, beside the paper's masked
+    protocol of the same run, and closed loop on test."""
+    done = _succeeded()
+    lines = ["| " + " | ".join(STOP_HEADER) + " |", "|" + "---|" * len(STOP_HEADER)]
+    for row in STOP_ROWS:
+        name = f"stop-{row}"
+        summary = _summary(name) if name in done else None
+        if not summary:
+            continue
+        model = {split: parts["overall"] for split, parts in summary["trajectory"]["model"].items()}
+        t, closed = model["test"], summary["closed_loop"]["model"]["overall"]
+        cells = [
+            row,
+            model["val"]["pose_success_pct"],
+            t["pose_success_pct"],
+            summary["trajectory"]["model_masked"]["test"]["overall"]["pose_success_pct"],
+            t["stop_on_time_pct"],
+            f"{t['overshoot_cm_median']:.1f} / {t['overshoot_deg_median']:.1f}",
+            t["fpe_cm"],
+            t["collision_free_pct"],
+            f"{closed['pose_success_pct']:.1f} / {closed['executed_steps']:.1f}",
+            model["zs_instructions"]["pose_success_pct"],
+            _mlflow_train_seconds(name),
+        ]
+        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str]) -> None:
-    if not argv or argv[0] not in ("run", "table"):
-        sys.exit("usage: python benchmarks/ablation.py run [ROW ...] | table")
-    if argv[0] == "table":
-        print(table())
+    commands = ("run", "table", "run-stop", "stop-table")
+    if not argv or argv[0] not in commands:
+        sys.exit("usage: python benchmarks/ablation.py run [ROW ...] | table | run-stop | stop-table")
+    if argv[0] in ("table", "stop-table"):
+        print(table() if argv[0] == "table" else stop_table())
+        return
+    if argv[0] == "run-stop":
+        queue_and_run({f"stop-{row}": overrides for row, overrides in STOP_ROWS.items()}, jobs=1)
+        print(stop_table())
         return
     unknown = [r for r in argv[1:] if r not in ROWS]
     if unknown:
         sys.exit(f"error: unknown rows {unknown}; rows are {list(ROWS)}")
-    queue_and_run([r for r in (argv[1:] or list(ROWS)) if r != "final"], jobs=2)
+    queue_and_run({_name(r): ROWS[r] for r in (argv[1:] or list(ROWS)) if r != "final"}, jobs=2)
     print(table())
 
 
