@@ -70,6 +70,17 @@ def test_a_plan_that_keeps_driving_fails_and_the_masked_protocol_hides_it(zs: di
     assert no_label["stop_error_steps"][0] == keys.HORIZON - end and no_label["stop_on_time"][0] == 0.0
 
 
+def test_a_robot_still_turning_when_its_steps_run_out_fails_pose_success(zs: dict, params: Params) -> None:
+    """Turning at 0.4 for all 50 steps ends facing the other way (50 x 0.4 x 9 degrees = 180): the
+    final pose is the expert's, but the robot never came to rest."""
+    i = CATEGORIES.index("turn_around")
+    spin = np.zeros((1, keys.HORIZON, 3))
+    spin[..., 2] = 0.4 * np.sign(zs[keys.ACTIONS][i, 0, 2])
+    result = _score_plans(policy.subset(zs, [i]), spin, params)
+    assert result["fpe_cm"][0] < 1e-6 and result["heading_error_deg"][0] < 1e-6 and result["success"][0] == 1.0
+    assert result["stopped"][0] == 0.0 and result["pose_success"][0] == 0.0
+
+
 def test_standing_still_fails_every_moving_task(zs: dict, params: Params) -> None:
     """A do-nothing plan passes only the stop task: pose success is not fooled by standing still."""
     result = _score_plans(zs, np.zeros((len(CATEGORIES), keys.HORIZON, 3)), params)

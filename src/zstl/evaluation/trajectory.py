@@ -66,12 +66,17 @@ def _pad_zeros(values: Tensor, length: int) -> Tensor:
     return torch.cat([values, values.new_zeros(values.shape[0], length - values.shape[1], *values.shape[2:])], dim=1)
 
 
-def _pose_metrics(poses: Tensor, expert: Tensor, mask: Tensor, scenes: Any, world: DataConfig, cfg: EvaluateConfig) -> dict[str, Tensor]:
+def _pose_metrics(
+    poses: Tensor, expert: Tensor, mask: Tensor, scenes: Any, world: DataConfig, cfg: EvaluateConfig, at_rest: Tensor | None = None
+) -> dict[str, Tensor]:
     """Position, heading, clearance and success of executed poses (N, M + 1, 3) against the expert's,
-    the final pose being the one after the last step of ``mask`` (N, M)."""
+    the final pose being the one after the last step of ``mask`` (N, M). With ``at_rest`` (N,) bool,
+    pose success also asks the robot to have come to rest (``stopped``): a robot still spinning or
+    driving when its steps run out has not done the task, wherever it happens to be."""
     mpe, fpe = metrics.position_errors_cm(poses, expert, mask)
     heading = metrics.heading_errors_deg(poses, expert, mask)
     clearance = path_clearance(poses, scenes, world.collision_substeps)
+    at_rest = torch.ones_like(fpe, dtype=torch.bool) if at_rest is None else at_rest
     return {
         "mpe_cm": mpe,
         "fpe_cm": fpe,
@@ -79,7 +84,7 @@ def _pose_metrics(poses: Tensor, expert: Tensor, mask: Tensor, scenes: Any, worl
         "collision_free": collision_free(clearance, world.robot_radius),
         "heading_error_deg": heading,
         "success": fpe < cfg.success_threshold_cm,
-        "pose_success": (fpe < cfg.success_threshold_cm) & (heading < cfg.heading_threshold_deg),
+        "pose_success": (fpe < cfg.success_threshold_cm) & (heading < cfg.heading_threshold_deg) & at_rest,
     }
 
 
@@ -117,7 +122,8 @@ def score(
     """Per-sample metrics of executed commands against the dataset's experts, with no ground-truth length.
 
     Every executed step counts: the final pose is the one after the last of the M
-    executed steps, compared with the expert's final pose (held after its last step);
+    executed steps, compared with the expert's final pose (held after its last step),
+    and pose success also needs the robot at rest there wherever the expert is;
     velocity errors cover all M steps against the expert's zero-padded commands. The
     NLL and calibration score the plan's Gaussian (mu, log_var (N, T, 3), its raw mean)
     on all T steps of the expert's zero-padded commands. The dataset's mask is not read.
@@ -136,12 +142,13 @@ def score(
     every_step = torch.ones(n, m, dtype=commands.dtype)
     poses = execute(commands, to_tensor(data[keys.START]), world)
     mse, mae = metrics.velocity_errors(commands, target, every_step)
+    stopping = _stop_metrics(commands, target, world, cfg)
     per_sample = {
         "vel_mse": mse,
         "vel_mae": mae,
-        **_pose_metrics(poses, expert, every_step, scene_batch(data, range(n)), world, cfg),
+        **_pose_metrics(poses, expert, every_step, scene_batch(data, range(n)), world, cfg, stopping["stopped"]),
         **_distribution_metrics(mu, log_var, actions, torch.ones(actions.shape[:2], dtype=actions.dtype)),
-        **_stop_metrics(commands, target, world, cfg),
+        **stopping,
     }
     return {k: v.double().numpy() for k, v in per_sample.items()}, poses
 
