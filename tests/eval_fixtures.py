@@ -23,11 +23,15 @@ from zstl.stages import evaluate as evaluate_stage
 
 
 def _save_untrained(kind: str, params: Params, directory: Path) -> Path:
-    state = {
-        "kind": kind,
-        "params": checkpoint.params_json(params),
-        "model": checkpoint.build_model(kind, params).state_dict(),
-    }
+    """An untrained checkpoint; a stop head, where there is one, says "running" at every step, so
+    that the untrained plan runs all 50 steps (and drives into what is ahead)."""
+    model = checkpoint.build_model(kind, params)
+    running = getattr(getattr(model, "decoder", None), "running", None)
+    if running is not None:
+        with torch.no_grad():
+            running.weight.zero_()
+            running.bias.fill_(10.0)
+    state = {"kind": kind, "params": checkpoint.params_json(params), "model": model.state_dict()}
     checkpoint.save(directory / checkpoint.BEST, state)
     return directory
 

@@ -46,6 +46,13 @@ def _scene_file(tmp_path: Path, content: object) -> Path:
     return path
 
 
+def _executed(result: dict) -> list:
+    """What the robot executes of a printed plan without the filter: mu clamped, zero from its end on."""
+    commands = np.clip(result["mu"], -1, 1)
+    commands[result["plan_steps"] :] = 0.0
+    return commands.tolist()
+
+
 def _check_plan(result: dict) -> None:
     assert np.asarray(result["mu"]).shape == np.asarray(result["commands"]).shape == (keys.HORIZON, 3)
     assert {"filtered", "candidates_clear", "fallback"} <= set(result)
@@ -205,7 +212,7 @@ def test_the_safety_filter_screens_the_plan(capsys: pytest.CaptureFixture, tiny_
     assert png.read_bytes().startswith(b"\x89PNG")
     rc, out, err = _predict(capsys, tiny_models["trajectory"], "--scene", scene, "--safety", "off")
     off = json.loads(out)
-    assert rc == 0 and off["mu"] == on["mu"] and off["commands"] == np.clip(off["mu"], -1, 1).tolist()
+    assert rc == 0 and off["mu"] == on["mu"] and off["commands"] == _executed(off)
     assert not off["filtered"] and off["candidates_clear"] == 0 and not off["fallback"]
     assert on["filtered"] == (on["commands"] != off["commands"])
 

@@ -101,7 +101,9 @@ def test_the_signature_names_the_plan_fields_and_the_safety_param(store: dict) -
     assert signature.params.to_dict() == [{"name": "safety", "default": True, "shape": None, "type": "boolean"}]
     off = model.predict(serving.example_input(), params={"safety": False})[0]
     assert off["mu"] == plan["mu"] and not off["filtered"] and off["candidates_clear"] == 0
-    assert off["commands"] == np.clip(off["mu"], -1, 1).tolist()
+    executed = np.clip(off["mu"], -1, 1)
+    executed[off["plan_steps"] :] = 0.0  # what the robot executes: nothing after the plan's end
+    assert off["commands"] == executed.tolist()
     walled = _frame((WALL_AHEAD, "go around the obstacle ahead"))
     on, off = model.predict(walled)[0], model.predict(walled, params={"safety": False})[0]
     assert on["collision_free"] and on["filtered"] and not off["collision_free"]

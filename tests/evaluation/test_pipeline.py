@@ -86,9 +86,11 @@ def test_evaluate_reports_the_future_protocol_side_by_side(
         tiny_models["embedding"],
     )
     summary = evaluate_stage.run(*args, tiny_models["future"], tmp_path / "metrics", tmp_path / "eval")
-    assert set(summary["trajectory"]) == {"model", "model_safety", "model_oracle", "future_model", "expert", "blind"}
+    rows = {"model", "future_model", "expert", "blind"}
+    assert set(summary["trajectory"]) == {*rows, *(f"{r}_masked" for r in rows), "model_safety", "model_oracle"}
     future = json.loads((tmp_path / "eval" / "tables.json").read_text())["reference"]["future_model"]
-    assert future["test"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
+    assert {"pose_success", "success", "fpe_cm", "collision_free", "stop_on_time"} <= future["test"].keys()
+    assert future["test_masked"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
     with pytest.raises(UserError, match="expected future"):
         evaluate_stage.run(*args, tiny_models["trajectory"], tmp_path / "metrics", tmp_path / "eval")
 

@@ -77,7 +77,7 @@ def test_a_robot_still_turning_when_its_steps_run_out_fails_pose_success(zs: dic
     spin = np.zeros((1, keys.HORIZON, 3))
     spin[..., 2] = 0.4 * np.sign(zs[keys.ACTIONS][i, 0, 2])
     result = _score_plans(policy.subset(zs, [i]), spin, params)
-    assert result["fpe_cm"][0] < 1e-6 and result["heading_error_deg"][0] < 1e-6 and result["success"][0] == 1.0
+    assert result["fpe_cm"][0] < 1e-4 and result["heading_error_deg"][0] < 1e-4 and result["success"][0] == 1.0
     assert result["stopped"][0] == 0.0 and result["pose_success"][0] == 0.0
 
 

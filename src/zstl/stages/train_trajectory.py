@@ -27,7 +27,7 @@ from zstl.train import Job, TrainState, build_trajectory_objective, fingerprint,
 STAGE = "train-trajectory"
 # The stage's params in dvc.yaml, plus what the collision loss and action encoder read.
 TRACKED_PARAMS = (
-    "seed", "text", "vision", "lidar", "trajectory", "w_t", "w_coll", "w_c", "w_pose", "tau",
+    "seed", "text", "vision", "lidar", "trajectory", "w_t", "w_coll", "w_c", "w_pose", "w_stop", "tau",
     "data.robot_radius", "data.dt", "data.v_max", "data.w_max", "embedding.action_hidden",
 )  # fmt: skip
 
