@@ -24,9 +24,10 @@ from zstl.config import CameraConfig, DataConfig, EvaluateConfig, LidarConfig
 from zstl.data import scene_at
 from zstl.evaluation.guards import Guard
 from zstl.evaluation.trajectory import Scored, aggregate, score
-from zstl.execution import executed_commands, steps_mask
+from zstl.execution import Plan, executed_commands, steps_mask
 from zstl.kinematics import execute
 from zstl.policy import Observation, Policy, expert_policy, model_policy, num_samples, subset, to_tensor
+from zstl.safety import Screened
 from zstl.sim.scene import Scene
 from zstl.sim.sensors import depth_image, lidar_scans
 
@@ -75,6 +76,15 @@ def _observe(robots: list[_Robot], rows: np.ndarray, t: int, data: Mapping[str, 
     )
 
 
+def _screen(guard: Guard, robots: list[_Robot], rows: np.ndarray, plan: Plan, here: Tensor) -> Screened:
+    """The guard's decision on plans (B, T, 3) for the steps they will execute, against the scans the
+    B robots hold now and the poses they were taken at."""
+    scans = np.stack([r.scans[-keys.NUM_SCANS :] for r in robots])
+    scan_poses = np.stack([r.poses[-keys.NUM_SCANS :] for r in robots])
+    executed = steps_mask(plan.stop, plan.mu.shape[1], plan.mu.dtype)
+    return guard(rows, plan.mu, plan.log_var, here, scans, scan_poses, executed)
+
+
 def closed_loop(
     policy: Policy,
     data: Mapping[str, Any],
@@ -97,7 +107,7 @@ def closed_loop(
     is done), or when ``max_steps`` are executed. A ``guard`` screens each plan for
     the steps it will execute, against the scans the robot holds at that moment.
     """
-    n, horizon = num_samples(data), data[keys.ACTIONS].shape[1]
+    n, horizon = num_samples(data), keys.HORIZON
     robots = [
         _Robot(scene_at(data, i, world.arena_size), data[keys.APPROACH_POSES][i], data[keys.LIDAR_HISTORY][i])
         for i in range(n)
@@ -115,10 +125,7 @@ def closed_loop(
             here = to_tensor(np.stack([robots[i].poses[-1] for i in rows]))
             commands = executed_commands(plan)
             if guard is not None:
-                scans = np.stack([robots[i].scans[-keys.NUM_SCANS :] for i in rows])
-                scan_poses = np.stack([robots[i].poses[-keys.NUM_SCANS :] for i in rows])
-                executed = steps_mask(plan.stop, horizon, plan.mu.dtype)
-                screened = guard(rows, plan.mu, plan.log_var, here, scans, scan_poses, executed)
+                screened = _screen(guard, [robots[i] for i in rows], rows, plan, here)
                 commands = screened.commands
                 filtered[rows] = np.maximum(filtered[rows], screened.filtered.numpy())
                 fallback[rows] = np.maximum(fallback[rows], screened.fallback.numpy())
