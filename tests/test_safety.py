@@ -149,3 +149,12 @@ def test_screening_against_points_matches_the_full_swept_check(params: Params) -
     assert torch.equal(safety.decide(proposal, obstacles, params.data, cfg, substeps).clear[0], expected)
     filtered = safety.filter_plan(mu, log_var, START, scans, poses, params.data, params.lidar.max_range, cfg, substeps)
     assert torch.equal(filtered.clear[0], expected)  # with the point cloud's bounds and pruning
+
+
+def test_a_plans_candidates_do_not_depend_on_its_batch():
+    """The same plan screened alone or second in a batch gets the same candidates."""
+    g = torch.Generator().manual_seed(1)
+    mu, log_var = torch.randn(3, 50, 3, generator=g, dtype=torch.float64), torch.full((3, 50, 3), -2.0, dtype=torch.float64)
+    batched = safety.candidates(mu, log_var, samples=8, correlation=0.9, seed=0)
+    alone = safety.candidates(mu[1:2], log_var[1:2], samples=8, correlation=0.9, seed=0)
+    assert torch.equal(batched[1], alone[0])

@@ -75,10 +75,12 @@ def smooth_noise(shape: tuple[int, ...], correlation: float, generator: torch.Ge
 def candidates(mu: Tensor, log_var: Tensor, samples: int, correlation: float, seed: int) -> Tensor:
     """mu and ``samples - 1`` smooth draws from N(mu, sigma^2), clamped: (B, K, T, 3).
 
-    The unused middle channel keeps mu's value.
+    Every plan gets the same seeded standard noise, so a plan's candidates do not depend on
+    the batch it is screened in: the evaluator's batches and ``zstl predict``'s one plan
+    choose alike. The unused middle channel keeps mu's value.
     """
     generator = torch.Generator().manual_seed(seed)
-    noise = smooth_noise((mu.shape[0], samples - 1, *mu.shape[1:]), correlation, generator).to(mu.dtype)
+    noise = smooth_noise((samples - 1, *mu.shape[1:]), correlation, generator).to(mu.dtype)  # (K - 1, T, 3)
     draws = mu[:, None] + torch.exp(0.5 * log_var)[:, None] * noise  # (B, K - 1, T, 3)
     draws[..., 1] = mu[:, None, :, 1]
     return torch.cat([mu[:, None], draws], dim=1).clamp(-1.0, 1.0)
