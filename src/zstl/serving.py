@@ -22,6 +22,7 @@ import filecmp
 import hashlib
 import importlib.metadata
 import os
+import re
 import warnings
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,7 @@ CHECKPOINT, CHECKPOINT_SHA256 = "checkpoint", "checkpoint_sha256"
 SAFETY = "safety"
 MODEL_NAME, ALIAS = "zstl-planner", "candidate"
 ARTIFACT_NAME = "planner"
+MAX_ALIAS = 255  # MLflow's longest alias
 
 # The scene of the README's ``zstl predict`` section: the logged input example.
 EXAMPLE_SCENE = """{
@@ -160,8 +162,16 @@ def register_planner(client: MlflowClient, info: ModelInfo, name: str = MODEL_NA
 def alias_for(experiment: str | None) -> str:
     """The alias a new version gets: ``candidate`` for the workspace's pipeline, the DVC
     experiment's name for an experiment's (``dvc exp run``), so a sweep does not move
-    ``candidate`` and each experiment's planner stays servable as ``@<name>``."""
-    return experiment or ALIAS
+    ``candidate`` and each experiment's planner stays servable as ``@<name>``.
+
+    A name MLflow would refuse as an alias (``v1``, ``latest``, ``candidate`` itself, or one
+    with characters other than letters, digits, ``_`` and ``-``) becomes ``exp-<name>``, its
+    other characters replaced by ``-``."""
+    if not experiment:
+        return ALIAS
+    if re.fullmatch(r"[\w-]+", experiment) and not re.fullmatch(r"[vV]\d+|latest|candidate", experiment, re.IGNORECASE):
+        return experiment[:MAX_ALIAS]
+    return ("exp-" + re.sub(r"[^\w-]", "-", experiment))[:MAX_ALIAS]
 
 
 def publish(client: MlflowClient, run_id: str, checkpoint_dir: Path, tracking_uri: str, alias: str = ALIAS) -> ModelVersion:
