@@ -182,6 +182,26 @@ def test_nan_in_a_test_sample_is_refused_by_evaluate_and_metrics_stay(previous, 
     assert not out.exists()
 
 
+def test_a_failing_registration_changes_neither_metrics_nor_eval(previous, tiny_models, capsys, monkeypatch):
+    from mlflow.exceptions import MlflowException
+
+    from zstl import serving
+
+    root = previous["root"]
+    metrics, out = root / "metrics", root / "eval"
+    args = ["evaluate", "--params", previous["params"], "--splits", root / "split", "--generated", previous["generated"]]
+    args += ["--trajectory", tiny_models["trajectory"], "--embedding", tiny_models["embedding"], "--metrics-dir", metrics, "--out", out]
+    monkeypatch.setenv("DVC_EXP_NAME", "v1")  # MLflow reserves the alias v1: it is registered as exp-v1
+    assert run_cli(capsys, args)[0] == 0
+    assert (out / "summary.json").is_file() and (metrics / "trajectory.json").is_file()
+
+    def refuse(*args, **kwargs):
+        raise MlflowException("the registry is read-only")
+
+    monkeypatch.setattr(serving, "register_planner", refuse)
+    refused(capsys, args, r"registering the planner as zstl-planner@exp-v1 failed: the registry is read-only", keep=(metrics, out))
+
+
 # ----- checkpoints ---------------------------------------------------------------------
 
 
@@ -223,6 +243,15 @@ def test_a_pt_that_is_not_a_checkpoint_is_refused(model_copy, tmp_path, capsys, 
     torch.save(state, model_copy / checkpoint.BEST)  # written without zstl: no hash file to match
     checkpoint.digest_path(model_copy / checkpoint.BEST).unlink()
     refused(capsys, predict_args(model_copy, scene_file(tmp_path, SCENE)), r"best\.pt has no SHA-256 file")
+
+
+def test_a_checkpoint_with_nan_weights_is_refused_although_its_hash_is_valid(model_copy, tmp_path, capsys):
+    best = model_copy / checkpoint.BEST
+    state = checkpoint.load(best)
+    name = next(k for k, v in state["model"].items() if v.is_floating_point())
+    state["model"][name] = torch.full_like(state["model"][name], float("nan"))
+    checkpoint.save(best, state)  # saved through zstl: the SHA-256 matches
+    refused(capsys, predict_args(model_copy, scene_file(tmp_path, SCENE)), r"best\.pt holds non-finite weights", re.escape(name))
 
 
 class _Exploit:

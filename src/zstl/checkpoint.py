@@ -119,7 +119,19 @@ def load(path: Path) -> dict[str, Any]:
         raise CheckpointError(f"{path} is not a zstl checkpoint: it has no {', '.join(repr(k) for k in missing)}")
     if state["kind"] not in KINDS or not isinstance(state["params"], str) or not isinstance(state["model"], dict):
         raise CheckpointError(f"{path} is not a zstl checkpoint: 'kind', 'params' or 'model' has the wrong type")
+    _check_finite_weights(path, state["model"])
     return state
+
+
+def _check_finite_weights(path: Path, weights: dict[str, Any]) -> None:
+    """``CheckpointError`` naming the first weight that holds a NaN or an infinity."""
+    for name, value in weights.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            count = int((~torch.isfinite(value)).sum())
+            raise CheckpointError(
+                f"checkpoint {path} holds non-finite weights: {name} has {count} NaN or infinite value(s) of {value.numel()}; "
+                "the training run that wrote it diverged"
+            )
 
 
 def params_json(params: Params) -> str:

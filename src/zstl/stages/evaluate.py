@@ -4,8 +4,9 @@ filter, beside the expert and blind reference rows), embedding retrieval and lat
 Writes the headline of ``evaluation.summary`` to ``--metrics-dir`` and, to ``--out``,
 ``summary.json`` (every metric, per category too), ``tables.json`` (every aggregate table,
 short names), ``latency.json`` and ``<set>.npz`` (the model's per-sample plans, for the
-plot stage). ``--out`` is replaced as a whole, atomically; nothing is written when a
-metric is not finite.
+plot stage). Everything is computed and the planner registered before anything is
+written; then ``--out`` is replaced as a whole and the headline files are written
+together: a failure (a metric that is not finite, the registry refusing) changes neither.
 
 One MLflow stage run (``zstl.tracking``) records the sets evaluated (with their DVC
 hashes), the headline metrics as ``eval/<name>`` (on the pipeline run too), the tables'
@@ -18,10 +19,12 @@ from __future__ import annotations
 
 import io
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mlflow.exceptions import MlflowException
 
 from zstl import atomic, keys, names, serving, tracking
 from zstl.checkpoint import load_model
@@ -56,16 +59,34 @@ def _set_paths(splits: Path, generated: Path) -> dict[str, Path]:
     return {s: splits / s if s in (names.VAL, names.TEST) else generated / s for s in pipeline.SETS}
 
 
-def _write_out(out: Path, result: dict[str, Any], table: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]]) -> None:
-    """``summary.json``, ``tables.json``, ``latency.json`` and one ``<set>.npz`` per set, swapped in as a whole."""
+def _out_files(result: dict[str, Any], table: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]]) -> dict[str, bytes]:
+    """``--out``'s files by name: ``summary.json``, ``tables.json``, ``latency.json`` and one ``<set>.npz`` per set."""
+    files = {
+        "summary.json": atomic.json_bytes(result),
+        "tables.json": atomic.json_bytes(table),
+        "latency.json": atomic.json_bytes(summary.latency_table(result)),
+    }
+    for split, values in arrays.items():
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **values)
+        files[f"{split}.npz"] = buf.getvalue()
+    return files
+
+
+def _write_outputs(out: Path, out_files: dict[str, bytes], metrics_dir: Path, metrics: dict[str, Any]) -> None:
+    """``--out`` swapped in as a whole, then the headline files written together (``atomic.write_files``)."""
     with atomic.replace_dir(out) as build:
-        atomic.write_json(build / "summary.json", result)
-        atomic.write_json(build / "tables.json", table)
-        atomic.write_json(build / "latency.json", summary.latency_table(result))
-        for split, values in arrays.items():
-            buf = io.BytesIO()
-            np.savez_compressed(buf, **values)
-            atomic.write_bytes(build / f"{split}.npz", buf.getvalue())
+        atomic.write_files({build / name: data for name, data in out_files.items()})
+    atomic.write_files({metrics_dir / name: atomic.json_bytes(content) for name, content in metrics.items()})
+
+
+def _publish(run: tracking.Run, trajectory: Path) -> tuple[Any, str]:
+    """Register the planner (``serving.publish``); an MLflow failure is one ``error:`` line."""
+    alias = serving.alias_for(os.environ.get("DVC_EXP_NAME"))
+    try:
+        return serving.publish(run.client, run.run_id, trajectory, run.client.tracking_uri, alias), alias
+    except MlflowException as exc:
+        raise UserError(f"registering the planner as {serving.MODEL_NAME}@{alias} failed: {exc.message}") from None
 
 
 def run(
@@ -78,6 +99,8 @@ def run(
     metrics_dir: Path,
     out: Path,
 ) -> dict[str, Any]:
+    """Everything is computed first, then the planner is registered (the side effect that can
+    fail), and only then are ``--out`` and ``--metrics-dir`` written: a failure changes neither."""
     params = load_params(params_path)
     paths = _set_paths(splits, generated)
     sets = {s: load(path) for s, path in paths.items()}
@@ -91,14 +114,14 @@ def run(
         summary.check_finite(result)
         table = summary.tables(result)
         files = summary.metrics_files(table)
-        for name, content in files.items():
-            atomic.write_json(metrics_dir / name, content)
-        _write_out(out, result, table, arrays)
+        out_files = _out_files(result, table, arrays)
         run.log_headline({k: v for content in files.values() for k, v in tracking.flatten(content).items()})
         run.log_metrics(tracking.flatten(table), step=0)
-        run.log_artifact(out / "summary.json")
-        alias = serving.alias_for(os.environ.get("DVC_EXP_NAME"))
-        version = serving.publish(run.client, run.run_id, trajectory, run.client.tracking_uri, alias)
+        with tempfile.TemporaryDirectory() as tmp:
+            (Path(tmp) / "summary.json").write_bytes(out_files["summary.json"])
+            run.log_artifact(Path(tmp) / "summary.json")
+        version, alias = _publish(run, trajectory)
+        _write_outputs(out, out_files, metrics_dir, files)
     print(summary.headline(result))
     print(f"evaluate: the planner is {serving.MODEL_NAME} version {version.version}, models:/{serving.MODEL_NAME}@{alias}")
     return result
