@@ -158,3 +158,19 @@ def test_a_plans_candidates_do_not_depend_on_its_batch():
     batched = safety.candidates(mu, log_var, samples=8, correlation=0.9, seed=0)
     alone = safety.candidates(mu[1:2], log_var[1:2], samples=8, correlation=0.9, seed=0)
     assert torch.equal(batched[1], alone[0])
+
+
+@pytest.mark.parametrize("fallback", ["stop", "slow"])
+@pytest.mark.parametrize(("bad_mu", "bad_log_var"), [(math.nan, 0.0), (math.inf, 0.0), (0.0, math.nan), (math.nan, math.nan)])
+def test_a_non_finite_candidate_is_never_clear(params: Params, fallback: str, bad_mu: float, bad_log_var: float) -> None:
+    """NaN compares false with every clearance bound: the filter must not take that for clear. With
+    no finite candidate it falls back to standing still, and executes no NaN."""
+    mu, log_var = _plan(0.2, 0.0, math.log(0.01))  # clear of the wall 3 m ahead
+    mu[0, 10:, 0], log_var[0, 10:, 0] = bad_mu, bad_log_var
+    screened = _filter(params, mu, log_var, _wall_ahead(3.0), fallback=fallback)
+    finite = torch.isfinite(screened.candidate_poses[0]).flatten(1).all(-1)  # (K,)
+    assert not torch.any(screened.clear[0] & ~finite)
+    assert torch.isfinite(screened.commands).all() and torch.isfinite(screened.poses).all()
+    if not finite.any():
+        assert screened.fallback.item() and screened.filtered.item() and screened.clear.sum() == 0
+        assert torch.equal(screened.commands, torch.zeros_like(mu))  # it stands still

@@ -12,7 +12,8 @@ the filter screens it against what the robot itself sensed:
    turned into world-frame points with the poses they were taken at. A candidate is
    clear when the robot disc never comes closer to a point than ``data.robot_radius +
    safety.margin_m`` (or than it already is at the start, when the start lies inside
-   that band: the robot may move away from an obstacle, never towards it).
+   that band: the robot may move away from an obstacle, never towards it). A candidate
+   whose commands or poses hold NaN or inf is never clear, and is executed by no fallback.
 4. **Choice.** Among the clear candidates, the one of highest likelihood under the plan
    (the smallest Mahalanobis distance to mu); mu wins whenever it is clear.
 5. **Fallback.** When no candidate is clear: ``stop`` executes the candidate that stays
@@ -100,10 +101,17 @@ def _first_contact(distance: Tensor, required: Tensor) -> Tensor:
 
 
 def _stop_at(commands: Tensor, first: Tensor, substeps: int) -> Tensor:
-    """Commands (B, T, 3) zeroed from the step that would reach the first contact point ``first`` (B,)."""
+    """Commands (B, T, 3) zeroed from the step that would reach the first contact point ``first`` (B,)
+    (selected, not multiplied, so a NaN after the stop is zeroed too)."""
     keep = (first - 1).clamp_min(0) // substeps  # whole steps whose swept points are all clear
     steps = torch.arange(commands.shape[1])
-    return commands * (steps[None, :] < keep[:, None]).to(commands.dtype)[..., None]
+    return torch.where((steps[None, :] < keep[:, None])[..., None], commands, torch.zeros((), dtype=commands.dtype))
+
+
+def _not_finite(commands: Tensor, poses: Tensor) -> Tensor:
+    """(...) True where a candidate's commands (..., T, 3) or poses (..., T + 1, 3) hold NaN or inf:
+    the distances of such a path compare false with every bound, so they would pass as clear."""
+    return ~(torch.isfinite(commands).flatten(-2).all(-1) & torch.isfinite(poses).flatten(-2).all(-1))
 
 
 def _required(obstacles: SceneBatch, start: Tensor, limit: float) -> Tensor:
@@ -194,6 +202,7 @@ def decide(
     required = _required(obstacles, start, world.robot_radius + cfg.margin_m)
     distance = _distances(obstacles, proposal.poses, substeps, required, bounds)  # (B, K, T * substeps + 1)
     first = _first_contact(distance, required)  # (B, K)
+    first = first.masked_fill(_not_finite(proposal.commands, proposal.poses), 0)  # contact at the start
     clear = first == distance.shape[-1]
     cost = proposal.cost
     chosen = torch.where(clear, cost, torch.full_like(cost, INF)).argmin(-1)  # (B,)
@@ -253,6 +262,7 @@ def _fallback(
         base[..., 0] *= cfg.slow_scale
         poses = execute(base, start, world, mask=mask)[:, None]  # (B, 1, T + 1, 3)
         first = _first_contact(_distances(obstacles, poses, substeps, required), required)[:, 0]
+        first = first.masked_fill(_not_finite(base, poses[:, 0]), 0)
     return _stop_at(base * mask[..., None], first, substeps)
 
 
