@@ -5,19 +5,22 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
 import torch
 
 from eval_fixtures import tiny_models  # noqa: F401  (fixture)
+from test_faults import refused
 from zstl import checkpoint, keys, predict
 from zstl.cli import main
 from zstl.config import LidarConfig, Params, TextConfig, TrajectoryConfig, load_params
 from zstl.data import load, scene_at
+from zstl.execution import Plan
 from zstl.kinematics import rollout
 from zstl.models import build_trajectory_model
-from zstl.policy import sense
+from zstl.policy import Observation, sense
 from zstl.predict import read_scene_file, scene_sample
 from zstl.sim.geometry import SceneBatch
 from zstl.train import build_trajectory_objective
@@ -290,3 +293,56 @@ def test_predict_never_reads_the_mask_of_the_sample(
     rc, corrupted, err = _predict(capsys, tiny_models["trajectory"], *args)
     assert rc == 0, err
     assert json.loads(corrupted) == json.loads(honest)
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("[" * 100_000 + "]" * 100_000, r"is nested too deeply \(at most 64 levels\)"),
+        ('{"start": [' + "1" * 5000 + ", 0, 0]}", r"holds an integer of 5000 digits \(at most 20\)"),
+        ('{"start": [0, 0, NaN]}', r"holds NaN, which is not JSON"),
+        ({**SCENE, "circles": [[1.0, 1.0, 0.1, *range(10_000)]]}, r"circles\[0\] must be 3 finite numbers .{,200}$"),
+    ],
+)
+def test_unbounded_scene_json_gets_one_clear_error(
+    capsys: pytest.CaptureFixture, tiny_models: dict, tmp_path: Path, content: object, message: str
+) -> None:
+    args = ["predict", "--checkpoint", tiny_models["trajectory"], "--scene", _scene_file(tmp_path, content), "--instruction", "go"]
+    refused(capsys, args, message)
+
+
+def test_a_scene_file_is_read_up_to_its_cap(capsys: pytest.CaptureFixture, tiny_models: dict, tmp_path: Path) -> None:
+    """``/dev/zero`` is refused after ``MAX_SCENE_BYTES + 1`` bytes, never read to its end."""
+    args = ["predict", "--checkpoint", tiny_models["trajectory"], "--instruction", "go", "--scene"]
+    refused(capsys, [*args, "/dev/zero"], r"scene file /dev/zero is larger than 1 MiB")
+    big = _scene_file(tmp_path, json.dumps(SCENE) + " " * predict.MAX_SCENE_BYTES)
+    refused(capsys, [*args, big], r"scene file .*scene\.json is larger than 1 MiB")
+    refused(capsys, [*args, tmp_path], r"is a directory")
+
+
+def _nan_policy(model: torch.nn.Module) -> Callable[[Observation], Plan]:
+    """A policy whose plan is NaN, as a checkpoint of NaN weights plans (which the loader refuses)."""
+
+    def plan(obs: Observation) -> Plan:
+        nan = torch.full((len(obs.instruction), keys.HORIZON, 3), math.nan, dtype=torch.float64)
+        return Plan(nan, nan.clone(), torch.full((len(obs.instruction),), keys.HORIZON))
+
+    return plan
+
+
+def test_a_non_finite_plan_is_refused_and_never_printed(
+    capsys: pytest.CaptureFixture, tiny_models: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(predict, "inference_policy", _nan_policy)
+    monkeypatch.setattr(predict, "filter_plan", lambda *a, **k: pytest.fail("a NaN plan was screened"))
+    args = ["predict", "--checkpoint", tiny_models["trajectory"], "--scene", _scene_file(tmp_path, SCENE), "--instruction", "go"]
+    refused(capsys, args, r"the model produced non-finite values \(NaN or inf\) in its plan's mu and log_var", str(tiny_models["trajectory"]))
+    assert capsys.readouterr().out == ""
+
+
+def test_the_printed_plan_is_strict_json(capsys: pytest.CaptureFixture, tiny_models: dict, tmp_path: Path) -> None:
+    rc, out, err = _predict(capsys, tiny_models["trajectory"], "--scene", str(_scene_file(tmp_path, SCENE)))
+    assert rc == 0, err
+    json.loads(out, parse_constant=lambda name: pytest.fail(f"{name} printed"))
+    with pytest.raises(predict.NonFinitePlan, match="in its plan's log_var: the checkpoint m is broken"):
+        predict.check_finite(Plan(torch.zeros(1, 2, 3), torch.tensor([[[0.0, math.inf, 0.0]] * 2]), torch.ones(1)), "m")

@@ -19,14 +19,17 @@ import mlflow
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from mlflow.exceptions import MlflowException
+from mlflow.pyfunc import scoring_server
 from mlflow.tracking import MlflowClient
 
 from eval_fixtures import tiny_models  # noqa: F401  (fixture)
-from zstl import keys, serving
+from zstl import keys, predict, serving
 from zstl.checkpoint import BEST
 from zstl.cli import main
 from zstl.errors import UserError
+from zstl.execution import Plan
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -43,6 +46,7 @@ INSTRUCTION = "take the next left"
 WALL_AHEAD = {"walls": [[0.75, 0.0, 0.05, 2.0, 0.0]], "start": [0.0, 0.0, 0.0]}  # the untrained plan drives into it
 URI = "models:/zstl-planner@candidate"
 SERVER_START_S = 120
+SIGTERM_S = 10  # the server and its worker are gone this soon after SIGTERM to the mlflow process
 
 
 @pytest.fixture(scope="module")
@@ -245,10 +249,25 @@ def test_the_planner_serves_plans_and_clear_errors(store: dict, tmp_path: Path) 
         status, answer = _post(f"{url}/invocations", {"dataframe_records": _frame((bad, INSTRUCTION)).to_dict("records")})
         assert status == 400 and answer["error_code"] == "INVALID_PARAMETER_VALUE"
         assert "row 0: scene: start (9.000, 0.000) puts the robot outside the 8 m arena" in answer["message"]
+        null = [*rows, {serving.SCENE: None, serving.INSTRUCTION: INSTRUCTION}]
+        _check_refusal(*_post(f"{url}/invocations", {"dataframe_records": null}), "row 2: scene must be a string")
+        _check_refusal(*_post(f"{url}/invocations", {"dataframe_records": rows * 33}), "the request has 66 rows; at most 64")
         assert server.poll() is None
+        _check_sigterm_stops(server)
     finally:
         _stop(server)
     assert not _group_alive(server.pid)
+
+
+def _check_sigterm_stops(server: subprocess.Popen) -> None:
+    """SIGTERM to the ``mlflow`` process alone: its uvicorn worker, started with PR_SET_PDEATHSIG,
+    gets SIGTERM when it dies, and the whole process group is gone within ``SIGTERM_S``."""
+    os.kill(server.pid, signal.SIGTERM)
+    deadline = time.monotonic() + SIGTERM_S
+    while _group_alive(server.pid) and time.monotonic() < deadline:
+        server.poll()
+        time.sleep(0.1)
+    assert not _group_alive(server.pid), f"the server's processes outlived SIGTERM by {SIGTERM_S} s"
 
 
 def test_an_experiment_gets_its_own_alias_and_leaves_candidate(store: dict, tiny_models: dict) -> None:
@@ -258,3 +277,108 @@ def test_an_experiment_gets_its_own_alias_and_leaves_candidate(store: dict, tiny
     version = serving.publish(client, store["run"], tiny_models["trajectory"], store["uri"], alias="paler-axon")
     assert client.get_model_version_by_alias(serving.MODEL_NAME, "paler-axon").version == version.version
     assert client.get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS).version == before != version.version
+
+
+# ----- bounds and errors, through the scoring server's own request handling ------------
+
+
+@pytest.fixture(scope="module")
+def served(store: dict) -> mlflow.pyfunc.PyFuncModel:
+    return mlflow.pyfunc.load_model(URI)
+
+
+def _invoke(model: mlflow.pyfunc.PyFuncModel, body: object) -> tuple[int, dict]:
+    """What ``mlflow models serve`` answers to a JSON request: ``scoring_server.invocations``, with
+    its FastAPI wrapper's mapping of an ``MlflowException`` to a status and a body."""
+    data = body if isinstance(body, bytes) else json.dumps(body)
+    try:
+        result = scoring_server.invocations(data, "application/json", model, model.metadata.get_input_schema())
+    except MlflowException as exc:
+        return exc.get_http_status_code(), json.loads(exc.serialize_as_json())
+    return result.status, json.loads(result.response)
+
+
+def _records(*rows: dict) -> dict:
+    return {"dataframe_records": [{serving.SCENE: serving.EXAMPLE_SCENE, serving.INSTRUCTION: INSTRUCTION}, *rows]}
+
+
+def _check_refusal(status: int, answer: dict, message: str, code: int = 400) -> None:
+    """A short answer naming the problem: no stack trace, no dump of the input."""
+    assert status == code and message in answer["message"], answer
+    assert "stack_trace" not in answer and "Failed to predict" not in answer["message"]
+    assert len(json.dumps(answer)) < 600 and "site-packages" not in json.dumps(answer)
+
+
+@pytest.mark.parametrize(
+    ("row", "message"),
+    [
+        ({serving.INSTRUCTION: None}, "row 1: instruction must be a string (the instruction), got null"),
+        ({serving.INSTRUCTION: 5}, "row 1: instruction must be a string (the instruction), got a number"),
+        ({serving.SCENE: README_SCENE}, "row 1: scene must be a string (the scene's JSON text), got an object"),
+        ({serving.SCENE: "[" * 100_000 + "]" * 100_000}, "row 1: scene is nested too deeply (at most 64 levels)"),
+        ({serving.SCENE: '{"start": [' + "1" * 5000 + ", 0, 0]}"}, "row 1: scene holds an integer of 5000 digits"),
+        ({serving.SCENE: '{"start": [0, 0, Infinity]}'}, "row 1: scene holds Infinity, which is not JSON"),
+        ({serving.SCENE: json.dumps({**README_SCENE, "circles": [list(range(5000))]})}, "row 1: scene: circles[0] must be"),
+    ],
+)
+def test_a_bad_row_gets_a_short_400_naming_it(
+    served: mlflow.pyfunc.PyFuncModel, monkeypatch: pytest.MonkeyPatch, row: dict, message: str
+) -> None:
+    monkeypatch.setattr(serving, "plan", lambda *a: pytest.fail("a row was planned before every row was checked"))
+    bad = {serving.SCENE: serving.EXAMPLE_SCENE, serving.INSTRUCTION: INSTRUCTION, **row}
+    _check_refusal(*_invoke(served, _records(bad)), message)
+
+
+def test_requests_over_the_row_and_byte_caps_are_refused_before_any_row_is_read(
+    served: mlflow.pyfunc.PyFuncModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(serving, "parse_scene_json", lambda *a: pytest.fail("a row was read"))
+    rows = [{serving.SCENE: "{}", serving.INSTRUCTION: "go"}] * 64
+    _check_refusal(*_invoke(served, _records(*rows)), "the request has 65 rows; at most 64 are planned per request (ZSTL_SERVE_MAX_ROWS)")
+    big = {serving.SCENE: " " * 600_000, serving.INSTRUCTION: "go"}
+    _check_refusal(*_invoke(served, _records(big, big)), "scenes and instructions are 1200")
+    assert "at most 1048576 are planned per request (ZSTL_SERVE_MAX_REQUEST_BYTES)" in _invoke(served, _records(big, big))[1]["message"]
+
+
+def test_the_caps_are_set_by_environment_variables(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert serving.Limits.from_environment() == serving.Limits(64, 1 << 20)
+    monkeypatch.setenv(serving.MAX_ROWS, "8")
+    monkeypatch.setenv(serving.MAX_REQUEST_BYTES, "4096")
+    limits = serving.Limits.from_environment()
+    assert limits == serving.Limits(8, 4096)
+    with pytest.raises(MlflowException, match="the request has 9 rows; at most 8"):
+        limits.check(["{}"] * 9, ["go"] * 9)
+    with pytest.raises(MlflowException, match="are 4097 bytes; at most 4096"):
+        limits.check(["x" * 4095], ["go"])
+    for bad in ("0", "-1", "lots", "1" * 40):
+        monkeypatch.setenv(serving.MAX_ROWS, bad)
+        with pytest.raises(UserError, match="ZSTL_SERVE_MAX_ROWS must be a positive integer"):
+            serving.Limits.from_environment()
+
+
+def test_a_non_finite_plan_is_a_500_naming_the_checkpoint(
+    served: mlflow.pyfunc.PyFuncModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A checkpoint whose weights are NaN plans NaN (the loader refuses such weights; the policy is patched)."""
+
+    def nan_policy(obs: object) -> Plan:
+        nan = torch.full((1, keys.HORIZON, 3), float("nan"), dtype=torch.float64)
+        return Plan(nan, torch.zeros_like(nan), torch.full((1,), keys.HORIZON))
+
+    monkeypatch.setattr(served.unwrap_python_model(), "policy", nan_policy)
+    monkeypatch.setattr(predict, "filter_plan", lambda *a, **k: pytest.fail("a NaN plan was screened"))
+    status, answer = _invoke(served, _records())
+    _check_refusal(status, answer, "row 0: the model produced non-finite values (NaN or inf) in its plan's mu", 500)
+    assert "the checkpoint best.pt (SHA-256 " in answer["message"] and "/" not in answer["message"]
+
+
+def test_a_fault_of_the_planner_is_a_500_without_its_traceback(
+    served: mlflow.pyfunc.PyFuncModel, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    def broken(*args: object) -> None:
+        raise IndexError("an internal bug")
+
+    monkeypatch.setattr(serving, "summary", broken)
+    status, answer = _invoke(served, _records())
+    _check_refusal(status, answer, "row 0: the planner failed (an internal error, logged by the server)", 500)
+    assert "an internal bug" not in answer["message"] and "an internal bug" in caplog.text

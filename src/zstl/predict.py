@@ -31,9 +31,13 @@ Output (stdout)::
      "filtered": bool, "candidates_clear": int, "fallback": bool}   the filter's decision (false, 0, false when off)
 
 Everything the input can get wrong is checked before the model is built, and raises
-a ``UserError`` naming the problem: invalid JSON, unknown fields, wrong shapes, more
+a ``UserError`` naming the problem: a scene of more than ``MAX_SCENE_BYTES`` (a file is
+read up to one byte more, never further), invalid or unbounded JSON (``zstl.inputs``:
+no NaN, bounded nesting and integer digits), unknown fields, wrong shapes, more
 primitives than ``predict.max_primitives``, poses outside the arena, a start pose inside
 or within the robot radius of an obstacle, an empty, over-long or all-unknown instruction.
+A plan holding NaN or inf (a broken checkpoint) is refused (``NonFinitePlan``) before it
+is screened or executed, and the output is strict JSON: it can never print ``NaN``.
 """
 
 from __future__ import annotations
@@ -54,9 +58,10 @@ from zstl.data import scene_at
 from zstl.errors import UserError
 from zstl.evaluation.trajectory import position_spread
 from zstl.execution import Plan, execute_plan, steps_mask
+from zstl.inputs import MIB, parse_json, read_text
 from zstl.kinematics import execute
 from zstl.models.text import load_tokenizer
-from zstl.policy import Observation, history_poses, model_policy, sense
+from zstl.policy import Observation, Policy, history_poses, model_policy, sense
 from zstl.safety import Screened, filter_plan
 from zstl.sim.geometry import collision_free, path_clearance, sdf
 from zstl.sim.scene import Scene
@@ -65,27 +70,23 @@ from zstl.sim.scene_json import SCENE_FIELDS, number_rows, scene_from_dict
 INPUT_FIELDS = (*SCENE_FIELDS, "start", "approach")
 PRIMITIVE_FIELDS = ("segments", "walls", "boxes", "circles")
 MAX_WORDS = 30
+MAX_SCENE_BYTES = MIB  # a scene of predict.max_primitives (500) primitives is some tens of KB
 
 
 # ----- the scene ----------------------------------------------------------------------
 
 
 def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        text = Path(path).read_text()
-    except FileNotFoundError:
-        raise UserError(f"scene file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"cannot read scene file {path}: {exc}") from None
-    return parse_scene_json(text, str(path))
+    return parse_scene_json(read_text(path, "scene file", MAX_SCENE_BYTES), str(path))
 
 
 def parse_scene_json(text: str, where: str) -> dict[str, Any]:
-    """The scene object of a scene JSON text, its fields checked; ``where`` names it in errors."""
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{where} is not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}") from None
+    """The scene object of a scene JSON text (at most ``MAX_SCENE_BYTES``), its fields checked;
+    ``where`` names it in errors."""
+    size = len(text.encode("utf-8", "surrogatepass"))
+    if size > MAX_SCENE_BYTES:
+        raise UserError(f"{where} is {size} bytes long; a scene may have at most {MAX_SCENE_BYTES}")
+    obj = parse_json(text, where)
     if not isinstance(obj, dict):
         raise UserError(f"{where}: the scene must be a JSON object with the fields {list(INPUT_FIELDS)}")
     unknown = sorted(set(obj) - set(INPUT_FIELDS))
@@ -260,6 +261,33 @@ def _screen(sample: dict[str, Any], planned: Plan, start: torch.Tensor, params: 
     )
 
 
+class NonFinitePlan(UserError):
+    """The model planned NaN or inf: its checkpoint is broken, and nothing of the plan is used."""
+
+
+def check_finite(planned: Plan, checkpoint: str) -> None:
+    """Refuse a plan whose mu or log_var holds NaN or inf, naming the checkpoint that made it."""
+    broken = [name for name, values in (("mu", planned.mu), ("log_var", planned.log_var)) if not torch.isfinite(values).all()]
+    if broken:
+        raise NonFinitePlan(
+            f"the model produced non-finite values (NaN or inf) in its plan's {' and '.join(broken)}: "
+            f"the checkpoint {checkpoint} is broken; retrain it or restore a good copy"
+        )
+
+
+def inference_policy(model: torch.nn.Module) -> Policy:
+    """``model_policy(model)`` for repeated planning: a bfloat16 depth backbone gets its convolution
+    weights cast to bfloat16 once, instead of by autocast at every call (autocast keeps no cast of
+    weights that need no gradient). The cast is the one autocast makes, so the plans are the same
+    bit for bit; ``model`` is changed in place and is for inference only from then on."""
+    depth = getattr(model, "depth", None)
+    if getattr(depth, "cpu_bf16", False):
+        for conv in depth.backbone.modules():
+            if isinstance(conv, torch.nn.Conv2d):
+                conv.weight = torch.nn.Parameter(conv.weight.detach().to(torch.bfloat16), requires_grad=False)
+    return model_policy(model)
+
+
 @dataclass(frozen=True)
 class Planned:
     """One sample's plan and what was executed from its start (a batch of one)."""
@@ -275,11 +303,15 @@ class Planned:
         return int(metrics.stop_steps(self.commands, stop_speed)[0])
 
 
-def plan(model: torch.nn.Module, params: Params, sample: dict[str, Any], text: str, use_safety: bool) -> Planned:
-    """Plan for one sample (``scene_sample`` or a dataset sample) and a checked instruction, screen the
-    plan with the safety filter when ``use_safety``, and execute it as the evaluator does."""
+def plan(
+    policy: Policy, params: Params, sample: dict[str, Any], text: str, use_safety: bool, checkpoint: str
+) -> Planned:
+    """Plan with the model's ``policy`` for one sample (``scene_sample`` or a dataset sample) and a
+    checked instruction, refuse a non-finite plan (``check_finite``; ``checkpoint`` names the model),
+    screen it with the safety filter when ``use_safety``, and execute it as the evaluator does."""
     obs = Observation(np.zeros(1, dtype=int), np.zeros(1, dtype=int), [text], sample["depth"][None], sample["lidar"][None])
-    planned = model_policy(model)(obs)
+    planned = policy(obs)
+    check_finite(planned, checkpoint)
     start = torch.as_tensor(sample["start"][None], dtype=torch.float64)
     if use_safety:
         screened = _screen(sample, planned, start, params)
@@ -332,11 +364,11 @@ def run(
         sample = scene_sample(_read_json(scene), params, str(scene))
     else:
         sample = _dataset_sample(data, sample_id, params.lidar.context, params.data.arena_size)
-    planned = plan(model_from(state, params), params, sample, text, use_safety)
+    planned = plan(inference_policy(model_from(state, params)), params, sample, text, use_safety, str(checkpoint))
     result = summary(text, sample, planned, params)
     if png is not None:
         _draw(png, sample, text, planned, params)
-    print(json.dumps(result))
+    print(json.dumps(result, allow_nan=False))
     return result
 
 

@@ -7,9 +7,24 @@ through the steps of ``zstl predict`` (``zstl.predict``). It returns one plan pe
 dict with the fields ``zstl predict`` prints. The optional param ``safety`` (bool,
 default ``safety.enabled`` of the checkpoint's params) turns the safety filter on or off.
 
-``mlflow models serve`` answers ``{"predictions": [plan, ...]}``; invalid input is an
-``MlflowException`` (HTTP 400, ``INVALID_PARAMETER_VALUE``) whose message names the row
-and the problem, as ``zstl predict`` names it.
+``mlflow models serve`` answers ``{"predictions": [plan, ...]}``. Every row is checked
+before any is planned; a bad row is a ``RequestError`` (HTTP 400, ``INVALID_PARAMETER_VALUE``)
+whose message names the row and the problem, as ``zstl predict`` names it, with no stack
+trace and no dump of the input. A non-finite plan (a broken checkpoint) and any other
+failure of the planner are HTTP 500, the traceback in the server's log only.
+
+Bounds, read when the model is loaded, from the environment of ``mlflow models serve``:
+
+* ``ZSTL_SERVE_MAX_ROWS`` (default 64): rows per request;
+* ``ZSTL_SERVE_MAX_REQUEST_BYTES`` (default 1 MiB): the UTF-8 bytes of a request's scenes
+  and instructions together; each scene is at most ``predict.MAX_SCENE_BYTES`` too;
+* ``ZSTL_SERVE_TORCH_THREADS``: torch's intra-op threads per process; default 1 under
+  ``mlflow models serve``, whose worker plans concurrent requests in threads of its own
+  (run one worker per core, ``-w``), and torch's own elsewhere (``mlflow.pyfunc.load_model``).
+
+MLflow's scoring server reads and parses the whole request body before the model sees
+it, and has no setting that caps its size: these bounds cap the planner's work (so an
+abandoned request holds a CPU for a bounded time), not the server's parsing.
 
 ``publish`` logs the model to a run and registers a version of ``zstl-planner`` with the
 alias ``candidate``. Where the artifact store is a local directory, the logged ``best.pt``
@@ -21,9 +36,11 @@ from __future__ import annotations
 import filecmp
 import hashlib
 import importlib.metadata
+import logging
 import os
 import re
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
@@ -31,24 +48,31 @@ from urllib.request import url2pathname
 
 import mlflow
 import pandas as pd
+import torch
 from mlflow.entities.model_registry import ModelVersion
 from mlflow.exceptions import MlflowException
 from mlflow.models import Model, ModelSignature, infer_signature
 from mlflow.models.model import ModelInfo
-from mlflow.protos.databricks_pb2 import INVALID_PARAMETER_VALUE, RESOURCE_ALREADY_EXISTS, ErrorCode
+from mlflow.protos.databricks_pb2 import INTERNAL_ERROR, INVALID_PARAMETER_VALUE, RESOURCE_ALREADY_EXISTS, ErrorCode
 from mlflow.pyfunc import PythonModel, PythonModelContext
+from mlflow.pyfunc.scoring_server import _SERVER_MODEL_PATH  # set for the scoring server's workers only
 from mlflow.tracking import MlflowClient
 
 from zstl.checkpoint import BEST, digest_path, model_from, read_checkpoint
 from zstl.errors import UserError
+from zstl.inputs import MIB, read_text
 from zstl.models.text import load_tokenizer
-from zstl.predict import check_scene_context, checked_instruction, parse_scene_json, plan, scene_sample, summary
+from zstl.predict import (
+    NonFinitePlan, check_scene_context, checked_instruction, inference_policy, parse_scene_json, plan, scene_sample,
+    summary,
+)  # fmt: skip
 
 SCENE, INSTRUCTION = "scene", "instruction"
 CHECKPOINT, CHECKPOINT_SHA256 = "checkpoint", "checkpoint_sha256"
 SAFETY = "safety"
 MODEL_NAME, ALIAS = "zstl-planner", "candidate"
 ARTIFACT_NAME = "planner"
+MAX_ROWS, MAX_REQUEST_BYTES, TORCH_THREADS = "ZSTL_SERVE_MAX_ROWS", "ZSTL_SERVE_MAX_REQUEST_BYTES", "ZSTL_SERVE_TORCH_THREADS"
 MAX_ALIAS = 255  # MLflow's longest alias
 
 # The scene of the README's ``zstl predict`` section: the logged input example.
@@ -63,8 +87,80 @@ EXAMPLE_SCENE = """{
 }"""
 EXAMPLE_INSTRUCTION = "take the next left"
 
+_log = logging.getLogger(__name__)
+
 
 # ----- the model ----------------------------------------------------------------------
+
+
+class RequestError(MlflowException):
+    """An error answered to the client with its message as given.
+
+    MLflow's scoring server prefixes the message of an ``MlflowException`` raised by
+    ``predict`` with a dump of the whole input DataFrame (``e.message = f"Failed to predict
+    data '{data}'..."`` in ``mlflow.pyfunc.scoring_server.invocations``); the message of
+    this error is set once, by its constructor, and ignores later assignments.
+    """
+
+    @property
+    def message(self) -> str:
+        return self._message
+
+    @message.setter
+    def message(self, value: str) -> None:
+        if not hasattr(self, "_message"):
+            self._message = value
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What one request may ask of the planner (the module docstring's environment variables)."""
+
+    max_rows: int = 64
+    max_request_bytes: int = MIB
+
+    @classmethod
+    def from_environment(cls) -> Limits:
+        return cls(_env_count(MAX_ROWS, cls.max_rows), _env_count(MAX_REQUEST_BYTES, cls.max_request_bytes))
+
+    def check(self, scenes: list[Any], instructions: list[Any]) -> None:
+        """Refuse a request of more rows or text bytes than allowed, before any row is read."""
+        if len(scenes) > self.max_rows:
+            raise RequestError(
+                f"the request has {len(scenes)} rows; at most {self.max_rows} are planned per request ({MAX_ROWS})",
+                INVALID_PARAMETER_VALUE,
+            )
+        size = sum(len(v.encode("utf-8", "surrogatepass")) for v in (*scenes, *instructions) if isinstance(v, str))
+        if size > self.max_request_bytes:
+            raise RequestError(
+                f"the request's scenes and instructions are {size} bytes; at most {self.max_request_bytes} are "
+                f"planned per request ({MAX_REQUEST_BYTES})",
+                INVALID_PARAMETER_VALUE,
+            )
+
+
+def _env_count(name: str, default: int) -> int:
+    """A positive integer from environment variable ``name``; ``default`` where it is unset."""
+    value = os.environ.get(name, "").strip()
+    if not value:
+        return default
+    if not value.isdigit() or len(value) > 12 or int(value) < 1:
+        raise UserError(f"{name} must be a positive integer, got {value[:40]!r}")
+    return int(value)
+
+
+def _json_type(value: Any) -> str:
+    """The JSON kind of a cell's value; pandas gives a missing cell as None or NaN."""
+    if value is None or (isinstance(value, float) and value != value):
+        return "null"
+    kinds = {bool: "a boolean", int: "a number", float: "a number", dict: "an object", list: "an array"}
+    return next((name for kind, name in kinds.items() if isinstance(value, kind)), f"a {type(value).__name__}")
+
+
+def _text_cell(value: Any, column: str, what: str) -> str:
+    if not isinstance(value, str):
+        raise UserError(f"{column} must be a string ({what}), got {_json_type(value)}")
+    return value
 
 
 class PlannerModel(PythonModel):
@@ -72,26 +168,44 @@ class PlannerModel(PythonModel):
 
     def load_context(self, context: PythonModelContext) -> None:
         path = Path(context.artifacts[CHECKPOINT])
+        self.limits = Limits.from_environment()
+        if os.environ.get(TORCH_THREADS, "").strip() or _SERVER_MODEL_PATH in os.environ:
+            torch.set_num_threads(_env_count(TORCH_THREADS, 1))
         state, self.params = read_checkpoint(path, "trajectory")
         check_scene_context(self.params, path)
-        self.model = model_from(state, self.params)
+        self.policy = inference_policy(model_from(state, self.params))
         self.tokenizer = load_tokenizer(self.params.text.model)
+        digest = read_text(digest_path(path), "SHA-256 file", 4096).split()
+        self.checkpoint = f"{BEST} (SHA-256 {digest[0][:16] if digest else 'unknown'})"  # no server path
 
     def predict(
         self, context: PythonModelContext, model_input: pd.DataFrame, params: dict[str, Any] | None = None
     ) -> list[dict[str, Any]]:
-        """One plan per row; an ``MlflowException`` naming the row for the first invalid one."""
+        """One plan per row, every row checked first; a ``RequestError`` naming the row for the first bad one."""
         use_safety = bool((params or {}).get(SAFETY, self.params.safety.enabled))
-        rows = zip(model_input[SCENE], model_input[INSTRUCTION])
-        return [self._plan_row(f"row {i}", scene, text, use_safety) for i, (scene, text) in enumerate(rows)]
+        scenes, instructions = list(model_input[SCENE]), list(model_input[INSTRUCTION])
+        self.limits.check(scenes, instructions)
+        checked = [self._checked_row(i, scene, text) for i, (scene, text) in enumerate(zip(scenes, instructions))]
+        return [self._plan_row(i, text, sample, use_safety) for i, (text, sample) in enumerate(checked)]
 
-    def _plan_row(self, row: str, scene: str, instruction: str, use_safety: bool) -> dict[str, Any]:
+    def _checked_row(self, i: int, scene: Any, instruction: Any) -> tuple[str, dict[str, Any]]:
+        """Row ``i``'s checked instruction and its scene's sample (``predict.scene_sample``)."""
         try:
-            text = checked_instruction(instruction, self.params, self.tokenizer)
-            sample = scene_sample(parse_scene_json(scene, "scene"), self.params, "scene")
+            text = checked_instruction(_text_cell(instruction, INSTRUCTION, "the instruction"), self.params, self.tokenizer)
+            obj = parse_scene_json(_text_cell(scene, SCENE, "the scene's JSON text"), "scene")
+            return text, scene_sample(obj, self.params, "scene")
         except UserError as exc:
-            raise MlflowException(f"{row}: {exc}", INVALID_PARAMETER_VALUE) from None
-        return summary(text, sample, plan(self.model, self.params, sample, text, use_safety), self.params)
+            raise RequestError(f"row {i}: {exc}", INVALID_PARAMETER_VALUE) from None
+
+    def _plan_row(self, i: int, text: str, sample: dict[str, Any], use_safety: bool) -> dict[str, Any]:
+        try:
+            planned = plan(self.policy, self.params, sample, text, use_safety, self.checkpoint)
+            return summary(text, sample, planned, self.params)
+        except NonFinitePlan as exc:
+            raise RequestError(f"row {i}: {exc}", INTERNAL_ERROR) from None
+        except Exception:  # the planner's fault, not the row's: the traceback goes to the server's log only
+            _log.exception("planning row %d failed", i)
+            raise RequestError(f"row {i}: the planner failed (an internal error, logged by the server)", INTERNAL_ERROR) from None
 
 
 # ----- logging and registering ----------------------------------------------------------
@@ -126,9 +240,7 @@ def log_planner(client: MlflowClient, run_id: str, checkpoint_dir: Path) -> Mode
     The fluent API logs to its own tracking URI: ``mlflow.set_tracking_uri`` it to the client's first.
     """
     checkpoint = Path(checkpoint_dir) / BEST
-    artifacts = {CHECKPOINT: str(checkpoint), CHECKPOINT_SHA256: str(digest_path(checkpoint))}
-    example = example_input()
-    signature = planner_signature(artifacts, example)  # refuses a checkpoint it can't serve before logging
+    model = planner_model(checkpoint)  # refuses a checkpoint it can't serve before logging
     run = client.get_run(run_id)
     logged = client.create_logged_model(run.info.experiment_id, name=ARTIFACT_NAME, source_run_id=run_id)
     info = Model.log(
@@ -137,14 +249,27 @@ def log_planner(client: MlflowClient, run_id: str, checkpoint_dir: Path) -> Mode
         flavor=mlflow.pyfunc,
         run_id=run_id,
         model_id=logged.model_id,
-        python_model=PlannerModel(),
-        artifacts=artifacts,
-        signature=signature,
-        input_example=example,
-        pip_requirements=requirements(),
+        **model,
     )
     link_logged_checkpoint(client, logged.model_id, dvc_cache_object(checkpoint))
     return info
+
+
+def planner_model(checkpoint: Path) -> dict[str, Any]:
+    """What logs or saves ``PlannerModel`` with ``checkpoint`` (and its hash file): the
+    keyword arguments of ``Model.log`` and ``mlflow.pyfunc.save_model`` alike."""
+    artifacts = {CHECKPOINT: str(checkpoint), CHECKPOINT_SHA256: str(digest_path(checkpoint))}
+    example = example_input()
+    return {
+        "python_model": PlannerModel(), "artifacts": artifacts, "signature": planner_signature(artifacts, example),
+        "input_example": example, "pip_requirements": requirements(),
+    }  # fmt: skip
+
+
+def save_planner(checkpoint_dir: Path, path: Path) -> None:
+    """Save ``PlannerModel`` with ``checkpoint_dir/best.pt`` as the model directory ``path``, logged
+    nowhere: ``mlflow models serve -m PATH`` serves it (e.g. ``benchmarks/serve_load.py``)."""
+    mlflow.pyfunc.save_model(str(path), **planner_model(Path(checkpoint_dir) / BEST))
 
 
 def register_planner(client: MlflowClient, info: ModelInfo, name: str = MODEL_NAME, alias: str = ALIAS) -> ModelVersion:

@@ -27,6 +27,7 @@ from zstl.sim.scene import Scene, outer_walls
 
 SCENE_FIELDS = {"arena_size": None, "segments": 4, "walls": 5, "boxes": 5, "circles": 3}
 CUSTOM_FAMILY = "custom"
+QUOTED_CHARS = 80  # of a bad value, in an error message
 
 
 def scene_to_dict(scene: Scene) -> dict[str, Any]:
@@ -40,6 +41,12 @@ def scene_to_dict(scene: Scene) -> dict[str, Any]:
     }
 
 
+def quoted(value: Any) -> str:
+    """``value`` as JSON, cut to ``QUOTED_CHARS`` characters: a bad value in an error message."""
+    text = json.dumps(value)
+    return text if len(text) <= QUOTED_CHARS else f"{text[: QUOTED_CHARS - 3]}..."
+
+
 def number_rows(value: Any, name: str, width: int, what: str) -> np.ndarray:
     """A list of ``width``-number lists as an (n, width) array, or a ``UserError``."""
     if not isinstance(value, list):
@@ -47,7 +54,7 @@ def number_rows(value: Any, name: str, width: int, what: str) -> np.ndarray:
     for i, row in enumerate(value):
         numbers = isinstance(row, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in row)
         if not numbers or len(row) != width or not all(math.isfinite(x) for x in row):
-            raise UserError(f"{name}[{i}] must be {width} finite numbers [{what}], got {json.dumps(row)}")
+            raise UserError(f"{name}[{i}] must be {width} finite numbers [{what}], got {quoted(row)}")
     return np.asarray(value, dtype=np.float64).reshape(-1, width)
 
 
@@ -63,7 +70,7 @@ def scene_from_dict(obj: dict[str, Any], default_arena: float, where: str = "sce
     """Validate and build a ``Scene`` from the scene fields of ``obj``."""
     arena = obj.get("arena_size", default_arena)
     if isinstance(arena, bool) or not isinstance(arena, (int, float)) or not 1.0 <= arena <= 100.0:
-        raise UserError(f"{where}: arena_size must be a number of metres in [1, 100], got {json.dumps(arena)}")
+        raise UserError(f"{where}: arena_size must be a number of metres in [1, 100], got {quoted(arena)}")
     prim = {name: number_rows(obj.get(name, []), f"{where}: {name}", SCENE_FIELDS[name], _WHAT[name]) for name in _WHAT}
     if "segments" not in obj:
         prim["segments"] = outer_walls(float(arena))
