@@ -25,7 +25,7 @@ def test_committed_params_load_with_the_paper_values_and_the_measured_departures
         ({"data": {"robot_radius": 2.0}}, "data.robot_radius must be in"),
         ({"lidar": {"context": "past"}}, "lidar.context must be one of"),
         ({"data": {"num_samples": "many"}}, "data.num_samples must be an integer"),
-        ({"embedding": {"epochs": 0}}, "embedding.epochs must be >= 1"),
+        ({"embedding": {"epochs": 0}}, "embedding.epochs must be in [1, 100000], got 0"),
         ({"split": {"train": 0.9}}, "split.train + split.val + split.test must be 1"),
         ({"trajectory": {"heads": 7}}, "trajectory.dim (256) must be divisible by trajectory.heads (7)"),
     ],

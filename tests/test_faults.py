@@ -8,6 +8,7 @@ in-process through ``zstl.cli.main``; only the ``kill -9`` cases use a subproces
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -29,7 +30,7 @@ from conftest import tiny_params_dict
 from eval_fixtures import tiny_models  # noqa: F401  (fixture)
 from fault_fixtures import copy_generated, damage, flip_bit, rewrite_shard, shard_table
 from train_fixtures import stage_args, tiny_train_params, write_params
-from zstl import checkpoint, keys
+from zstl import atomic, checkpoint, keys
 from zstl.cli import main
 
 # ----- helpers -------------------------------------------------------------------------
@@ -379,3 +380,160 @@ def test_a_run_killed_during_training_is_marked_killed_when_the_stage_restarts(t
     statuses = {r.info.run_id: r.info.status for r in client.search_runs([experiment])}
     assert [statuses.pop(r.info.run_id) for r in killed] == ["KILLED", "KILLED"]
     assert list(statuses.values()) == ["FINISHED", "FINISHED"]
+
+
+# ----- bounds, the system and concurrent writers -------------------------------------------
+
+
+def generate_args(params: Path, ws: dict[str, Path]) -> list:
+    return ["generate", "--params", params, "--out", ws["generated"], "--metrics", ws["root"] / "generate.json"]
+
+
+def generate_outputs(ws: dict[str, Path]) -> tuple[Path, ...]:
+    return (ws["generated"], ws["root"] / "generate.json")
+
+
+@pytest.fixture
+def full_disk(monkeypatch: pytest.MonkeyPatch) -> Callable[[int], None]:
+    """``full_disk(n)``: every file write fails with ENOSPC once ``n`` more bytes have been written."""
+
+    def fill_after(budget: int) -> None:
+        written = [0]
+        real = atomic._write_fd
+
+        def write(fd: int, data: bytes) -> None:
+            written[0] += len(data)
+            if written[0] > budget:
+                os.close(fd)
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            real(fd, data)
+
+        monkeypatch.setattr(atomic, "_write_fd", write)
+
+    return fill_after
+
+
+def no_leftovers(directory: Path) -> None:
+    """No temporary sibling, and every checkpoint with its hash file and the other way round."""
+    assert not [p for p in directory.rglob("*") if p.name.endswith((".tmp", ".partial", ".old"))]
+    for digest in directory.rglob("*.sha256"):
+        assert digest.with_name(digest.name.removesuffix(".sha256")).is_file(), f"{digest} without its file"
+
+
+@pytest.mark.parametrize("budget", [0, 200_000], ids=["at-once", "after-a-shard"])
+def test_a_full_disk_during_generate_leaves_the_previous_datasets(previous, capsys, full_disk, budget):
+    raw = tiny_params_dict()
+    raw["data"].update(num_samples=20, shard_size=4, zs_instructions_samples=0, zs_layouts_samples=0)
+    params = write_params(previous["root"] / "p.yaml", raw)
+    full_disk(budget)
+    refused(capsys, generate_args(params, previous), r"cannot write .*shard-\d+\.parquet: No space left on device", keep=generate_outputs(previous))
+    no_leftovers(previous["root"])
+
+
+def test_a_full_disk_during_split_leaves_the_previous_splits(previous, capsys, full_disk):
+    full_disk(100_000)
+    refused(capsys, split_args(previous["params"], previous["main"], previous["root"]), "No space left on device", keep=outputs(previous))
+    no_leftovers(previous["root"])
+
+
+@pytest.mark.parametrize("budget", [1_000, 10_000_000], ids=["first-save", "later-save"])
+def test_a_full_disk_during_training_leaves_no_hash_file_without_its_checkpoint(tiny_dataset, tmp_path, capsys, full_disk, budget):
+    params = write_params(tmp_path / "p.yaml", tiny_train_params())
+    out = tmp_path / "embedding"
+    full_disk(budget)
+    refused(capsys, stage_args("train-embedding", params, tiny_dataset["split"], out, tmp_path / "e.csv"), "No space left on device")
+    no_leftovers(tmp_path)
+
+
+def test_a_non_utf8_byte_in_params_is_refused_by_its_offset(previous, capsys):
+    params = previous["root"] / "bad.yaml"
+    params.write_bytes(_params_text().encode() + b"# caf\xe9\n")
+    refused(capsys, split_args(params, previous["main"], previous["root"]), r"not UTF-8 text: byte 0xe9 at offset \d+", keep=outputs(previous))
+
+
+def test_a_params_file_without_end_is_refused_after_its_cap(previous, capsys):
+    refused(capsys, split_args(Path("/dev/zero"), previous["main"], previous["root"]), r"larger than 1 MiB", keep=outputs(previous))
+
+
+def test_a_non_utf8_byte_in_a_hash_file_is_refused(model_copy, tmp_path, capsys):
+    checkpoint.digest_path(model_copy / checkpoint.BEST).write_bytes(b"\xff\xfe  best.pt\n")
+    refused(capsys, predict_args(model_copy, scene_file(tmp_path, SCENE)), r"SHA-256 file .*best\.pt\.sha256 is not UTF-8 text")
+
+
+def test_a_split_that_leaves_val_and_test_empty_is_refused(previous, capsys):
+    raw = tiny_params_dict()
+    raw["split"] = {"train": 1.0, "val": 0.0, "test": 0.0}
+    params = write_params(previous["root"] / "p.yaml", raw)
+    refused(capsys, split_args(params, previous["main"], previous["root"]), r"split: val, test would hold no sample", keep=outputs(previous))
+
+
+@pytest.mark.parametrize(
+    "section, key, value, pattern",
+    [
+        (None, "seed", 2**64, r"seed must be in \[0, 2147483647\]"),
+        ("data", "num_samples", 10**9, r"data\.num_samples must be in \[1, 1000000\]"),
+        ("data", "shard_size", 10**6, r"data\.shard_size must be in"),
+        ("trajectory", "batch_size", 10**6, r"trajectory\.batch_size must be in"),
+    ],
+    ids=["seed-2^64", "num_samples-1e9", "shard_size-1e6", "batch_size-1e6"],
+)
+def test_sizes_and_seeds_out_of_bounds_are_refused_before_work_starts(previous, capsys, section, key, value, pattern):
+    raw = tiny_params_dict()
+    (raw[section] if section else raw)[key] = value
+    params = write_params(previous["root"] / "p.yaml", raw)
+    refused(capsys, generate_args(params, previous), pattern, keep=generate_outputs(previous))
+
+
+def test_generate_refuses_what_the_disk_cannot_hold(previous, capsys, monkeypatch):
+    from zstl import generation
+
+    monkeypatch.setattr(generation.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9 - 10**6, 10**6))
+    refused(capsys, generate_args(previous["params"], previous), r"need about .* GB of disk, and .* has 0\.0 GB free", keep=generate_outputs(previous))
+
+
+def test_a_manifest_that_counts_more_samples_than_its_shards_is_refused(previous, capsys):
+    manifest_file = previous["generated"] / "meta" / "info.json"
+    manifest = json.loads(manifest_file.read_text())
+    manifest["datasets"][keys.MAIN]["samples"] += 10
+    manifest_file.write_text(json.dumps(manifest))
+    refused(capsys, split_args(previous["params"], previous["main"], previous["root"]), r"says \d+ samples, but its shards hold \d+ rows", keep=outputs(previous))
+
+
+def test_vision_weights_that_are_not_a_torch_file_are_refused(tiny_dataset, tmp_path, capsys):
+    weights = tmp_path / "passwd"
+    weights.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    params = write_params(tmp_path / "p.yaml", tiny_train_params(vision={"weights": str(weights)}))
+    line = refused(capsys, stage_args("train-embedding", params, tiny_dataset["split"], tmp_path / "m", tmp_path / "e.csv"), r"vision\.weights .*passwd: it is not a torch file")
+    assert "weights_only" not in line
+
+
+def test_a_second_writer_of_an_output_is_refused(previous, capsys):
+    with atomic.output_lock(previous["generated"]):
+        refused(capsys, generate_args(previous["params"], previous), r"another zstl process \(pid \d+\) is writing .*generated", keep=generate_outputs(previous))
+    with atomic.output_lock(previous["root"] / "embedding"):
+        args = stage_args("train-embedding", write_params(previous["root"] / "p.yaml", tiny_train_params()), previous["root"] / "split", previous["root"] / "embedding", previous["root"] / "e.csv")
+        refused(capsys, args, r"another zstl process .* is writing .*embedding")
+
+
+def test_outputs_follow_the_umask(previous, capsys):
+    old = os.umask(0o077)
+    try:
+        assert run_cli(capsys, split_args(previous["params"], previous["main"], previous["root"]))[0] == 0
+    finally:
+        os.umask(old)
+    split = previous["root"] / "split"
+    assert split.stat().st_mode & 0o777 == 0o700
+    assert {p.stat().st_mode & 0o777 for p in split.rglob("*") if p.is_file()} == {0o600}
+    assert (previous["root"] / "split.json").stat().st_mode & 0o777 == 0o600
+
+
+def test_tracking_outside_a_repository_says_where_it_writes(tmp_path, monkeypatch, capsys):
+    from zstl import tracking
+
+    for name in ("MLFLOW_TRACKING_URI", "DVC_ROOT"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.chdir(tmp_path)
+    with tracking.start_run("plot", {"x": 1}, system_metrics_s=0):
+        pass
+    err = capsys.readouterr().err
+    assert f"the MLflow runs go to {tmp_path.resolve() / 'mlflow.db'}" in err and (tmp_path / "mlflow.db").is_file()

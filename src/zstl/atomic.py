@@ -9,6 +9,8 @@ leaves behind are removed by the next ``replace_dir`` of the same target.
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import json
 import os
 import shutil
@@ -16,6 +18,8 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, Mapping
+
+from zstl.errors import OutputError
 
 _BUILD, _OLD = ".partial", ".old"
 
@@ -33,16 +37,25 @@ def _umask() -> int:
     return mask
 
 
+def _write_fd(fd: int, data: bytes) -> None:
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+
+
 def _stage(path: Path, data: bytes) -> str:
-    """``data`` in a new temporary sibling of ``path``, with the mode the umask gives a new file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    """``data`` in a new temporary sibling of ``path``, with the mode the umask gives a new file;
+    ``OutputError`` naming ``path`` if it can't be written (a full disk), leaving no sibling."""
+    tmp = None
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        _write_fd(fd, data)
         os.chmod(tmp, 0o666 & ~_umask())
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as exc:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}; the previous outputs are unchanged") from None
         raise
     return tmp
 
@@ -81,24 +94,60 @@ def _siblings(target: Path) -> list[Path]:
     return [p for suffix in (_BUILD, _OLD) for p in target.parent.glob(f".{target.name}.*{suffix}")]
 
 
+def _lock_file(target: Path) -> Path:
+    """The lock of output ``target``: a file in the system's temporary directory named by the
+    hash of ``target``'s absolute path, so that the repository holds no lock files."""
+    directory = Path(tempfile.gettempdir()) / "zstl-locks"
+    if not directory.is_dir():
+        directory.mkdir(exist_ok=True)
+        os.chmod(directory, 0o1777)  # shared by every user, as /tmp is
+    key = hashlib.sha256(str(Path(target).absolute()).encode()).hexdigest()[:32]
+    return directory / f"{key}.lock"
+
+
+@contextmanager
+def output_lock(target: Path) -> Iterator[None]:
+    """Hold the lock of output ``target`` (a file or directory) for the block: a second zstl
+    process writing ``target`` at the same time is refused with ``OutputError``. The lock
+    (``flock``) is released when the block ends or the process dies."""
+    path = _lock_file(target)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            raise OutputError(f"another zstl process (pid {holder}) is writing {target}; wait for it to end, or stop it") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
 @contextmanager
 def replace_dir(target: Path) -> Iterator[Path]:
     """Yield an empty temporary sibling of ``target`` to fill; on success it replaces ``target``.
 
-    On an exception the sibling is removed and ``target`` is left as it was.
+    On an exception the sibling is removed and ``target`` is left as it was. The block holds
+    ``output_lock(target)``: a second writer of ``target`` is refused, not interleaved.
     """
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    for leftover in _siblings(target):
-        shutil.rmtree(leftover, ignore_errors=True)
-    build = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=_BUILD))
-    try:
-        yield build
-        os.chmod(build, 0o777 & ~_umask())
-        _swap(build, target)
-    except BaseException:
-        shutil.rmtree(build, ignore_errors=True)
-        raise
+    with output_lock(target):
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            for leftover in _siblings(target):
+                shutil.rmtree(leftover, ignore_errors=True)
+            build = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=_BUILD))
+        except OSError as exc:
+            raise OutputError(f"cannot write {target}: {exc.strerror or exc}; the previous outputs are unchanged") from None
+        try:
+            yield build
+            os.chmod(build, 0o777 & ~_umask())
+            _swap(build, target)
+        except BaseException:
+            shutil.rmtree(build, ignore_errors=True)
+            raise
 
 
 def _swap(build: Path, target: Path) -> None:

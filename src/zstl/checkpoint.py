@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import pickle
 import random
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,7 @@ from torch import nn
 from zstl.atomic import write_bytes
 from zstl.config import Params, params_from_checkpoint, to_dict
 from zstl.errors import CheckpointError, UserError
+from zstl.inputs import decode, load_tensors, read_bytes
 from zstl.models import build_embedding_model, build_trajectory_model
 
 BEST = "best.pt"
@@ -52,7 +52,10 @@ def digest_path(path: Path) -> Path:
 
 def _listed_hashes(path: Path) -> list[str]:
     digest = digest_path(path)
-    return [line.split()[0] for line in digest.read_text().splitlines() if line.strip()] if digest.is_file() else []
+    if not digest.is_file():
+        return []
+    text = decode(read_bytes(digest, "SHA-256 file", 64 * 1024), f"SHA-256 file {digest}")
+    return [line.split()[0] for line in text.splitlines() if line.strip()]
 
 
 def _hash_lines(path: Path, hashes: list[str]) -> bytes:
@@ -67,7 +70,14 @@ def save(path: Path, state: dict[str, Any]) -> None:
     data = buffer.getvalue()
     new, old = hashlib.sha256(data).hexdigest(), _listed_hashes(path)[:1]
     write_bytes(digest_path(path), _hash_lines(path, [new, *old]))
-    write_bytes(path, data)
+    try:
+        write_bytes(path, data)
+    except BaseException:  # a full disk: the hash file goes back to listing what is there
+        if old:
+            write_bytes(digest_path(path), _hash_lines(path, old))
+        else:
+            digest_path(path).unlink(missing_ok=True)
+        raise
     write_bytes(digest_path(path), _hash_lines(path, [new]))
 
 
@@ -94,17 +104,9 @@ def _verified_bytes(path: Path) -> bytes:
 
 def _unpickle(path: Path, data: bytes) -> Any:
     try:
-        return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:  # torch's text advises turning weights_only off: never repeat it
-        if "global" not in str(exc).lower():
-            raise CheckpointError(f"cannot read checkpoint {path}: it is not a torch checkpoint file") from None
-        raise CheckpointError(
-            f"{path} is not a zstl checkpoint: it holds pickled Python objects, which zstl refuses to load; "
-            "it must not be loaded with weights_only turned off, which would run its code"
-        ) from None
-    except Exception as exc:  # torch raises many unrelated types for a damaged archive
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise CheckpointError(f"cannot read checkpoint {path}: {exc.__class__.__name__}: {reason}") from None
+        return load_tensors(data, f"checkpoint {path}", "a zstl checkpoint")
+    except UserError as exc:
+        raise CheckpointError(str(exc)) from None
 
 
 def load(path: Path) -> dict[str, Any]:

@@ -43,8 +43,12 @@ import yaml
 
 from zstl import keys
 from zstl.errors import UserError
+from zstl.inputs import read_text
 from zstl.modalities import split_pair
 from zstl.sim.families import LayoutFamily
+
+
+MAX_PARAMS_BYTES = 1 << 20  # params.yaml is ~10 KB
 
 
 class ConfigError(UserError, ValueError):
@@ -115,6 +119,15 @@ class ModalityPair:
 
 Count = Annotated[int, Bound(ge=1)]
 NonNegativeInt = Annotated[int, Bound(ge=0)]
+# numpy takes seeds below 2**32, and training adds the epoch and the rank to the seed.
+Seed = Annotated[int, Bound(ge=0, le=2**31 - 1)]
+
+
+def Upto(limit: int, lowest: int = 1) -> Any:  # noqa: N802 (a type, as Count is)
+    """An int in [lowest, limit]: sizes that set memory, disk or time are bounded before work starts."""
+    return Annotated[int, Bound(ge=lowest, le=limit)]
+
+
 Positive = Annotated[float, Bound(gt=0)]
 NonNegative = Annotated[float, Bound(ge=0.0)]
 Fraction = Annotated[float, Bound(ge=0.0, le=1.0)]
@@ -164,11 +177,11 @@ class DataConfig:
             the swept path: the experts' check, the evaluator, the safety filter, predict.
     """
 
-    num_samples: Count = 5000
-    zs_instructions_samples: NonNegativeInt = 500
-    zs_layouts_samples: NonNegativeInt = 500
-    shard_size: Count = 500
-    workers: Count = 2
+    num_samples: Upto(1_000_000) = 5000  # ~90 KB of disk per sample
+    zs_instructions_samples: Upto(100_000, 0) = 500
+    zs_layouts_samples: Upto(100_000, 0) = 500
+    shard_size: Upto(5_000) = 500  # ~0.3 MB of memory per sample while a shard is built
+    workers: Upto(256) = 2
     arena_size: Annotated[float, Bound(ge=4.0, le=50.0)] = 8.0
     robot_radius: Annotated[float, Bound(ge=0.05, le=0.5)] = 0.2
     dt: Positive = 0.1
@@ -178,8 +191,8 @@ class DataConfig:
     zs_layout_family: LayoutFamily = "cross"
     held_out_phrasings: Count = 2
     approach_clearance: Positive = 0.3
-    max_obstacles: NonNegativeInt = 6
-    collision_substeps: Count = 5
+    max_obstacles: Upto(64, 0) = 6
+    collision_substeps: Upto(100) = 5
     camera: CameraConfig = field(default_factory=CameraConfig)
 
 
@@ -255,8 +268,8 @@ class LidarConfig:
 class OptimConfig:
     """Optimiser, schedule and loop settings shared by both training stages."""
 
-    epochs: Count = 50
-    batch_size: Count = 32
+    epochs: Upto(100_000) = 50
+    batch_size: Upto(4_096) = 32
     lr: Positive = 1e-3
     weight_decay: NonNegative = 1e-4
     warmup_epochs: NonNegativeInt = 0
@@ -312,7 +325,7 @@ class TrajectoryConfig(OptimConfig):
             weight ``w_stop``; the plan ends at its first step under 0.5.
     """
 
-    batch_size: Count = 16
+    batch_size: Upto(4_096) = 16
     lr: Positive = 1e-4
     weight_decay: NonNegative = 1e-5
     dim: Annotated[int, Bound(ge=8)] = 256
@@ -368,13 +381,13 @@ class EvaluateConfig:
     success_threshold_cm: Positive = 10.0
     heading_threshold_deg: Annotated[float, Bound(ge=0.0, le=180.0)] = 10.0
     replan_every: Count = 10
-    max_steps: Annotated[int, Bound(ge=keys.HORIZON)] = 100
+    max_steps: Upto(10_000, keys.HORIZON) = 100
     stop_speed: Annotated[float, Bound(gt=0.0, le=1.0)] = 0.05
     stopped_steps: Annotated[int, Bound(ge=1, le=keys.HORIZON)] = 5
     stop_tolerance_steps: NonNegativeInt = 2
-    closed_loop_samples: NonNegativeInt = 200
-    latency_runs: Count = 50
-    batch_size: Count = 64
+    closed_loop_samples: Upto(1_000_000, 0) = 200
+    latency_runs: Upto(10_000) = 50
+    batch_size: Upto(4_096) = 64
 
 
 @dataclass(frozen=True)
@@ -403,13 +416,13 @@ class SafetyConfig:
     """
 
     enabled: bool = True
-    samples: Count = 32
+    samples: Upto(4_096) = 32
     margin_m: NonNegative = 0.05
     fallback: Literal["stop", "slow"] = "stop"
     slow_scale: Annotated[float, Bound(gt=0.0, le=1.0)] = 0.5
     correlation: Annotated[float, Bound(ge=0.0, lt=1.0)] = 0.9
     scans: Annotated[int, Bound(ge=1, le=keys.NUM_SCANS)] = 3
-    seed: NonNegativeInt = 0
+    seed: Seed = 0
 
 
 @dataclass(frozen=True)
@@ -421,15 +434,15 @@ class PredictConfig:
         max_instruction_chars: characters of an instruction.
     """
 
-    max_primitives: Count = 500
-    max_instruction_chars: Count = 300
+    max_primitives: Upto(100_000) = 500
+    max_instruction_chars: Upto(100_000) = 300
 
 
 @dataclass(frozen=True)
 class Params:
     """All of params.yaml. Loss weights and the seed are top-level keys."""
 
-    seed: NonNegativeInt = 0
+    seed: Seed = 0
     w_t: NonNegative = 1.0
     w_coll: NonNegative = 2.1
     w_c: NonNegative = 0.1
@@ -573,20 +586,24 @@ _ParamsLoader.add_implicit_resolver(
 def _read_yaml(path: Path) -> Any:
     """The parsed file; ``ConfigError`` on one line, with the line and column, if it is not valid YAML."""
     try:
-        return yaml.load(path.read_text(), Loader=_ParamsLoader)
+        text = read_text(path, "params file", MAX_PARAMS_BYTES)
+    except UserError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        return yaml.load(text, Loader=_ParamsLoader)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
         raise ConfigError(f"{path} is not valid YAML: {exc.problem}{where}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path} is not valid YAML: {' '.join(str(exc).split())}") from None
+    except RecursionError:
+        raise ConfigError(f"{path} is nested too deeply to be a params file") from None
 
 
 def load_params(path: str | Path = "params.yaml") -> Params:
     """Read and validate params.yaml; raise ``ConfigError`` naming any bad key."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"params file not found: {path}")
     raw = _read_yaml(path)
     _check(raw is not None, f"{path} is empty")
     return params_from_dict(raw)

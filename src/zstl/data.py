@@ -29,11 +29,13 @@ from zstl import keys
 from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.atomic import write_json as atomic_write_json  # noqa: F401
 from zstl.errors import UserError
+from zstl.inputs import read_text
 from zstl.sim.geometry import SceneBatch
 from zstl.sim.scene import Scene
 
 SHARD_GLOB = "shard-*.parquet"
 MANIFEST = Path("meta") / "info.json"
+MAX_MANIFEST_BYTES = 64 << 20  # a manifest lists ~150 bytes per shard
 
 # documented value ranges of the fixed-shape float columns (inclusive)
 RANGES: dict[str, tuple[float, float]] = {
@@ -139,7 +141,7 @@ def read_manifest(directory: Path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     try:
-        datasets = json.loads(path.read_text())["datasets"]
+        datasets = json.loads(read_text(path, "manifest", MAX_MANIFEST_BYTES))["datasets"]
         if not isinstance(datasets, dict):
             raise TypeError("'datasets' is not a mapping")
     except (ValueError, KeyError, TypeError) as exc:
@@ -170,6 +172,16 @@ def listed_shards(directory: Path, files: Sequence[Path], whole: bool) -> dict[s
     return {name: listed[name] for name in names}
 
 
+def _check_sample_count(directory: Path, rows: int) -> None:
+    """The dataset's ``samples`` in the manifest must be the rows its shards hold."""
+    samples = (read_manifest(directory) or {}).get(directory.name, {}).get("samples")
+    if not isinstance(samples, int) or isinstance(samples, bool) or samples != rows:
+        raise DataError(
+            f"{directory}: the manifest {manifest_path(directory)} says {samples!r} samples, but its shards hold {rows} rows; "
+            "rerun the stage that writes it"
+        )
+
+
 # ---------------------------------------------------------------- reading
 
 
@@ -182,6 +194,8 @@ def read_table(path: str | Path, columns: Sequence[str] | None = None) -> pa.Tab
     listed = listed_shards(directory, files, whole=path.is_dir())
     wanted = list(SCHEMA.names if columns is None else dict.fromkeys([keys.SAMPLE_ID, *columns]))
     tables = [_read_shard(f, wanted, listed[f.name]) for f in files]
+    if path.is_dir():
+        _check_sample_count(directory, sum(len(t) for t in tables))
     table = pa.concat_tables(tables)
     _check_unique_ids(table, files, tables)
     _check_disjoint_from_siblings(directory, table)

@@ -10,3 +10,7 @@ class UserError(Exception):
 
 class CheckpointError(UserError, RuntimeError):
     """A checkpoint is missing, unreadable, altered or of the wrong kind."""
+
+
+class OutputError(UserError):
+    """An output can't be written (a full disk, no permission); what was there is unchanged."""

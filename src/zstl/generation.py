@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import multiprocessing as mp
+import shutil
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from zstl import keys
 from zstl.config import Params, to_dict
 from zstl.atomic import replace_dir, write_json as atomic_write_json
 from zstl.data import MANIFEST, dataset_entry, rows_to_table, shard_path, write_table
+from zstl.errors import UserError
 from zstl.progress import progress
 from zstl.sim.instructions import CATEGORIES
 from zstl.sim.samples import make_sample
@@ -63,6 +65,43 @@ class ShardResult:
     light: list[dict]
 
 
+class DatasetStats:
+    """The counts behind ``meta/stats.json``, updated shard by shard so that memory does not
+    grow with the number of samples (only with the number of distinct instructions)."""
+
+    def __init__(self) -> None:
+        self.samples, self.valid_steps = 0, 0.0
+        self.categories: Counter[str] = Counter()
+        self.families: Counter[str] = Counter()
+        self.lengths: Counter[int] = Counter()
+        self.instructions: set[str] = set()
+        self.templates: set[Any] = set()
+
+    def update(self, rows: Sequence[dict]) -> None:
+        for r in rows:
+            self.samples += 1
+            self.categories[r[keys.CATEGORY]] += 1
+            self.families[r[keys.FAMILY]] += 1
+            self.lengths[len(r[keys.INSTRUCTION].split())] += 1
+            self.instructions.add(r[keys.INSTRUCTION])
+            self.templates.add(r[keys.TEMPLATE_ID])
+            self.valid_steps += float(np.asarray(r[keys.MASK]).sum())
+
+    def result(self) -> dict[str, Any]:
+        """Per-category and per-family counts, diversity ratio and instruction-length histogram."""
+        unique = len(self.instructions)
+        return {
+            "samples": self.samples,
+            "per_category": {c: self.categories[c] for c in CATEGORIES},
+            "per_family": dict(sorted(self.families.items())),
+            "unique_instructions": unique,
+            "diversity_ratio": unique / max(self.samples, 1),
+            "unique_templates": len(self.templates),
+            "instruction_length_histogram": {str(n): self.lengths[n] for n in sorted(self.lengths)},
+            "mean_valid_steps": self.valid_steps / self.samples if self.samples else 0.0,
+        }
+
+
 def shard_tasks(params: Params, counts: Mapping[str, int], root: Path) -> list[ShardTask]:
     """Every shard of every dataset (in ``root/<dataset>``), in dataset and index order."""
     size = params.data.shard_size
@@ -96,46 +135,71 @@ def iter_shards(params: Params, tasks: Sequence[ShardTask], workers: int) -> Ite
 
 @dataclass
 class Written:
-    """What ``write_datasets`` wrote: each dataset's manifest entry and light rows."""
+    """What ``write_datasets`` wrote: each dataset's manifest entry and stats."""
 
     manifest: dict[str, dict[str, Any]]
-    light: dict[str, list[dict]]
+    stats: dict[str, dict[str, Any]]
 
 
 def write_datasets(params: Params, counts: Mapping[str, int], root: Path, workers: int) -> Written:
-    """Generate the datasets ``counts`` into ``root/<dataset>`` (no manifest)."""
+    """Generate the datasets ``counts`` into ``root/<dataset>`` (no manifest), shard by shard."""
     shards: dict[str, list[dict]] = {name: [] for name in counts}
-    light: dict[str, list[dict]] = {name: [] for name in counts}
+    stats = {name: DatasetStats() for name in counts}
     results = iter_shards(params, shard_tasks(params, counts, root), workers)
     for result in progress(results, sum(counts.values()), "generate", "samples", size=lambda r: len(r.light)):
         shards[result.dataset].append(result.entry)
-        light[result.dataset].extend(result.light)
-    return Written({name: dataset_entry(entries) for name, entries in shards.items()}, light)
+        stats[result.dataset].update(result.light)
+    return Written({name: dataset_entry(entries) for name, entries in shards.items()}, {n: st.result() for n, st in stats.items()})
 
 
-def write_dataset(params: Params, dataset: str, count: int, root: Path, workers: int) -> list[dict]:
+def write_dataset(params: Params, dataset: str, count: int, root: Path, workers: int) -> dict[str, Any]:
     """Generate one dataset into ``root/<dataset>``, with its manifest ``root/meta/info.json``;
-    return its light rows."""
+    return its stats."""
     written = write_datasets(params, {dataset: count}, root, workers)
     atomic_write_json(root / MANIFEST, {"schema_version": keys.SCHEMA_VERSION, "datasets": written.manifest})
-    return written.light[dataset]
+    return written.stats[dataset]
 
 
-def dataset_stats(rows: list[dict]) -> dict[str, Any]:
-    """Per-category and per-family counts, diversity ratio and instruction-length histogram."""
-    instructions = [r[keys.INSTRUCTION] for r in rows]
-    lengths = Counter(len(s.split()) for s in instructions)
-    unique = len(set(instructions))
-    return {
-        "samples": len(rows),
-        "per_category": {c: sum(r[keys.CATEGORY] == c for r in rows) for c in CATEGORIES},
-        "per_family": dict(sorted(Counter(r[keys.FAMILY] for r in rows).items())),
-        "unique_instructions": unique,
-        "diversity_ratio": unique / max(len(rows), 1),
-        "unique_templates": len({r[keys.TEMPLATE_ID] for r in rows}),
-        "instruction_length_histogram": {str(n): lengths[n] for n in sorted(lengths)},
-        "mean_valid_steps": float(np.mean([r[keys.MASK].sum() for r in rows])) if rows else 0.0,
-    }
+def dataset_stats(rows: Sequence[dict]) -> dict[str, Any]:
+    """``DatasetStats`` of ``rows`` at once."""
+    stats = DatasetStats()
+    stats.update(rows)
+    return stats.result()
+
+
+# Measured on the committed params (1,540 samples in 143 MB), with a margin: the estimates
+# that ``check_resources`` compares with the free disk and memory before any work starts.
+DISK_BYTES_PER_SAMPLE = 100_000
+MEMORY_BYTES_PER_SAMPLE = 1_000_000  # a shard's rows, their table and its Parquet bytes, per worker
+
+
+def available_memory() -> int | None:
+    """``MemAvailable`` of ``/proc/meminfo`` in bytes; None where there is none."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_resources(params: Params, total: int, out: Path) -> None:
+    """Refuse, before any work, a generation whose estimated disk or memory cannot fit."""
+    parent = next(p for p in (Path(out).absolute(), *Path(out).absolute().parents) if p.exists())
+    need, free = total * DISK_BYTES_PER_SAMPLE, shutil.disk_usage(parent).free
+    if need > free:
+        raise UserError(
+            f"generate: {total} samples need about {need / 1e9:.1f} GB of disk, and {parent} has {free / 1e9:.1f} GB free; "
+            "lower data.num_samples or free some space"
+        )
+    memory, shard = available_memory(), min(params.data.shard_size, total)
+    need = min(params.data.workers, -(-total // max(shard, 1))) * shard * MEMORY_BYTES_PER_SAMPLE
+    if memory is not None and need > memory:
+        raise UserError(
+            f"generate: {params.data.workers} workers building shards of {shard} samples need about {need / 1e9:.1f} GB of memory, "
+            f"and {memory / 1e9:.1f} GB is available; lower data.shard_size or data.workers"
+        )
 
 
 def generation_info(params: Params, sizes: dict[str, int]) -> dict[str, Any]:
@@ -167,13 +231,14 @@ def generate(params: Params, out: Path) -> dict[str, Any]:
     start = time.perf_counter()
     sizes = dataset_sizes(params)
     counts = {name: n for name, n in sizes.items() if n}
+    check_resources(params, sum(sizes.values()), out)
     with replace_dir(out) as build:
         written = write_datasets(params, counts, build, params.data.workers)
-        stats = {name: dataset_stats(rows) for name, rows in written.light.items()}
-        atomic_write_json(build / "meta" / "stats.json", stats)
+        atomic_write_json(build / "meta" / "stats.json", written.stats)
         atomic_write_json(build / MANIFEST, {**generation_info(params, sizes), "datasets": written.manifest})
     seconds = time.perf_counter() - start
     total = sum(sizes.values())
+    stats = written.stats
     return {
         "samples": total,
         "workers": params.data.workers,

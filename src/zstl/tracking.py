@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import socket
 import sqlite3
 import subprocess
@@ -74,6 +75,16 @@ def default_uri(root: Path) -> str:
 
 def tracking_uri(root: Path | None = None) -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or default_uri(root or repo_root())
+
+
+def _say_where(root: Path) -> None:
+    """Outside a DVC project, the default store is the working directory's: say so."""
+    if not (root / "dvc.yaml").is_file():
+        print(
+            f"tracking: no dvc.yaml in {root} or above; the MLflow runs go to {root / 'mlflow.db'} and {root / 'mlartifacts'} "
+            "(set MLFLOW_TRACKING_URI to choose)",
+            file=sys.stderr,
+        )
 
 
 def namespace(stage: str) -> str:
@@ -380,6 +391,7 @@ def start_run(
     root = repo_root()
     uri = tracking_uri(root)
     if uri == default_uri(root):
+        _say_where(root)
         reroot(root)
     client = MlflowClient(tracking_uri=uri)
     commit = git_commit()

@@ -25,6 +25,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -48,6 +49,7 @@ from tqdm import tqdm
 from zstl import checkpoint, distributed, tracking
 from zstl.batches import Batch, BatchLoader, SplitData, load_split, unique_instructions
 from zstl.config import OptimConfig, Params, to_dict
+from zstl.atomic import output_lock
 from zstl.atomic import write_bytes as atomic_write_bytes
 from zstl.distributed import Context
 from zstl.errors import UserError
@@ -495,7 +497,7 @@ def run_job(
     trainer = build_trainer(model, cfg, len(loaders[0]), ctx, amp=job.amp, find_unused=find_unused)
     every = tracking.flatten(to_dict(job.params))
     try:
-        with tracking.start_run(
+        with output_lock(job.out) if ctx.is_main else contextlib.nullcontext(), tracking.start_run(
             job.stage, tracking.select(every, tracked), pipeline_params=every, datasets=datasets, enabled=ctx.is_main
         ) as run:
             total, trainable = parameter_counts(model)["all"]

@@ -26,9 +26,11 @@ from torch import Tensor, nn
 from zstl import keys
 from zstl.config import LidarConfig, VisionConfig
 from zstl.errors import UserError
+from zstl.inputs import load_tensors, read_bytes
 
 RESNET_CHANNELS = 512
 RESNET_STRIDE = 32
+MAX_WEIGHTS_BYTES = 1 << 30  # ResNet-18's weights are 45 MB in float32
 
 
 class Projection(nn.Module):
@@ -54,7 +56,10 @@ def _load_resnet_weights(resnet: nn.Module, path: str | Path) -> None:
             f"vision.weights: no such file {path}; set vision.weights to null (random init) "
             "or to a local ResNet-18 state-dict file"
         )
-    state = dict(torch.load(path, map_location="cpu", weights_only=True))
+    state = load_tensors(read_bytes(path, "vision.weights", MAX_WEIGHTS_BYTES), f"vision.weights {path}", "a ResNet-18 state dict")
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise UserError(f"vision.weights {path} is not a ResNet-18 state dict: it holds a {type(state).__name__} of other values")
+    state = dict(state)
     if state.get("conv1.weight") is not None and state["conv1.weight"].shape[1] != 1:
         state["conv1.weight"] = state["conv1.weight"].sum(dim=1, keepdim=True)
     missing, unexpected = resnet.load_state_dict(state, strict=False)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from zstl import keys
 from zstl.atomic import replace_dir, write_json
-from zstl.config import load_params
+from zstl.config import ConfigError, load_params
 from zstl.data import MANIFEST, read_table, split_indices, write_split
 
 
@@ -21,6 +21,12 @@ def run(params_path: Path, data: Path, out: Path, metrics: Path) -> dict:
     table = read_table(data)
     fractions = (params.split.train, params.split.val, params.split.test)
     parts = split_indices(len(table), fractions, params.seed)
+    empty = [name for name, idx in zip(keys.SPLITS, parts) if len(idx) == 0]
+    if empty:
+        raise ConfigError(
+            f"split: {', '.join(empty)} would hold no sample of the {len(table)} in {data}; training needs train and val "
+            f"and evaluate needs test: raise split.{empty[0]} or data.num_samples"
+        )
     with replace_dir(out) as build:
         manifest = {name: write_split(table, idx, build / name, params.data.shard_size) for name, idx in zip(keys.SPLITS, parts)}
         write_json(build / MANIFEST, {"schema_version": keys.SCHEMA_VERSION, "source": data.name, "datasets": manifest})
