@@ -6,6 +6,7 @@ stages:
       - src/zstl/sim
       - src/zstl/generation.py
       - src/zstl/data.py
+      - src/zstl/inputs.py
       - src/zstl/atomic.py
       - src/zstl/keys.py
       - src/zstl/kinematics.py
@@ -25,6 +26,7 @@ stages:
       - data/generated/main
       - src/zstl/stages/split.py
       - src/zstl/data.py
+      - src/zstl/inputs.py
       - src/zstl/atomic.py
     params:
       - seed
@@ -53,6 +55,7 @@ stages:
       - src/zstl/kinematics.py
       - src/zstl/execution.py
       - src/zstl/data.py
+      - src/zstl/inputs.py
       - src/zstl/sim
       - src/zstl/stages/train_embedding.py
     params:
@@ -86,6 +89,7 @@ stages:
       - src/zstl/kinematics.py
       - src/zstl/execution.py
       - src/zstl/data.py
+      - src/zstl/inputs.py
       - src/zstl/sim
       - src/zstl/stages/train_trajectory.py
     params:
@@ -138,6 +142,7 @@ stages:
       - src/zstl/execution.py
       - src/zstl/sim
       - src/zstl/data.py
+      - src/zstl/inputs.py
       - src/zstl/atomic.py
     params:
       - seed

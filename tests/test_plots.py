@@ -10,6 +10,7 @@ import pytest
 
 from eval_fixtures import evaluated, tiny_models  # noqa: F401  (fixtures)
 from zstl import plots
+from zstl.config import load_params
 from zstl.stages import plot as plot_stage
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -127,3 +128,17 @@ def test_case_masks() -> None:
     assert masks["corridor"].tolist() == [False, True, True]
     assert masks["cluttered"].tolist() == [False, False, True]
     assert masks["long_horizon"].tolist() == [True, False, False]  # the longest quarter
+
+
+def test_a_plot_that_fails_part_way_leaves_the_previous_plots(plotted: Path, evaluated: dict, tiny_dataset: dict[str, Path], monkeypatch) -> None:
+    from zstl import report
+
+    before = {p: p.read_bytes() for p in plotted.rglob("*") if p.is_file()}
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("the report failed after the figures were drawn")
+
+    monkeypatch.setattr(report, "report_markdown", fail)
+    with pytest.raises(RuntimeError, match="after the figures were drawn"):
+        plot_stage._draw(load_params(tiny_dataset["params"]), evaluated["eval"], plotted.parent / "logs", plotted)
+    assert {p: p.read_bytes() for p in plotted.rglob("*") if p.is_file()} == before

@@ -43,12 +43,17 @@ CASES = {  # figure number -> (case, title)
 }
 
 
-def save_png(fig: Figure, path: Path, dpi: int) -> None:
-    """Write ``fig`` as PNG atomically and close it."""
+def png_bytes(fig: Figure, dpi: int) -> bytes:
+    """``fig`` as PNG bytes; the figure is closed."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
-    atomic_write_bytes(Path(path), buf.getvalue())
+    return buf.getvalue()
+
+
+def save_png(fig: Figure, path: Path, dpi: int) -> None:
+    """Write ``fig`` as PNG atomically and close it."""
+    atomic_write_bytes(Path(path), png_bytes(fig, dpi))
 
 
 # ----- training curves ----------------------------------------------------------------

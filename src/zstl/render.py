@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -13,6 +14,7 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Circle, Ellipse, Polygon  # noqa: E402
 
 from zstl import keys  # noqa: E402
+from zstl.atomic import write_bytes  # noqa: E402
 from zstl.data import scene_at  # noqa: E402
 from zstl.sim.scene import Scene  # noqa: E402
 from zstl.sim.sensors import denormalize_ranges, lidar_angles  # noqa: E402
@@ -89,6 +91,7 @@ def render_sample(data: dict, i: int, arena_size: float, radius: float, max_rang
     cam.set_title("depth (near = dark)", fontsize=9)
     cam.axis("off")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
+    write_bytes(Path(out), buf.getvalue())

@@ -5,8 +5,9 @@ model's and the blind baseline's per-category test metrics, drawn by ``dvc plots
 ``--out``/report.md, which shows every figure and the metrics against the paper's
 numbers, and ``--out``/dvc_plots_template.html, the page that ``dvc plots show`` fills
 (``.dvc/config`` names it) with its charting libraries inlined, so that the charts draw
-offline. Each file is written atomically; figures of an earlier run that this run does
-not draw are removed. One MLflow stage run (``zstl.tracking``) keeps the report and the
+offline. Everything is drawn in memory first and then written together, so a failure
+leaves ``--out`` as it was; figures of an earlier run that this run does not draw are
+removed. One MLflow stage run (``zstl.tracking``) keeps the report and the
 figures as artifacts.
 """
 
@@ -18,7 +19,7 @@ from typing import Any
 
 from zstl import plots, report, tracking, vega_offline
 from zstl.config import Params, load_params, to_dict
-from zstl.atomic import write_bytes as atomic_write_bytes
+from zstl.atomic import write_files
 from zstl.errors import UserError
 from zstl.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
 
@@ -59,20 +60,20 @@ def run(params_path: Path, eval: Path, logs: Path, out: Path) -> dict[str, str]:
 
 
 def _draw(params: Params, eval: Path, logs: Path, out: Path) -> dict[str, str]:
+    """Every file is made in memory first, then all are written together (``atomic.write_files``)
+    and stale figures removed: a failure while drawing changes nothing in ``out``."""
     summary, predictions = _read_eval(eval)
     summary["data"] = _data_section(logs)
     training_logs = {name: plots.read_log(logs / file) for name, file in LOGS.items()}
     jobs = plots.figure_jobs(summary, predictions, training_logs, params.plot.gallery_per_category)
     figures_dir = out / "figures"
-    for name, (_, draw) in jobs.items():
-        plots.save_png(draw(), figures_dir / name, params.plot.dpi)
+    files = {figures_dir / name: plots.png_bytes(draw(), params.plot.dpi) for name, (_, draw) in jobs.items()}
+    files[out / "per_category.csv"] = plots.per_category_table(summary["trajectory"]).to_csv(index=False).encode()
+    files[out / DVC_PLOTS_TEMPLATE] = vega_offline.offline_template().encode()
+    markdown = report.report_markdown(summary, {caption: f"figures/{name}" for name, (caption, _) in jobs.items()})
+    files[out / "report.md"] = markdown.encode()
+    write_files(files)
     for stale in set(p.name for p in figures_dir.glob("*.png")) - set(jobs):
         (figures_dir / stale).unlink()
-    atomic_write_bytes(
-        out / "per_category.csv", plots.per_category_table(summary["trajectory"]).to_csv(index=False).encode()
-    )
-    vega_offline.write_template(out / DVC_PLOTS_TEMPLATE)
-    markdown = report.report_markdown(summary, {caption: f"figures/{name}" for name, (caption, _) in jobs.items()})
-    atomic_write_bytes(out / "report.md", markdown.encode())
     print(f"plot: {len(jobs)} figures and {out / 'report.md'}")
     return {name: str(figures_dir / name) for name in jobs}
