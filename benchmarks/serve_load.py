@@ -13,7 +13,8 @@ own keep-alive connection. Prints the machine's load average first (the figures 
 comparable at a like load), then per number of clients requests/s, p50 and p95 latency in
 ms, the number of errors (any answer but 200 with one plan) and the server's CPU time per
 request (all its processes); then stops the server with SIGTERM to its process group and
-reports how long it took to go. ``--workers`` is ``mlflow models serve -w``: one per core.
+reports how long it took to go (``UVICORN_TIMEOUT_GRACEFUL_SHUTDOWN`` is 2 s unless set).
+``--workers`` is ``mlflow models serve -w``: one per core.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ def start_server(uri: str, port: int, workers: int, tracking_uri: str, log: Path
     command = [str(mlflow_cli), "models", "serve", "-m", uri, "--env-manager", "local", "-h", HOST, "-p", str(port)]
     command += ["-w", str(workers)]
     env = {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri, "MLFLOW_DISABLE_TELEMETRY": "true"}
+    env.setdefault("UVICORN_TIMEOUT_GRACEFUL_SHUTDOWN", "2")  # uvicorn reads UVICORN_* options from its environment
     with open(log, "w") as out:
         server = subprocess.Popen(command, env=env, stdout=out, stderr=out, start_new_session=True)
     deadline = time.monotonic() + START_S

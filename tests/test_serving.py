@@ -233,7 +233,7 @@ def test_the_planner_serves_plans_and_clear_errors(store: dict, tmp_path: Path) 
     url = f"http://127.0.0.1:{port}"
     mlflow_cli = Path(sys.executable).with_name("mlflow")
     command = [str(mlflow_cli), "models", "serve", "-m", URI, "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port)]
-    env = {**os.environ, "MLFLOW_TRACKING_URI": store["uri"]}
+    env = {**os.environ, "MLFLOW_TRACKING_URI": store["uri"], "UVICORN_TIMEOUT_GRACEFUL_SHUTDOWN": "2"}
     stderr = tmp_path / "serve.err"
     with open(stderr, "w") as err:
         server = subprocess.Popen(command, env=env, cwd=tmp_path, stdout=err, stderr=err, start_new_session=True)
@@ -261,7 +261,8 @@ def test_the_planner_serves_plans_and_clear_errors(store: dict, tmp_path: Path) 
 
 def _check_sigterm_stops(server: subprocess.Popen) -> None:
     """SIGTERM to the ``mlflow`` process alone: its uvicorn worker, started with PR_SET_PDEATHSIG,
-    gets SIGTERM when it dies, and the whole process group is gone within ``SIGTERM_S``."""
+    gets SIGTERM when it dies, and the whole process group is gone within ``SIGTERM_S``
+    (``UVICORN_TIMEOUT_GRACEFUL_SHUTDOWN`` cuts requests still running after 2 s)."""
     os.kill(server.pid, signal.SIGTERM)
     deadline = time.monotonic() + SIGTERM_S
     while _group_alive(server.pid) and time.monotonic() < deadline:

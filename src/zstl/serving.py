@@ -26,6 +26,11 @@ MLflow's scoring server reads and parses the whole request body before the model
 it, and has no setting that caps its size: these bounds cap the planner's work (so an
 abandoned request holds a CPU for a bounded time), not the server's parsing.
 
+Stopping: with ``--env-manager local``, ``mlflow models serve`` runs ``bash -c "exec uvicorn
+..."`` as its child with ``PR_SET_PDEATHSIG`` = SIGTERM, so SIGTERM to the ``mlflow`` process
+reaches uvicorn (and, with ``-w N``, its workers) as well. uvicorn then waits for running
+requests; ``UVICORN_TIMEOUT_GRACEFUL_SHUTDOWN=2`` in the server's environment cuts them after 2 s.
+
 ``publish`` logs the model to a run and registers a version of ``zstl-planner`` with the
 alias ``candidate``. Where the artifact store is a local directory, the logged ``best.pt``
 is then a hard link to the checkpoint, so its bytes are stored once.
