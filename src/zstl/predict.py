@@ -276,15 +276,12 @@ def check_finite(planned: Plan, checkpoint: str) -> None:
 
 
 def inference_policy(model: torch.nn.Module) -> Policy:
-    """``model_policy(model)`` for repeated planning: a bfloat16 depth backbone gets its convolution
-    weights cast to bfloat16 once, instead of by autocast at every call (autocast keeps no cast of
-    weights that need no gradient). The cast is the one autocast makes, so the plans are the same
-    bit for bit; ``model`` is changed in place and is for inference only from then on."""
+    """``model_policy(model)`` for repeated planning: a bfloat16 depth backbone is cast once
+    (``DepthEncoder.cast_for_inference``), the plans the same bit for bit; ``model`` is for
+    inference only from then on."""
     depth = getattr(model, "depth", None)
-    if getattr(depth, "cpu_bf16", False):
-        for conv in depth.backbone.modules():
-            if isinstance(conv, torch.nn.Conv2d):
-                conv.weight = torch.nn.Parameter(conv.weight.detach().to(torch.bfloat16), requires_grad=False)
+    if hasattr(depth, "cast_for_inference"):
+        depth.cast_for_inference()
     return model_policy(model)
 
 

@@ -119,6 +119,19 @@ class DepthEncoder(nn.Module):
                 return self.backbone(depth).float()
         return self.backbone(depth)
 
+    def cast_for_inference(self) -> None:
+        """Cast a bfloat16 backbone's convolution weights to bfloat16 once, for repeated inference.
+
+        Autocast keeps no cast of weights that need no gradient, so it casts them again at every
+        call (about 8 ms a plan on 2 cores). The cast is the one autocast makes: the features
+        are the same bit for bit. The encoder is for inference only afterwards.
+        """
+        if not self.cpu_bf16:
+            return
+        for conv in self.backbone.modules():
+            if isinstance(conv, nn.Conv2d):
+                conv.weight = nn.Parameter(conv.weight.detach().to(torch.bfloat16), requires_grad=False)
+
     def batch_feature_map(self, batch: Mapping[str, Any]) -> Tensor:
         if "depth_features" in batch:
             return batch["depth_features"]
