@@ -8,6 +8,11 @@ by the LiDAR-only safety filter (``zstl.safety``, on by default from ``safety.en
 and printed as JSON, and optionally drawn. ``scene_sample``, ``plan`` and ``summary`` are
 the steps for one sample; ``zstl.serving`` serves the same steps as an MLflow model.
 
+``Planner`` is the command without its I/O: a checkpoint loaded once, ``Planner.predict``
+the checks and steps of one run, ``Planner.plan`` the printed dict for a scene given as a
+file or as a dict (checked as a file's contents are, by ``check_scene_object``).
+``zstl.plan`` plans with a ``cached_planner``: one load per checkpoint file and content.
+
 Scene file: the scene fields of ``sim.scene_json`` and::
 
       "start":    [x, y, theta],                  required: the robot's pose
@@ -42,7 +47,10 @@ is screened or executed, and the output is strict JSON: it can never print ``NaN
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,15 +58,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from zstl import keys, metrics
-from zstl.checkpoint import model_from, read_checkpoint
+from zstl import DEFAULT_CHECKPOINT, keys, metrics
+from zstl.checkpoint import checkpoint_path, digest_path, model_from, read_checkpoint
 from zstl.config import Params, PredictConfig
 from zstl.data import load as load_data
 from zstl.data import scene_at
 from zstl.errors import UserError
 from zstl.evaluation.trajectory import position_spread
 from zstl.execution import Plan, execute_plan, steps_mask
-from zstl.inputs import MIB, parse_json, read_text
+from zstl.inputs import MIB, parse_json, read_bytes, read_text
 from zstl.kinematics import execute
 from zstl.models.text import load_tokenizer
 from zstl.policy import Observation, Policy, history_poses, model_policy, sense
@@ -71,6 +79,7 @@ INPUT_FIELDS = (*SCENE_FIELDS, "start", "approach")
 PRIMITIVE_FIELDS = ("segments", "walls", "boxes", "circles")
 MAX_WORDS = 30
 MAX_SCENE_BYTES = MIB  # a scene of predict.max_primitives (500) primitives is some tens of KB
+CACHED_PLANNERS = 4  # each holds a model (~100 MB with MiniLM)
 
 
 # ----- the scene ----------------------------------------------------------------------
@@ -86,10 +95,15 @@ def parse_scene_json(text: str, where: str) -> dict[str, Any]:
     size = len(text.encode("utf-8", "surrogatepass"))
     if size > MAX_SCENE_BYTES:
         raise UserError(f"{where} is {size} bytes long; a scene may have at most {MAX_SCENE_BYTES}")
-    obj = parse_json(text, where)
+    return check_scene_object(parse_json(text, where), where)
+
+
+def check_scene_object(obj: Any, where: str) -> dict[str, Any]:
+    """``obj`` if it is a scene object of known fields with a start; ``where`` names it in errors.
+    A parsed JSON text, or a dict of the same lists and numbers (``zstl.plan``)."""
     if not isinstance(obj, dict):
         raise UserError(f"{where}: the scene must be a JSON object with the fields {list(INPUT_FIELDS)}")
-    unknown = sorted(set(obj) - set(INPUT_FIELDS))
+    unknown = sorted(map(str, set(obj) - set(INPUT_FIELDS)))  # str: a dict's keys need not be
     if unknown:
         raise UserError(f"{where}: unknown field(s) {', '.join(unknown)}; allowed: {', '.join(INPUT_FIELDS)}")
     if "start" not in obj:
@@ -243,9 +257,11 @@ def _check_sources(scene: Path | None, data: Path | None, sample_id: str | None)
         raise UserError("--sample-id goes with --data, not with --scene")
 
 
-def _safety_flag(safety: str | None, params: Params) -> bool:
+def _safety_flag(safety: str | bool | None, params: Params) -> bool:
     if safety is None:
         return params.safety.enabled
+    if isinstance(safety, bool):
+        return safety
     if safety not in ("on", "off"):
         raise UserError(f"--safety must be on or off, got {safety!r}")
     return safety == "on"
@@ -343,6 +359,108 @@ def summary(text: str, sample: dict[str, Any], planned: Planned, params: Params)
     }
 
 
+@dataclass(frozen=True)
+class Prediction:
+    """One run of ``zstl predict``: the checked instruction, the sample, its plan, and the printed dict."""
+
+    text: str
+    sample: dict[str, Any]
+    planned: Planned
+    summary: dict[str, Any]
+
+
+class _LazyPolicy:
+    """A checkpoint's ``inference_policy``, its model built on the first call."""
+
+    def __init__(self, state: dict[str, Any], params: Params) -> None:
+        self._state, self._params, self._policy = state, params, None
+
+    def __call__(self) -> Policy:
+        if self._policy is None:
+            self._policy = inference_policy(model_from(self._state, self._params))
+            self._state = None  # the weights live in the model now
+        return self._policy
+
+
+class Planner:
+    """A trajectory checkpoint ready to plan: its params and tokenizer read at once, the model
+    built on the first plan, so that bad input is refused before it is built.
+
+    Args:
+        checkpoint: a ``train-trajectory`` ``--out`` directory (its ``best.pt``) or a checkpoint
+            file; errors name it as given.
+    """
+
+    def __init__(self, checkpoint: Path | str = DEFAULT_CHECKPOINT) -> None:
+        self.checkpoint = str(checkpoint)
+        state, self.params = read_checkpoint(checkpoint, "trajectory")
+        self.tokenizer = load_tokenizer(self.params.text.model)
+        self.policy = _LazyPolicy(state, self.params)
+
+    def predict(
+        self,
+        instruction: str,
+        scene: Path | str | dict[str, Any] | None = None,
+        data: Path | None = None,
+        sample_id: str | None = None,
+        safety: str | bool | None = None,
+    ) -> Prediction:
+        """``zstl predict`` for a scene (a file, or a dict checked as a file's contents) or the
+        stored sample ``sample_id`` of dataset ``data``; every input is checked before the model is built."""
+        text = checked_instruction(instruction, self.params, self.tokenizer)
+        use_safety = _safety_flag(safety, self.params)
+        if data is None:
+            check_scene_context(self.params, self.checkpoint)
+            sample = _scene_sample(scene, self.params)
+        else:
+            sample = _dataset_sample(data, sample_id, self.params.lidar.context, self.params.data.arena_size)
+        planned = plan(self.policy(), self.params, sample, text, use_safety, self.checkpoint)
+        return Prediction(text, sample, planned, summary(text, sample, planned, self.params))
+
+    def plan(self, scene: Path | str | dict[str, Any], instruction: str, *, safety: bool | None = None) -> dict[str, Any]:
+        """The dict ``zstl predict --scene`` prints (see ``zstl.plan``)."""
+        if not isinstance(scene, (dict, str, os.PathLike)):
+            raise TypeError(f"scene must be a dict or the path of a scene JSON file, got {type(scene).__name__}")
+        if not isinstance(instruction, str):
+            raise TypeError(f"instruction must be a str, got {type(instruction).__name__}")
+        return self.predict(instruction, scene=scene, safety=safety).summary
+
+
+def _scene_sample(scene: Path | str | dict[str, Any], params: Params) -> dict[str, Any]:
+    """``scene_sample`` of a scene dict (named "scene" in errors, as served) or of a scene file."""
+    if isinstance(scene, dict):
+        return scene_sample(check_scene_object(scene, "scene"), params, "scene")
+    return scene_sample(_read_json(Path(scene)), params, str(Path(scene)))
+
+
+def cached_planner(checkpoint: Path | str = DEFAULT_CHECKPOINT) -> Planner:
+    """A ``Planner`` for ``checkpoint``, loaded once per resolved path and content: a checkpoint
+    retrained (a new SHA-256 file) or changed since is loaded again. The ``CACHED_PLANNERS`` used
+    last stay loaded (``_loaded_planner.cache_clear()`` frees them)."""
+    path = checkpoint_path(checkpoint).resolve()
+    stamp = _stamp(path)
+    if stamp is None:  # missing or unreadable: refused by read_checkpoint as zstl predict refuses it
+        return Planner(checkpoint)
+    planner = copy.copy(_loaded_planner(path, stamp))  # one model, shared by the copies
+    planner.checkpoint = str(checkpoint)  # errors name it as this call gives it
+    return planner
+
+
+def _stamp(path: Path) -> tuple[bytes, int, int] | None:
+    """The checkpoint's SHA-256 file, and its own size and modification time (a file changed
+    without its hash is read again, and refused); None where either can't be read."""
+    try:
+        stat = path.stat()
+        return read_bytes(digest_path(path), "SHA-256 file", 64 * 1024), stat.st_size, stat.st_mtime_ns
+    except (OSError, UserError):
+        return None
+
+
+@functools.lru_cache(maxsize=CACHED_PLANNERS)
+def _loaded_planner(path: Path, stamp: tuple[bytes, int, int]) -> Planner:
+    return Planner(path)  # stamp is the cache's key only
+
+
 def run(
     checkpoint: Path,
     scene: Path | None,
@@ -353,25 +471,18 @@ def run(
     safety: str | None = None,
 ) -> dict:
     _check_sources(scene, data, sample_id)
-    state, params = read_checkpoint(checkpoint, "trajectory")
-    text = checked_instruction(instruction, params, load_tokenizer(params.text.model))
-    use_safety = _safety_flag(safety, params)
-    if scene is not None:
-        check_scene_context(params, checkpoint)
-        sample = scene_sample(_read_json(scene), params, str(scene))
-    else:
-        sample = _dataset_sample(data, sample_id, params.lidar.context, params.data.arena_size)
-    planned = plan(inference_policy(model_from(state, params)), params, sample, text, use_safety, str(checkpoint))
-    result = summary(text, sample, planned, params)
+    planner = Planner(checkpoint)  # one plan per process: nothing to cache
+    prediction = planner.predict(instruction, scene, data, sample_id, safety)
     if png is not None:
-        _draw(png, sample, text, planned, params)
-    print(json.dumps(result, allow_nan=False))
-    return result
+        _draw(png, prediction, planner.params)
+    print(json.dumps(prediction.summary, allow_nan=False))
+    return prediction.summary
 
 
-def _draw(png: Path, sample: dict, text: str, planned: Planned, params: Params) -> None:
+def _draw(png: Path, prediction: Prediction, params: Params) -> None:
     from zstl.plots import plan_figure, save_png  # matplotlib loads only when a figure is asked for
 
+    sample, text, planned = prediction.sample, prediction.text, prediction.planned
     world, screened, mu = params.data, planned.screened, planned.plan.mu
     executed = steps_mask(planned.plan.stop, mu.shape[1], mu.dtype)
     cov = position_spread(mu, planned.plan.log_var, planned.start, executed, world)[0]
