@@ -3,6 +3,9 @@ process and through ``mlflow models serve``; its checkpoint is stored once; bad 
 
 from __future__ import annotations
 
+import ast
+import hashlib
+import importlib.metadata
 import json
 import os
 import signal
@@ -20,12 +23,15 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+import yaml
 from mlflow.exceptions import MlflowException
 from mlflow.pyfunc import scoring_server
 from mlflow.tracking import MlflowClient
+from packaging.utils import canonicalize_name
 
+from card_fixtures import example_headline, example_summary
 from eval_fixtures import tiny_models  # noqa: F401  (fixture)
-from zstl import keys, predict, serving
+from zstl import keys, model_card, predict, serving, tracking
 from zstl.checkpoint import BEST
 from zstl.cli import main
 from zstl.errors import UserError
@@ -50,19 +56,25 @@ SIGTERM_S = 10  # the server and its worker are gone this soon after SIGTERM to 
 
 
 @pytest.fixture(scope="module")
-def store(tiny_models: dict, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
-    """A sqlite tracking store with the tiny trajectory model published in it; MLflow's global
+def store(tiny_models: dict, tiny_dataset: dict, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
+    """A sqlite tracking store with the tiny trajectory model published in it, documented with the
+    example summary and headline, from a run that logged the tiny test split; MLflow's global
     tracking and registry URIs are restored afterwards."""
     root = tmp_path_factory.mktemp("mlflow")
     uri = f"sqlite:///{root}/mlflow.db"
     client = MlflowClient(tracking_uri=uri, registry_uri=uri)
     experiment = client.create_experiment("zstl", artifact_location=(root / "mlartifacts").as_uri())
-    run = client.create_run(experiment)
+    run = client.create_run(experiment, tags={"git_commit": "c0ffee" * 6 + "0000"})
+    test_split = tracking.dataset_input("test", tiny_dataset["split"] / "test", "testing", tiny_dataset["root"])
+    client.log_inputs(run.info.run_id, datasets=[test_split])
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(mlflow.tracking._tracking_service.utils, "_tracking_uri", None)
         patch.setattr(mlflow.tracking._model_registry.utils, "_registry_uri", None)
-        version = serving.publish(client, run.info.run_id, tiny_models["trajectory"], uri)
-        yield {"uri": uri, "client": client, "run": run.info.run_id, "version": version, "root": root}
+        version = serving.publish(
+            client, run.info.run_id, tiny_models["trajectory"], uri,
+            summary=example_summary(), headline=example_headline(), training_data=tiny_dataset["split"] / "train",
+        )  # fmt: skip
+        yield {"uri": uri, "client": client, "run": run.info.run_id, "version": version, "root": root, "data": tiny_dataset}
 
 
 def _frame(*rows: tuple[object, str]) -> pd.DataFrame:
@@ -176,6 +188,111 @@ def test_a_model_that_cannot_plan_for_scenes_is_not_logged(store: dict, tiny_mod
     with pytest.raises(UserError, match="lidar.context=future"):
         serving.log_planner(client, store["run"], tiny_models["future"])
     assert len(client.search_logged_models([client.get_run(store["run"]).info.experiment_id])) == len(before)
+
+
+# ----- a self-contained, documented model ------------------------------------------------
+
+NOT_FOR_PLANNING = ("dvc", "matplotlib", "vl-convert-python", "zstl")
+
+
+def _logged_dir(store: dict) -> Path:
+    logged = store["client"].get_logged_model(store["version"].source.removeprefix("models:/"))
+    return serving.local_directory(logged.artifact_location)
+
+
+def test_the_logged_model_carries_its_code_and_pins_its_requirements(store: dict) -> None:
+    directory = _logged_dir(store)
+    pins = dict(line.split("==") for line in (directory / "requirements.txt").read_text().split())
+    assert pins == {name: importlib.metadata.version(name) for name in serving.PLANNING_DISTRIBUTIONS}
+    assert not set(pins) & set(NOT_FOR_PLANNING) and "mlflow" not in pins  # mlflow-skinny: no server, no matplotlib
+    flavor = yaml.safe_load((directory / "MLmodel").read_text())["flavors"]["python_function"]
+    code = directory / flavor["code"] / "zstl"
+    assert (code / "serving.py").read_text() == Path(serving.__file__).read_text()
+    assert (code / "model_card.py").is_file() and not list(code.rglob("__pycache__"))
+
+
+def _module_imports(path: Path) -> set[str]:
+    """The top-level names a module imports when it is imported: its imports outside functions and classes."""
+    found, pending = set(), list(ast.parse(path.read_text()).body)
+    while pending:
+        node = pending.pop()
+        if isinstance(node, ast.Import):
+            found.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.add(node.module.split(".")[0])
+        elif not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            pending.extend(ast.iter_child_nodes(node))
+    return found
+
+
+PLAN_IN_A_FRESH_INTERPRETER = """
+import json, sys
+import mlflow.pyfunc
+from mlflow.models import Model
+model = mlflow.pyfunc.load_model(sys.argv[1])
+model.predict(Model.load(sys.argv[1]).load_input_example(sys.argv[1]))
+files = {name: getattr(module, "__file__", None) for name, module in sys.modules.items() if name.startswith("zstl.")}
+zstl = {name: file for name, file in files.items() if file}  # not the namespace packages
+print(json.dumps({"modules": sorted({name.split(".")[0] for name in sys.modules}), "zstl": zstl}))
+"""
+
+
+def test_planning_imports_its_requirements_and_no_dvc_plotting_or_vega(store: dict, tmp_path: Path) -> None:
+    """A fresh interpreter loads the logged model and plans: zstl comes from the model's code, no
+    module of dvc, matplotlib or vl-convert is imported, and every distribution that a loaded
+    zstl module imports is a requirement."""
+    directory = _logged_dir(store)
+    done = subprocess.run(
+        [sys.executable, "-c", PLAN_IN_A_FRESH_INTERPRETER, str(directory)], capture_output=True, text=True, cwd=tmp_path, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    answer = json.loads(done.stdout.splitlines()[-1])
+    assert not {"dvc", "dvc_data", "matplotlib", "vl_convert"} & set(answer["modules"])
+    assert all(Path(file).is_relative_to(directory / "code") for file in answer["zstl"].values())
+    owners = importlib.metadata.packages_distributions()
+    required = {canonicalize_name(name) for name in serving.PLANNING_DISTRIBUTIONS}
+    for name, file in answer["zstl"].items():
+        for top in _module_imports(Path(file)) - set(sys.stdlib_module_names) - {"zstl", "__future__"}:
+            assert {canonicalize_name(d) for d in owners.get(top, [top])} & required, f"{name} imports {top}"
+
+
+def test_the_version_is_described_by_its_model_card_and_tagged(store: dict, tiny_models: dict) -> None:
+    client, version = store["client"], store["version"]
+    registered = client.get_registered_model(serving.MODEL_NAME)
+    assert registered.description == serving.MODEL_DESCRIPTION
+    card = (_logged_dir(store) / model_card.CARD_FILE).read_text()
+    assert version.description.startswith(card) and f"{model_card.CARD_FILE}`." in version.description
+    assert "| test, open loop | pose success (%) | 65.5 | 57.9–72.3 | 165 |" in card
+    tags = client.get_model_version(serving.MODEL_NAME, version.version).tags
+    assert tags["eval/test.pose_success"] == "65.45" and tags["eval/embedding.zero_shot_acc"] == "91.52"
+    assert tags["eval/safety.collision_free"] == "100"
+    data = store["data"]
+    assert tags["zstl.data.train"] == tracking.dvc_hash(data["split"] / "train") != tags["zstl.data.test"]
+    assert tags["zstl.data.test"] == tracking.dvc_hash(data["split"] / "test")
+    assert tags["zstl.git_commit"] == "c0ffee" * 6 + "0000"
+    state, params = serving.read_checkpoint(tiny_models["trajectory"], "trajectory")
+    assert tags["zstl.params_sha256"] == hashlib.sha256(serving.params_json(params).encode()).hexdigest()
+    assert tags["zstl.checkpoint_sha256"] == (tiny_models["trajectory"] / f"{BEST}.sha256").read_text().split()[0]
+    for key in ("zstl.git_commit", "zstl.params_sha256", "zstl.checkpoint_sha256"):
+        assert f"* {key}: `{tags[key]}`" in card
+    assert f"| train | `{tags['zstl.data.train']}` |" in card
+
+
+def test_the_report_is_linked_from_the_version_its_alias_points_at(store: dict, tmp_path: Path) -> None:
+    client = store["client"]
+    run = client.create_run(client.get_run(store["run"]).info.experiment_id)
+    (tmp_path / "report.md").write_text("# report\n")
+    client.log_artifact(run.info.run_id, str(tmp_path / "report.md"))
+    linked = serving.link_report(client, run.info.run_id, "report.md", serving.ALIAS)
+    assert linked.version == client.get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS).version
+    uri = linked.tags[serving.REPORT_TAG]
+    assert uri == f"{run.info.artifact_uri}/report.md"
+    assert Path(serving.local_directory(uri)).read_text() == "# report\n"
+    assert serving.link_report(client, run.info.run_id, "report.md", "no-such-alias") is None
+    empty = f"sqlite:///{tmp_path / 'empty.db'}"
+    elsewhere = MlflowClient(tracking_uri=empty, registry_uri=empty)  # no zstl-planner registered there
+    experiment = elsewhere.create_experiment("zstl", artifact_location=(tmp_path / "artifacts").as_uri())
+    assert serving.link_report(elsewhere, elsewhere.create_run(experiment).info.run_id, "report.md") is None
 
 
 def _free_port() -> int:

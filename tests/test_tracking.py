@@ -101,6 +101,37 @@ def test_stages_of_one_pipeline_nest_in_one_pipeline_run(repo):
     assert runs["evaluate"][0].data.metrics == {"eval/test.pose_success": 67.5}
 
 
+def test_the_experiment_and_its_runs_are_described(repo):
+    with tracking.start_run("evaluate", {}):
+        pass
+    client = _client(repo)
+    experiment = client.get_experiment_by_name(tracking.EXPERIMENT)
+    assert experiment.tags[tracking.NOTE_TAG] == tracking.EXPERIMENT_NOTE
+    runs = _runs(client)
+    for stage in ("pipeline", "evaluate"):
+        assert runs[stage][0].data.tags[tracking.NOTE_TAG] == tracking.STAGE_NOTES[stage]
+    client.set_experiment_tag(experiment.experiment_id, tracking.NOTE_TAG, "edited in the UI")
+    assert tracking.experiment_id(client) == experiment.experiment_id
+    assert client.get_experiment(experiment.experiment_id).tags[tracking.NOTE_TAG] == "edited in the UI"  # kept
+
+
+def test_the_runs_page_is_opened_in_the_model_training_workflow():
+    """MLflow 3.18's UI takes the workflow (GenAI or model training) from the URL's ``workflowType``,
+    else from the browser's choice (``mlflow.workflowType``, GenAI at first), not from the experiment's
+    ``mlflow.experimentKind``: ``runs_url`` names it."""
+    assert tracking.runs_url("7") == "http://127.0.0.1:5000/#/experiments/7/runs?workflowType=machine_learning"
+    assert tracking.runs_url("7", "http://host:8080/") == "http://host:8080/#/experiments/7/runs?workflowType=machine_learning"
+    import mlflow
+
+    bundles = list((Path(mlflow.__file__).parent / "server" / "js" / "build" / "static" / "js").glob("main.*.js"))
+    if not bundles:
+        pytest.skip("this MLflow has no UI build")
+    ui = bundles[0].read_text(errors="replace")
+    if '"mlflow.workflowType"' not in ui:
+        pytest.skip("this MLflow's UI has no workflow switch")
+    assert 'get("workflowType")' in ui and f'MACHINE_LEARNING="{tracking.WORKFLOW}"' in ui
+
+
 def test_the_pipeline_is_the_nearest_dvc_ancestor(tmp_path):
     """A process under a program named ``dvc`` (as ``dvc repro`` runs a stage: dvc -> shell ->
     zstl) finds that program's pid; one under no dvc finds itself."""

@@ -5,16 +5,19 @@
   sets it (``dvc exp run --temp`` and ``--queue`` point it at the parent repo, so
   their runs land in the same database), else the nearest directory above the
   working directory that holds ``dvc.yaml``, else the working directory.
-* The experiment ``zstl`` keeps its artifacts in ``<repo root>/mlartifacts`` and is
-  tagged as a model-development experiment, so the UI opens on its runs. A copied or
+* The experiment ``zstl`` keeps its artifacts in ``<repo root>/mlartifacts``, has a
+  description (``mlflow.note.content``) and is tagged as a model-development experiment
+  (``mlflow.experimentKind``). MLflow 3.18's UI does not read that tag to choose a page: it
+  opens an experiment in the workflow of its sidebar's switch (GenAI, in a fresh browser),
+  which the URL's ``workflowType`` overrides; ``runs_url`` is the runs page's. A copied or
   moved repo's store is re-rooted (``reroot``) before its first run writes anything,
   so it never writes into the checkout it was copied from.
 * One **pipeline run** per pipeline execution: every stage run by the same ``dvc repro``
   or ``dvc exp run`` process (its nearest ``dvc`` ancestor) is a nested run of it. It
   is named by ``DVC_EXP_NAME``, else ``workspace``, holds every param, and gets the
   headline metrics that ``evaluate`` logs.
-* One **stage run** per stage execution, tagged with the git commit, the experiment
-  name and the stage; its params (flattened: ``embedding.pairs.text-depth``); its
+* One **stage run** per stage execution, described (``STAGE_NOTES``), tagged with the git
+  commit, the experiment name and the stage; its params (flattened: ``embedding.pairs.text-depth``); its
   metrics namespaced by the stage (``trajectory/val_total``, ``eval/test.pose_success``);
   its datasets (``mlflow.log_input``) with the DVC hash of each as the digest; system
   metrics (``system/...``) when psutil is installed.
@@ -26,7 +29,8 @@
   whose process is gone is ended.
 * MLflow telemetry is off (``MLFLOW_DISABLE_TELEMETRY``).
 
-Open the UI with ``mlflow ui --backend-store-uri sqlite:///mlflow.db`` at the repo root.
+Open the UI with ``mlflow ui --backend-store-uri sqlite:///mlflow.db`` at the repo root, then
+``http://127.0.0.1:5000/#/experiments/<id>/runs?workflowType=machine_learning`` (``runs_url``).
 """
 
 from __future__ import annotations
@@ -51,7 +55,27 @@ from mlflow.tracking import MlflowClient  # noqa: E402
 EXPERIMENT = "zstl"
 ARTIFACTS = "mlartifacts"
 WORKSPACE = "workspace"  # the pipeline run's name outside a DVC experiment
-KIND_TAG, KIND = "mlflow.experimentKind", "custom_model_development"  # the UI opens on runs, not traces
+KIND_TAG, KIND = "mlflow.experimentKind", "custom_model_development"  # model training, not GenAI traces
+NOTE_TAG = "mlflow.note.content"  # the description the UI shows for an experiment or a run
+WORKFLOW = "machine_learning"  # the UI's "Model training" workflow, as its URLs name it
+EXPERIMENT_NOTE = (
+    "The zstl pipeline (DVC): one pipeline run per `dvc repro` or `dvc exp run`, named after the DVC experiment, "
+    "with every param and the headline metrics; its stages are nested runs. The planner that evaluate registers "
+    "is `zstl-planner`."
+)
+STAGE_NOTES = {
+    "pipeline": "One execution of the pipeline: every param of params.yaml, the git commit, the headline metrics "
+    "of evaluate; its stages are its nested runs.",
+    "train-embedding": "Embedding mode: four encoders (depth, LiDAR, text, action) aligned with symmetric InfoNCE "
+    "on the train split, validated on val; per-epoch curves and CSV. The checkpoint is DVC's.",
+    "train-trajectory": "Trajectory mode: the planner (per-step Gaussian velocity commands and a stop head) trained "
+    "on the train split, validated on val; per-epoch curves and CSV. The checkpoint is DVC's (tag zstl.checkpoint).",
+    "evaluate": "The planner and the embedding evaluated on val, test, zs_instructions and zs_layouts, open and "
+    "closed loop, with no ground-truth length; the planner logged as the model `planner` and registered as "
+    "zstl-planner.",
+    "plot": "The figures and plots/report.md from evaluate's outputs; the report is linked from the registered "
+    "version (tag zstl.report).",
+}
 PARENT_TAG = "mlflow.parentRunId"
 PIPELINE_TAG = "zstl.pipeline"  # host:pid:start of the dvc process that ran the stages
 SYSTEM_METRICS_S = 10.0  # sampling interval of the system metrics
@@ -270,15 +294,25 @@ def artifact_root(uri: str) -> str | None:
 
 def experiment_id(client: MlflowClient) -> str:
     """The ``zstl`` experiment's id, created if new (``artifact_root``), tagged as a
-    model-development experiment."""
+    model-development experiment and described (a description edited in the UI is kept)."""
     experiment = client.get_experiment_by_name(EXPERIMENT)
     if experiment is None:
         experiment_id = client.create_experiment(EXPERIMENT, artifact_location=artifact_root(client.tracking_uri))
     else:
         experiment_id = experiment.experiment_id
-    if experiment is None or experiment.tags.get(KIND_TAG) != KIND:
+    tags = experiment.tags if experiment is not None else {}
+    if tags.get(KIND_TAG) != KIND:
         client.set_experiment_tag(experiment_id, KIND_TAG, KIND)
+    if not tags.get(NOTE_TAG):
+        client.set_experiment_tag(experiment_id, NOTE_TAG, EXPERIMENT_NOTE)
     return experiment_id
+
+
+def runs_url(experiment: str, server: str = "http://127.0.0.1:5000") -> str:
+    """The UI's page of the runs of experiment id ``experiment``, in its model-training workflow
+    whatever the browser last chose (MLflow 3.18 opens an experiment in a fresh browser on GenAI
+    pages, whatever its ``mlflow.experimentKind``)."""
+    return f"{server.rstrip('/')}/#/experiments/{experiment}/runs?workflowType={WORKFLOW}"
 
 
 # ----- runs -------------------------------------------------------------------------------
@@ -337,7 +371,11 @@ class Run:
 
 def _run_tags(stage: str, commit: str) -> dict[str, str]:
     name = os.environ.get("DVC_EXP_NAME") or WORKSPACE
-    return {"git_commit": commit, "mlflow.source.git.commit": commit, "dvc_exp_name": name, "mlflow.runName": f"{stage} {name}"}
+    note = STAGE_NOTES.get(stage, f"The stage {stage} of the zstl pipeline.")
+    return {
+        "git_commit": commit, "mlflow.source.git.commit": commit, "dvc_exp_name": name,
+        "mlflow.runName": f"{stage} {name}", NOTE_TAG: note,
+    }  # fmt: skip
 
 
 def pipeline_run(client: MlflowClient, experiment: str, params: Mapping[str, Any], commit: str) -> str:

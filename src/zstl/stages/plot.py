@@ -8,16 +8,19 @@ numbers, and ``--out``/dvc_plots_template.html, the page that ``dvc plots show``
 offline. Everything is drawn in memory first and then written together, so a failure
 leaves ``--out`` as it was; figures of an earlier run that this run does not draw are
 removed. One MLflow stage run (``zstl.tracking``) keeps the report and the
-figures as artifacts.
+figures as artifacts; the registered planner version that this workspace's or DVC
+experiment's alias points at gets the report's artifact URI as its tag ``zstl.report``
+(``serving.link_report``).
 """
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
-from zstl import plots, report, tracking, vega_offline
+from zstl import plots, report, serving, tracking, vega_offline
 from zstl.config import Params, load_params, to_dict
 from zstl.atomic import write_files
 from zstl.errors import UserError
@@ -54,6 +57,8 @@ def run(params_path: Path, eval: Path, logs: Path, out: Path) -> dict[str, str]:
     with tracking.start_run("plot", tracking.select(every, ("plot",)), pipeline_params=every) as run:
         drawn = _draw(params, eval, logs, out)
         run.log_artifact(out / "report.md")
+        if run.active:
+            serving.link_report(run.client, run.run_id, "report.md", serving.alias_for(os.environ.get("DVC_EXP_NAME")))
         for path in drawn.values():
             run.log_artifact(Path(path), "figures")
     return drawn
