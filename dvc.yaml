@@ -1,7 +1,7 @@
 # The zstl pipeline. Every path is named here, once, and passed to `zstl <stage>`.
 stages:
   generate:
-    cmd: zstl generate --params params.yaml --out data/generated --metrics logs/generate.json
+    cmd: zstl generate --params params.yaml --out data/generated --metrics logs/generate.json --timings logs/timings/generate.json
     deps:
       - src/zstl/sim
       - src/zstl/generation.py
@@ -118,6 +118,7 @@ stages:
     cmd: >-
       zstl evaluate --params params.yaml --splits data/split --generated data/generated
       --trajectory models/trajectory --embedding models/embedding --metrics-dir metrics --out eval
+      --timings logs/timings/evaluate.json
     deps:
       - data/split/val
       - data/split/test
@@ -162,7 +163,8 @@ stages:
       - eval
     metrics:
       # The headline only, so that `dvc exp show` fits it; every table is eval/tables.json,
-      # every metric eval/summary.json, timing eval/latency.json.
+      # every metric eval/summary.json. Timings are in MLflow and logs/timings/ (outside DVC:
+      # the same params, data and code give the same bytes in every output).
       - metrics/trajectory.json:
           cache: false
       - metrics/safety.json:
@@ -195,6 +197,18 @@ stages:
       - plots/dvc_plots_template.html
     plots:
       - plots/figures
+
+# The planner in DVC's model registry convention (`dvc artifacts get . zstl-planner`, DVC Studio):
+# the same checkpoint that evaluate registers in MLflow as zstl-planner (`@candidate` for the
+# workspace), whose version carries the DVC hash of models/trajectory.
+artifacts:
+  zstl-planner:
+    path: models/trajectory
+    type: model
+    desc: Instruction-following trajectory planner (depth, LiDAR and text to a 50-step plan that says when it stops)
+    labels:
+      - trajectory-planner
+      - pytorch
 
 # `dvc plots show` / `dvc plots diff`: the training curves and the per-category bars, drawn
 # from the outputs above; .dvc/config points the page at plot's offline template.

@@ -62,8 +62,9 @@ def evaluated(tiny_dataset: dict[str, Path], tiny_models: dict[str, Path]) -> di
         None,
         root / "metrics",
         root / "eval",
+        root / "timings.json",
     )
-    return {"metrics": root / "metrics", "eval": root / "eval", "summary": summary}
+    return {"metrics": root / "metrics", "eval": root / "eval", "timings": root / "timings.json", "summary": summary}
 
 
 @pytest.fixture(scope="session")

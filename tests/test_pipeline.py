@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import os
 import shutil
 import subprocess
@@ -50,8 +51,8 @@ def _check_tracking(repo: Path) -> None:
     assert "report.md" in {a.path for a in client.list_artifacts(runs["plot"].info.run_id)}
 
 
-def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
-    repo = tmp_path / "repo"
+def _tiny_repo(repo: Path) -> Path:
+    """A git + DVC repository at ``repo`` with the code, dvc.yaml and the tiny params."""
     shutil.copytree(REPO / "src", repo / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     shutil.copy(REPO / "dvc.yaml", repo / "dvc.yaml")
     (repo / "params.yaml").write_text(yaml.safe_dump(_tiny_pipeline_params()))
@@ -63,7 +64,22 @@ def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
         assert _run(repo, *command).returncode == 0
     shutil.copy(REPO / ".dvc" / "config", repo / ".dvc" / "config")  # the offline plots page
     shutil.copytree(REPO / ".dvc" / "plots", repo / ".dvc" / "plots")  # the plot templates dvc.yaml names
+    return repo
 
+
+def _outputs(repo: Path) -> dict[str, bytes]:
+    """Every output of the pipeline (DVC-cached or not) by its path in ``repo``."""
+    roots = [repo / d for d in ("data", "models", "eval", "metrics", "plots", "logs")]
+    return {
+        str(p.relative_to(repo)): p.read_bytes()
+        for root in roots
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and "timings" not in p.relative_to(repo).parts
+    }
+
+
+def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
+    repo = _tiny_repo(tmp_path / "repo")
     repro = _run(repo, str(BIN / "dvc"), "repro")
     assert repro.returncode == 0, repro.stdout[-3000:] + repro.stderr[-3000:]
     lock = yaml.safe_load((repo / "dvc.lock").read_text())
@@ -71,7 +87,8 @@ def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
 
     for name in ("trajectory", "safety", "reference", "embedding"):
         assert (repo / "metrics" / f"{name}.json").is_file()
-    assert all((repo / "eval" / f"{name}.json").is_file() for name in ("summary", "tables", "latency"))
+    assert all((repo / "eval" / f"{name}.json").is_file() for name in ("summary", "tables"))
+    assert {"latency", "phase_seconds"} <= set(json.loads((repo / "logs" / "timings" / "evaluate.json").read_text()))
     assert (repo / "logs" / "split.json").is_file()
     assert (repo / "plots" / "report.md").read_text().count("![") >= 14
     assert len(list((repo / "plots" / "figures").glob("*.png"))) >= 14
@@ -88,3 +105,18 @@ def test_dvc_repro_runs_all_six_stages(tmp_path: Path) -> None:
     assert "vegaEmbed('#per_category_pose_success'" in page and "cdn.jsdelivr" not in page
     status = _run(repo, str(BIN / "dvc"), "status")
     assert status.returncode == 0 and "up to date" in status.stdout
+
+
+def test_two_reproductions_give_the_same_bytes(tmp_path: Path) -> None:
+    """The same code, params and seed in two repositories: the same dvc.lock and the same bytes in
+    every output, checkpoints included; timings only in ``logs/timings/``, outside DVC."""
+    repos = [_tiny_repo(tmp_path / name) for name in ("a", "b")]
+    for repo in repos:
+        repro = _run(repo, str(BIN / "dvc"), "repro")
+        assert repro.returncode == 0, repro.stdout[-3000:] + repro.stderr[-3000:]
+    a, b = repos
+    assert (a / "dvc.lock").read_text() == (b / "dvc.lock").read_text()
+    outputs = _outputs(a)
+    assert outputs.keys() == _outputs(b).keys() and any(k.startswith("models/") for k in outputs)
+    assert [k for k, v in outputs.items() if _outputs(b)[k] != v] == []
+    assert {p.name for p in (a / "logs" / "timings").iterdir()} == {"generate.json", "evaluate.json"}

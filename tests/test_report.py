@@ -27,10 +27,10 @@ def test_report_compares_with_the_paper_and_links_every_figure(summary: dict[str
         "Closed loop",
         "zs_instructions",
         "zs_layouts",
-        "Latency",
         "within 1 sigma",
     ):
         assert row in markdown
+    assert "latency" not in markdown.lower() and " ms" not in markdown  # timing: never in a hashed output
     links = [line for line in markdown.splitlines() if line.startswith("![")]
     assert links == [f"![{caption}]({path})" for caption, path in figures.items()]
 

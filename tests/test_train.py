@@ -81,7 +81,7 @@ def test_both_stages_train_log_and_load(trained):
         rows = read_csv(trained[f"{kind}_csv"])
         assert [r["epoch"] for r in rows] == [1, 2, 3]
         assert rows[-1]["train_total"] < rows[0]["train_total"]
-        assert all(r["samples_per_s"] > 0 and r["seconds"] > 0 for r in rows)
+        assert not {"samples_per_s", "seconds"} & set(rows[0])  # timings go to MLflow only
         best = checkpoint.load(trained[kind] / checkpoint.BEST)
         assert best["epoch"] == 1 + min(range(3), key=lambda i: rows[i]["val_total"])
         model, params = checkpoint.load_model(trained[kind], kind=kind)
@@ -92,7 +92,7 @@ def test_both_stages_train_log_and_load(trained):
     with open(trained["trajectory_csv"]) as f:
         header = next(csv.reader(f))
     terms = ["nll", "collision", "contrastive", "pose", "stop", "total"]  # the committed params have a stop head
-    assert header == ["epoch", "lr", *[f"train_{t}" for t in terms], *[f"val_{t}" for t in terms], "samples_per_s", "seconds"]
+    assert header == ["epoch", "lr", *[f"train_{t}" for t in terms], *[f"val_{t}" for t in terms]]
 
 
 def test_mlflow_has_both_runs_with_params_and_curves(trained):
@@ -109,8 +109,10 @@ def test_mlflow_has_both_runs_with_params_and_curves(trained):
     assert "embedding.lr" not in traj.data.params and "evaluate.batch_size" not in traj.data.params
     history = client.get_metric_history(traj.info.run_id, "trajectory/val_collision")
     assert [m.step for m in history] == [1, 2, 3]
-    named = {"train_nll", "train_contrastive", "lr", "samples_per_s", "params_total"}
+    named = {"train_nll", "train_contrastive", "lr", "samples_per_s", "seconds"}
     assert {f"trajectory/{m}" for m in named} <= set(traj.data.metrics)
+    assert int(traj.data.params["model.params_total"]) >= int(traj.data.params["model.params_trainable"]) > 0
+    assert not any("params_total" in m for m in traj.data.metrics)
     emb = runs["train-embedding"]
     assert {f"embedding/{m}" for m in ("train_infonce_text_depth", "val_infonce_depth_lidar", "val_total")} <= set(emb.data.metrics)
     assert not any(m.startswith("trajectory/") for m in emb.data.metrics)
@@ -187,9 +189,10 @@ def test_killed_run_resumes_to_the_uninterrupted_result(trained, tmp_path):
     for which in (checkpoint.BEST, checkpoint.LAST):
         a, b = model_state(out / which), model_state(trained["embedding"] / which)
         assert all(torch.equal(a[k], b[k]) for k in a), which
-    timing = ("samples_per_s", "seconds")
-    for row, reference in zip(read_csv(log_csv), read_csv(trained["embedding_csv"]), strict=True):
-        assert {k: v for k, v in row.items() if k not in timing} == {k: v for k, v in reference.items() if k not in timing}
+    assert log_csv.read_bytes() == trained["embedding_csv"].read_bytes()
+    # No timing is stored: the same bytes (last.pt's tensors match above; its pickled RNG and
+    # optimizer state are not promised byte for byte across a resume).
+    assert (out / checkpoint.BEST).read_bytes() == (trained["embedding"] / checkpoint.BEST).read_bytes()
 
 
 def _stop_batch() -> dict:

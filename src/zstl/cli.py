@@ -39,8 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("generate", help="generate the main and zero-shot datasets")
     _params(p)
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--metrics", type=Path, required=True, help="throughput metrics JSON")
-    p.set_defaults(func=_stage("stages.generate"), keys=("params", "out", "metrics"))
+    p.add_argument("--metrics", type=Path, required=True, help="dataset figures JSON (the same for the same params)")
+    p.add_argument("--timings", type=Path, default=None, help="optional JSON of the seconds and samples/s (not for DVC)")
+    p.set_defaults(func=_stage("stages.generate"), keys=("params", "out", "metrics", "timings"))
 
     p = sub.add_parser("split", help="split the main set into train/val/test")
     _params(p)
@@ -100,9 +101,10 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--future-trajectory", type=Path, default=None, help="optional model trained on lidar.context=future")
     p.add_argument("--metrics-dir", type=Path, required=True, help="directory for the headline metrics/*.json")
     p.add_argument("--out", type=Path, required=True, help="directory for per-sample predictions")
+    p.add_argument("--timings", type=Path, default=None, help="optional JSON of latency and phase seconds (not for DVC)")
     p.set_defaults(
         func=_stage("stages.evaluate"),
-        keys=("params", "splits", "generated", "trajectory", "embedding", "future_trajectory", "metrics_dir", "out"),
+        keys=("params", "splits", "generated", "trajectory", "embedding", "future_trajectory", "metrics_dir", "out", "timings"),
     )
 
     p = sub.add_parser("plot", help="stage plot")

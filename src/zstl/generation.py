@@ -224,10 +224,10 @@ def generation_info(params: Params, sizes: dict[str, int]) -> dict[str, Any]:
     }
 
 
-def generate(params: Params, out: Path) -> dict[str, Any]:
+def generate(params: Params, out: Path) -> tuple[dict[str, Any], dict[str, float]]:
     """Build the main set and the zero-shot sets, ``meta/info.json`` (the manifest) and
     ``meta/stats.json`` in a temporary sibling of ``out``, then swap it in for ``out``.
-    Returns the throughput figures."""
+    Returns the figures (the same for the same params) and the timings (seconds, samples/s)."""
     start = time.perf_counter()
     sizes = dataset_sizes(params)
     counts = {name: n for name, n in sizes.items() if n}
@@ -239,10 +239,10 @@ def generate(params: Params, out: Path) -> dict[str, Any]:
     seconds = time.perf_counter() - start
     total = sum(sizes.values())
     stats = written.stats
-    return {
+    figures = {
         "samples": total,
         "workers": params.data.workers,
-        "seconds": round(seconds, 2),
-        "samples_per_second": round(total / max(seconds, 1e-9), 2),
         "diversity_ratio": round(stats[keys.MAIN]["diversity_ratio"], 4) if keys.MAIN in stats else None,
     }
+    timings = {"seconds": round(seconds, 2), "samples_per_second": round(total / max(seconds, 1e-9), 2)}
+    return figures, timings

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from contextlib import contextmanager
 from typing import Callable, Iterable, Iterator, TypeVar
 
 from tqdm import tqdm
@@ -39,3 +40,21 @@ def progress(
             rate = done / max(time.perf_counter() - start, 1e-9)
             eta = (total - done) / max(rate, 1e-9)
             print(f"{desc}: {done}/{total} {unit} ({rate:.1f} {unit}/s, ETA {eta:.0f}s)", file=sys.stderr, flush=True)
+
+
+class Phases:
+    """A stage's phases, each announced on stderr and timed: ``with phases("closed loop, test"):``.
+
+    ``seconds`` maps each finished phase to its wall-clock seconds (timing: kept out of
+    anything DVC hashes)."""
+
+    def __init__(self, stage: str) -> None:
+        self.stage, self.seconds = stage, {}
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        print(f"{self.stage}: {name} ...", file=sys.stderr, flush=True)
+        start = time.perf_counter()
+        yield
+        self.seconds[name] = round(time.perf_counter() - start, 2)
+        print(f"{self.stage}: {name} done in {self.seconds[name]:.1f} s", file=sys.stderr, flush=True)

@@ -3,7 +3,9 @@
 The report reads in this order: the protocol, the data, the headline against the
 paper, stopping per category, the perception-dependent categories against the blind baseline, the LiDAR
 protocols side by side, every set's open-loop metrics, the closed loop, the
-calibration of the predicted sigma, the embedding mode, latency, and every figure.
+calibration of the predicted sigma, the embedding mode, and every figure. It holds no
+timing (latency is in MLflow and ``logs/timings/evaluate.json``), so the same inputs give
+the same bytes.
 It is drawn from ``summary.json`` only; the figures are ``zstl.plots``'.
 """
 
@@ -335,7 +337,6 @@ def _safety_section(summary: Mapping[str, Any]) -> list[str]:
         [c, *_safety_rows({r: trajectory[r][TEST][PER_CATEGORY] for r in (MODEL, MODEL_SAFETY, MODEL_ORACLE)}, c)]
         for c in trajectory[MODEL][TEST][PER_CATEGORY]
     ]
-    latency = summary["latency"].get("safety", {}).get("filter", {})
     return [
         "## Safety filter",
         "",
@@ -351,9 +352,6 @@ def _safety_section(summary: Mapping[str, Any]) -> list[str]:
         "Per category (test, open loop):",
         "",
         _table(["category", *SAFETY_HEADER], per_category),
-        "",
-        f"Added planning latency of the filter (batch 1, CPU): p50 {_fmt(latency.get('p50_ms'))} ms, "
-        f"p95 {_fmt(latency.get('p95_ms'))} ms.",
         "",
     ]
 
@@ -394,26 +392,9 @@ def _embedding_section(embedding: Mapping[str, Any]) -> list[str]:
     return out
 
 
-def _latency_section(latency: Mapping[str, Any]) -> list[str]:
-    rows = [[name, v["p50_ms"], v["p95_ms"], v["mean_ms"]] for name, v in latency.items() if name == "plan"]
-    screen = latency.get("safety", {}).get("filter")
-    if screen:
-        rows.append([f"safety filter, K = {latency['safety']['samples']} (added to plan)", screen["p50_ms"], screen["p95_ms"], screen["mean_ms"]])
-    return [
-        "## Latency",
-        "",
-        f"Batch 1, {latency.get('device', 'cpu')}, {latency.get('threads', '?')} threads, {latency.get('runs', '?')} runs.",
-        "",
-        _table(["", "p50 ms", "p95 ms", "mean ms"], rows),
-        "",
-    ]
-
-
 def _data_section(data: Mapping[str, Any]) -> list[str]:
     split, generate = data.get("split", {}), data.get("generate", {})
-    facts = [f"{k} {v}" for k, v in split.items()] + [
-        f"generated at {generate['samples_per_second']} samples/s" for _ in [0] if "samples_per_second" in generate
-    ]
+    facts = [f"{k} {v}" for k, v in split.items()] + [f"{generate['samples']} samples generated" for _ in [0] if "samples" in generate]
     return ["## Data", "", "Split sizes: " + ", ".join(facts) + ".", ""] if facts else []
 
 
@@ -443,7 +424,6 @@ def report_markdown(summary: Mapping[str, Any], figures: Mapping[str, str]) -> s
     parts += _calibration_section(trajectory)
     if summary.get("embedding"):
         parts += _embedding_section(summary["embedding"])
-    parts += _latency_section(summary["latency"])
     parts += ["## Figures", ""]
     parts += [f"### {caption}\n\n![{caption}]({path})\n" for caption, path in figures.items()]
     return "\n".join(parts) + "\n"

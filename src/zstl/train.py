@@ -10,8 +10,9 @@
 * **Epochs.** Validation after every epoch; ``best.pt`` keeps the lowest validation
   total and ``last.pt`` the resume state; optional early stopping after
   ``early_stopping_patience`` epochs without improvement. One CSV row and one set
-  of MLflow metrics per epoch: ``lr``, ``train_<term>``, ``val_<term>``,
-  ``samples_per_s`` (training samples per second, all ranks) and ``seconds``.
+  of MLflow metrics per epoch: ``lr``, ``train_<term>``, ``val_<term>``; MLflow alone also
+  gets ``samples_per_s`` (training samples per second, all ranks) and ``seconds``, so that
+  the CSV and the checkpoints hold no timing and the same params and data give the same bytes.
 * **Resume.** Rerunning the command over the same ``--out`` continues from
   ``last.pt`` when its fingerprint (params and data) matches, else starts fresh.
   Every state is restored (RNG included) and batch orders depend only on
@@ -401,12 +402,12 @@ def _say(ctx: Context, message: str) -> None:
         tqdm.write(message, file=sys.stderr)
 
 
-def _epoch_line(job: Job, state: TrainState, row: Mapping[str, float]) -> str:
-    eta = row["seconds"] * (job.cfg.epochs - state.epoch) if not state.stopped else 0.0
+def _epoch_line(job: Job, state: TrainState, row: Mapping[str, float], timing: Mapping[str, float]) -> str:
+    eta = timing["seconds"] * (job.cfg.epochs - state.epoch) if not state.stopped else 0.0
     return (
         f"{job.stage} epoch {state.epoch}/{job.cfg.epochs}: train {row['train_total']:.4f} val {row['val_total']:.4f} "
         f"(best {state.best_score:.4f} @ {state.best_epoch}) lr {row['lr']:.2e} "
-        f"{row['samples_per_s']:.1f} samples/s {row['seconds']:.1f} s ETA {eta:.0f} s"
+        f"{timing['samples_per_s']:.1f} samples/s {timing['seconds']:.1f} s ETA {eta:.0f} s"
         + (" early stop" if state.stopped else "")
     )
 
@@ -428,14 +429,14 @@ def fit(job: Job, trainer: Trainer, objective: Objective, train: BatchLoader, va
         train.set_epoch(epoch)
         means, lr, samples_per_s = train_epoch(trainer, objective, train, job.cfg, ctx.is_main)
         row = {"epoch": epoch + 1, "lr": lr, **means, **validate(trainer, objective, val)}
-        row.update(samples_per_s=samples_per_s, seconds=time.perf_counter() - start)
+        timing = {"samples_per_s": samples_per_s, "seconds": time.perf_counter() - start}  # MLflow only: never hashed
         _check_finite(job, row)
         improved = state.record(row, job.cfg.early_stopping_patience)
         _save(job, trainer, state, improved, ctx)
         if ctx.is_main:
             write_csv(job.log_csv, state.history)
-        run.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=epoch + 1)
-        _say(ctx, _epoch_line(job, state, row))
+        run.log_metrics({**{k: v for k, v in row.items() if k != "epoch"}, **timing}, step=epoch + 1)
+        _say(ctx, _epoch_line(job, state, row, timing))
         if state.stopped:
             break
     if ctx.is_main:
@@ -501,7 +502,7 @@ def run_job(
             job.stage, tracking.select(every, tracked), pipeline_params=every, datasets=datasets, enabled=ctx.is_main
         ) as run:
             total, trainable = parameter_counts(model)["all"]
-            run.log_metrics({"params_total": total, "params_trainable": trainable}, step=0)
+            run.log_params({"model.params_total": total, "model.params_trainable": trainable})
             _say(
                 ctx,
                 f"{job.stage}: {total:,} parameters ({trainable:,} trainable), {len(train)} train / {len(val)} val "

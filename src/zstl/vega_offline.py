@@ -30,6 +30,10 @@ BUNDLE
         table {
             border-spacing: 15px;
         }
+        img {
+            max-width: 100%;
+            height: auto;
+        }
     </style>
 </head>
 <body>

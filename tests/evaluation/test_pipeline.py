@@ -56,9 +56,13 @@ def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
     assert set(filtered["open_loop"]) == {"test"} and set(filtered["closed_loop"]) == {"test", "zs_instructions", "zs_layouts"}
     for row in (filtered["open_loop"]["test"], *filtered["closed_loop"].values()):
         assert row.keys() == {"pose_success", "collision_free", "fallback"}
-    latency = json.loads((evaluated["eval"] / "latency.json").read_text())  # timing: out of metrics/
+    assert not (evaluated["eval"] / "latency.json").exists()  # timing: outside everything DVC hashes
+    timings = json.loads(evaluated["timings"].read_text())
+    latency = timings["latency"]
     assert 0 < latency["plan_p50_ms"] <= latency["plan_p95_ms"]
     assert 0 < latency["filter_p50_ms"] <= latency["filter_p95_ms"]
+    assert {"open loop", "closed loop test", "embedding", "latency"} <= set(timings["phase_seconds"])
+    assert "latency" not in json.loads((evaluated["eval"] / "summary.json").read_text())
     summary = json.loads((evaluated["eval"] / "summary.json").read_text())
     assert summary["meta"]["model_lidar_context"] == "history"
     assert set(summary["trajectory"]["model"]["test"]) == {"overall", "word", "perception", "per_category"}

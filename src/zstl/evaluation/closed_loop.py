@@ -26,6 +26,7 @@ from zstl.evaluation.guards import Guard
 from zstl.evaluation.trajectory import Scored, aggregate, score
 from zstl.execution import Plan, executed_commands, steps_mask
 from zstl.kinematics import execute
+from zstl.progress import progress
 from zstl.policy import Observation, Policy, expert_policy, model_policy, num_samples, subset, to_tensor
 from zstl.safety import Screened
 from zstl.sim.scene import Scene
@@ -159,6 +160,7 @@ def evaluate_closed_loop(
     lidar: LidarConfig,
     cfg: EvaluateConfig,
     expert: bool = True,
+    desc: str = "evaluate: closed loop",
 ) -> dict[str, Any]:
     """The model (bare and through each guard, built for ``subset(data, rows)``) and, with ``expert``,
     the replayed expert in closed loop on the rows ``rows``, beside the model's open loop there."""
@@ -168,7 +170,7 @@ def evaluate_closed_loop(
         runs[names.EXPERT] = (expert_policy(part), None)
     runs.update({row: (model_policy(model), guard) for row, guard in guards.items()})
     results = {}
-    for name, (policy, guard) in runs.items():
+    for name, (policy, guard) in progress(runs.items(), len(rows) * len(runs), desc, "robots", lines=len(runs), size=lambda _: len(rows)):
         executed = closed_loop(
             policy, part, world, lidar, cfg.replan_every, cfg.batch_size, guard, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed
         )

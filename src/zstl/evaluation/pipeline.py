@@ -13,6 +13,7 @@ from zstl.evaluation import closed_loop, embedding, latency, trajectory
 from zstl.evaluation.guards import Guard, lidar_guard, oracle_guard
 from zstl.evaluation.summary import meta
 from zstl.policy import subset
+from zstl.progress import Phases
 
 SETS = (names.VAL, names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # val: for choosing configurations
 EMBEDDING_SETS = (names.TEST, names.ZS_INSTRUCTIONS)
@@ -37,12 +38,13 @@ def _closed_loop_note(context: str, params: Params) -> str | None:
     return None
 
 
-def _closed_loop(model: Any, data: dict[str, Any], open_loop: Any, params: Params, expert: bool) -> dict[str, Any]:
+def _closed_loop(model: Any, data: dict[str, Any], open_loop: Any, params: Params, expert: bool, split: str) -> dict[str, Any]:
     """Closed-loop results on ``evaluate.closed_loop_samples`` of the set's samples."""
     rows = closed_loop.closed_loop_rows(len(data[keys.SAMPLE_ID]), params.evaluate.closed_loop_samples)
     guards = _guards(params, subset(data, rows))
     world, cfg = params.data, params.evaluate
-    return closed_loop.evaluate_closed_loop(model, data, rows, open_loop, guards, world, params.lidar, cfg, expert)
+    desc = f"evaluate: closed loop, {split}"
+    return closed_loop.evaluate_closed_loop(model, data, rows, open_loop, guards, world, params.lidar, cfg, expert, desc)
 
 
 def evaluate(
@@ -51,31 +53,34 @@ def evaluate(
     train: dict[str, Any],
     models: dict[str, tuple[torch.nn.Module, str]],
     embedding_model: tuple[torch.nn.Module, str],
+    phases: Phases | None = None,
 ) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]]]:
-    """Every section of evaluate's summary, and the per-set arrays of the figures.
+    """Every section of evaluate's summary, and the per-set arrays of the figures: the same
+    for the same params, data and models (no timing; ``measure_latency`` times).
 
     Args:
         sets: the evaluated sets by name (``SETS``); train: the training set's categories,
             task parameters and actions (the blind baseline, the zero-shot prompts).
         models: row name -> (trajectory model, its lidar.context); embedding_model likewise.
+        phases: announces and times the phases (open loop, closed loop per set, embedding).
     """
+    phases = phases or Phases("evaluate")
     world, cfg, (model, context) = params.data, params.evaluate, models[names.MODEL]
     guards = {split: _guards(params, data) for split, data in sets.items()}
-    results, scored = trajectory.evaluate_open_loop(models, sets, train, guards, world, cfg)
+    with phases("open loop"):
+        results, scored = trajectory.evaluate_open_loop(models, sets, train, guards, world, cfg)
     note = _closed_loop_note(context, params)
-    closed = {} if note else _closed_loop(model, sets[names.TEST], scored[names.TEST][names.MODEL], params, expert=True)
-    zero_shot = {
-        split: _closed_loop(model, sets[split], scored[split][names.MODEL], params, expert=False)
-        for split in ZERO_SHOT_SETS
-        if not note
-    }
-    embedding_results, similarity = embedding.evaluate_embedding(
-        *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, world.held_out_phrasings, params.seed, cfg.batch_size
-    )
-    timings = latency.measure_latency(model, sets[names.TEST], context, cfg.latency_runs)
-    timings["safety"] = latency.measure_safety_latency(
-        model, sets[names.TEST], world, params.lidar, params.safety, world.collision_substeps, cfg.latency_runs
-    )
+    closed, zero_shot = {}, {}
+    if not note:
+        with phases(f"closed loop {names.TEST}"):
+            closed = _closed_loop(model, sets[names.TEST], scored[names.TEST][names.MODEL], params, True, names.TEST)
+        for split in ZERO_SHOT_SETS:
+            with phases(f"closed loop {split}"):
+                zero_shot[split] = _closed_loop(model, sets[split], scored[split][names.MODEL], params, False, split)
+    with phases("embedding"):
+        embedding_results, similarity = embedding.evaluate_embedding(
+            *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, world.held_out_phrasings, params.seed, cfg.batch_size
+        )
     result = {
         "meta": meta(params, {k: c for k, (_, c) in models.items()}, note),
         "trajectory": results,
@@ -83,6 +88,14 @@ def evaluate(
         "closed_loop_zero_shot": zero_shot,
         "embedding": embedding_results,
         "similarity": similarity,
-        "latency": timings,
     }
     return result, {s: trajectory.prediction_arrays(sets[s], scored[s], world) for s in SETS}
+
+
+def measure_latency(params: Params, test: dict[str, Any], model: torch.nn.Module, context: str) -> dict[str, Any]:
+    """Planning and safety-filter latency, batch 1, on the test set's first samples: timing."""
+    timings = latency.measure_latency(model, test, context, params.evaluate.latency_runs)
+    timings["safety"] = latency.measure_safety_latency(
+        model, test, params.data, params.lidar, params.safety, params.data.collision_substeps, params.evaluate.latency_runs
+    )
+    return timings

@@ -147,9 +147,9 @@ def metrics_files(table: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def latency_table(summary: dict[str, Any]) -> dict[str, Any]:
-    """Planning and safety-filter latency (batch 1, CPU): timing, so kept out of ``metrics/``."""
-    latency = summary["latency"]
+def latency_table(latency: dict[str, Any]) -> dict[str, Any]:
+    """Planning and safety-filter latency (batch 1, CPU; ``pipeline.measure_latency``): timing, so
+    kept out of everything DVC hashes."""
     plan, screen = latency["plan"], latency["safety"]["filter"]
     return {
         "plan_p50_ms": plan["p50_ms"],

@@ -30,6 +30,7 @@ from zstl.data import scene_at, scene_batch
 from zstl.evaluation.guards import Guard
 from zstl.execution import Plan, executed_commands, steps_mask
 from zstl.kinematics import execute
+from zstl.progress import progress
 from zstl.policy import Policy, blind_policy, expert_policy, model_policy, num_samples, stored_observation, to_tensor
 from zstl.safety import Screened
 from zstl.sim.geometry import collision_free, path_clearance
@@ -300,7 +301,9 @@ def evaluate_open_loop(
     scored: dict[str, dict[str, Scored]] = {}
     for split, data in sets.items():
         scored[split], masked = {}, {}
-        for row, (policy, context) in _policies(models, data, train).items():
+        policies = _policies(models, data, train)
+        n = num_samples(data)
+        for row, (policy, context) in progress(policies.items(), n * len(policies), f"evaluate: open loop, {split}", "plans", lines=2, size=lambda _: n):
             plan = plan_open_loop(policy, data, context, cfg.batch_size)
             commands = executed_commands(plan)
             per_sample, poses = score(data, plan.mu, plan.log_var, commands, world, cfg)

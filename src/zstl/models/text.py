@@ -30,6 +30,7 @@ import torch
 from torch import Tensor, nn
 from transformers import AutoConfig, AutoModel, AutoTokenizer, BertConfig, BertModel, PretrainedConfig
 from transformers import PreTrainedModel, PreTrainedTokenizerBase
+from transformers.utils import logging as hf_logging
 
 from zstl.config import TextConfig
 from zstl.errors import UserError
@@ -94,10 +95,15 @@ def _pretrained_source(name: str) -> tuple[str | Path, dict]:
 def _from_pretrained(name: str, loader: Callable[..., Any]) -> Any:
     """``loader.from_pretrained`` for ``text.model`` offline; raise ``TextModelNotFound``."""
     source, kwargs = _pretrained_source(name)
+    shown = hf_logging.is_progress_bar_enabled()
+    hf_logging.disable_progress_bar()  # no "Loading weights" bar in a stage's or zstl predict's output
     try:
         return loader.from_pretrained(source, **kwargs)
     except (OSError, ValueError) as exc:
         raise _not_found(name, exc) from exc
+    finally:
+        if shown:
+            hf_logging.enable_progress_bar()
 
 
 def load_text_backbone(name: str) -> tuple[PreTrainedModel, PreTrainedTokenizerBase]:

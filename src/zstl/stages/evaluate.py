@@ -3,8 +3,9 @@ filter, beside the expert and blind reference rows), embedding retrieval and lat
 
 Writes the headline of ``evaluation.summary`` to ``--metrics-dir`` and, to ``--out``,
 ``summary.json`` (every metric, per category too), ``tables.json`` (every aggregate table,
-short names), ``latency.json`` and ``<set>.npz`` (the model's per-sample plans, for the
-plot stage). Everything is computed and the planner registered before anything is
+short names) and ``<set>.npz`` (the model's per-sample plans, for the plot stage): the same
+bytes for the same params, data and models. Timing (planning and filter latency, each
+phase's seconds) goes to MLflow and to ``--timings``, a file outside DVC's care. Everything is computed and the planner registered before anything is
 written; then ``--out`` is replaced as a whole and the headline files are written
 together: a failure (a metric that is not finite, the registry refusing) changes neither.
 
@@ -32,6 +33,7 @@ from zstl.config import load_params, to_dict
 from zstl.data import load
 from zstl.errors import UserError
 from zstl.evaluation import pipeline, summary
+from zstl.progress import Phases
 
 
 def _models(trajectory_dir: Path, future_trajectory: Path | None) -> dict[str, tuple[Any, str]]:
@@ -60,12 +62,8 @@ def _set_paths(splits: Path, generated: Path) -> dict[str, Path]:
 
 
 def _out_files(result: dict[str, Any], table: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]]) -> dict[str, bytes]:
-    """``--out``'s files by name: ``summary.json``, ``tables.json``, ``latency.json`` and one ``<set>.npz`` per set."""
-    files = {
-        "summary.json": atomic.json_bytes(result),
-        "tables.json": atomic.json_bytes(table),
-        "latency.json": atomic.json_bytes(summary.latency_table(result)),
-    }
+    """``--out``'s files by name: ``summary.json``, ``tables.json`` and one ``<set>.npz`` per set."""
+    files = {"summary.json": atomic.json_bytes(result), "tables.json": atomic.json_bytes(table)}
     for split, values in arrays.items():
         buf = io.BytesIO()
         np.savez_compressed(buf, **values)
@@ -78,6 +76,10 @@ def _write_outputs(out: Path, out_files: dict[str, bytes], metrics_dir: Path, me
     with atomic.replace_dir(out) as build:
         atomic.write_files({build / name: data for name, data in out_files.items()})
     atomic.write_files({metrics_dir / name: atomic.json_bytes(content) for name, content in metrics.items()})
+
+
+def _phase_metrics(phases: Phases) -> dict[str, float]:
+    return {f"seconds/{name.replace(' ', '_')}": seconds for name, seconds in phases.seconds.items()}
 
 
 def _publish(run: tracking.Run, trajectory: Path) -> tuple[Any, str]:
@@ -98,6 +100,7 @@ def run(
     future_trajectory: Path | None,
     metrics_dir: Path,
     out: Path,
+    timings: Path | None = None,
 ) -> dict[str, Any]:
     """Everything is computed first, then the planner is registered (the side effect that can
     fail), and only then are ``--out`` and ``--metrics-dir`` written: a failure changes neither."""
@@ -110,18 +113,24 @@ def run(
     every = tracking.flatten(to_dict(params))
     datasets = {s: (path, CONTEXTS[s]) for s, path in paths.items()}
     with tracking.start_run("evaluate", tracking.select(every, TRACKED_PARAMS), pipeline_params=every, datasets=datasets) as run:
-        result, arrays = pipeline.evaluate(params, sets, train, models, (embedding_model, embedding_params.lidar.context))
+        phases = Phases("evaluate")
+        result, arrays = pipeline.evaluate(params, sets, train, models, (embedding_model, embedding_params.lidar.context), phases)
         summary.check_finite(result)
+        with phases("latency"):
+            latency = summary.latency_table(pipeline.measure_latency(params, sets[names.TEST], *models[names.MODEL]))
         table = summary.tables(result)
         files = summary.metrics_files(table)
         out_files = _out_files(result, table, arrays)
         run.log_headline({k: v for content in files.values() for k, v in tracking.flatten(content).items()})
         run.log_metrics(tracking.flatten(table), step=0)
+        run.log_metrics({**{f"latency/{k}": v for k, v in latency.items()}, **_phase_metrics(phases)}, step=0)
         with tempfile.TemporaryDirectory() as tmp:
             (Path(tmp) / "summary.json").write_bytes(out_files["summary.json"])
             run.log_artifact(Path(tmp) / "summary.json")
         version, alias = _publish(run, trajectory)
         _write_outputs(out, out_files, metrics_dir, files)
+        if timings is not None:
+            atomic.write_json(timings, {"latency": latency, "phase_seconds": phases.seconds})
     print(summary.headline(result))
     print(f"evaluate: the planner is {serving.MODEL_NAME} version {version.version}, models:/{serving.MODEL_NAME}@{alias}")
     return result

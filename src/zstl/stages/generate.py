@@ -1,4 +1,9 @@
-"""Stage ``generate``: the main set, the zero-shot sets and their metadata."""
+"""Stage ``generate``: the main set, the zero-shot sets and their metadata.
+
+``--metrics`` gets what the params determine (samples, workers, diversity), so that the
+same params give the same bytes; ``--timings``, a file outside DVC's care, the seconds
+and samples/s.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +14,11 @@ from zstl.config import load_params
 from zstl.generation import generate
 
 
-def run(params_path: Path, out: Path, metrics: Path) -> dict:
+def run(params_path: Path, out: Path, metrics: Path, timings: Path | None = None) -> dict:
     params = load_params(params_path)
-    figures = generate(params, out)
+    figures, times = generate(params, out)
     write_json(metrics, figures)
-    print(f"generated {figures['samples']} samples in {figures['seconds']} s ({figures['samples_per_second']} samples/s)")
-    return figures
+    if timings is not None:
+        write_json(timings, times)
+    print(f"generated {figures['samples']} samples in {times['seconds']} s ({times['samples_per_second']} samples/s)")
+    return {**figures, **times}
