@@ -132,6 +132,7 @@ stages:
       - src/zstl/policy.py
       - src/zstl/predict.py
       - src/zstl/serving.py
+      - src/zstl/model_card.py
       - src/zstl/safety.py
       - src/zstl/modalities.py
       - src/zstl/names.py

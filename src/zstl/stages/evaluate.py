@@ -82,11 +82,14 @@ def _phase_metrics(phases: Phases) -> dict[str, float]:
     return {f"seconds/{name.replace(' ', '_')}": seconds for name, seconds in phases.seconds.items()}
 
 
-def _publish(run: tracking.Run, trajectory: Path) -> tuple[Any, str]:
-    """Register the planner (``serving.publish``); an MLflow failure is one ``error:`` line."""
+def _publish(run: tracking.Run, trajectory: Path, result: dict[str, Any], headline: dict[str, Any], train: Path) -> tuple[Any, str]:
+    """Register the planner with its model card and tags (``serving.publish``); an MLflow failure
+    is one ``error:`` line."""
     alias = serving.alias_for(os.environ.get("DVC_EXP_NAME"))
+    uri = run.client.tracking_uri
     try:
-        return serving.publish(run.client, run.run_id, trajectory, run.client.tracking_uri, alias), alias
+        version = serving.publish(run.client, run.run_id, trajectory, uri, alias, summary=result, headline=headline, training_data=train)
+        return version, alias
     except MlflowException as exc:
         raise UserError(f"registering the planner as {serving.MODEL_NAME}@{alias} failed: {exc.message}") from None
 
@@ -127,7 +130,7 @@ def run(
         with tempfile.TemporaryDirectory() as tmp:
             (Path(tmp) / "summary.json").write_bytes(out_files["summary.json"])
             run.log_artifact(Path(tmp) / "summary.json")
-        version, alias = _publish(run, trajectory)
+        version, alias = _publish(run, trajectory, result, files, splits / "train")
         _write_outputs(out, out_files, metrics_dir, files)
         if timings is not None:
             atomic.write_json(timings, {"latency": latency, "phase_seconds": phases.seconds})
