@@ -189,6 +189,7 @@ stages:
       - src/zstl/render.py
       - src/zstl/sim/scene_json.py
       - src/zstl/stages/plot.py
+      - src/zstl/serving.py
       - src/zstl/vega_offline.py
     params:
       - plot
