@@ -160,13 +160,6 @@ def write_dataset(params: Params, dataset: str, count: int, root: Path, workers:
     return written.stats[dataset]
 
 
-def dataset_stats(rows: Sequence[dict]) -> dict[str, Any]:
-    """``DatasetStats`` of ``rows`` at once."""
-    stats = DatasetStats()
-    stats.update(rows)
-    return stats.result()
-
-
 # Measured on the committed params (1,540 samples in 143 MB), with a margin: the estimates
 # that ``check_resources`` compares with the free disk and memory before any work starts.
 DISK_BYTES_PER_SAMPLE = 100_000
