@@ -3,13 +3,26 @@ stages:
   generate:
     cmd: zstl generate --params params.yaml --out data/generated --metrics logs/generate.json --timings logs/timings/generate.json
     deps:
-      - src/zstl/sim
-      - src/zstl/generation.py
-      - src/zstl/data.py
-      - src/zstl/inputs.py
-      - src/zstl/atomic.py
-      - src/zstl/keys.py
-      - src/zstl/kinematics.py
+      - src/zstl/__init__.py
+      - src/zstl/cli.py
+      - src/zstl/config.py
+      - src/zstl/core
+      - src/zstl/data
+      - src/zstl/inference/__init__.py
+      - src/zstl/schema/__init__.py
+      - src/zstl/schema/families.py
+      - src/zstl/schema/keys.py
+      - src/zstl/schema/modalities.py
+      - src/zstl/sim/__init__.py
+      - src/zstl/sim/geometry.py
+      - src/zstl/sim/instructions.py
+      - src/zstl/sim/kinematics.py
+      - src/zstl/sim/samples.py
+      - src/zstl/sim/scene.py
+      - src/zstl/sim/sensors.py
+      - src/zstl/sim/tasks.py
+      - src/zstl/stages/__init__.py
+      - src/zstl/stages/generate.py
     params:
       - seed
       - data
@@ -24,10 +37,26 @@ stages:
     cmd: zstl split --params params.yaml --data data/generated/main --out data/split --metrics logs/split.json
     deps:
       - data/generated/main
+      - src/zstl/__init__.py
+      - src/zstl/cli.py
+      - src/zstl/config.py
+      - src/zstl/core/__init__.py
+      - src/zstl/core/atomic.py
+      - src/zstl/core/errors.py
+      - src/zstl/core/inputs.py
+      - src/zstl/data/__init__.py
+      - src/zstl/data/dataset.py
+      - src/zstl/inference/__init__.py
+      - src/zstl/schema/__init__.py
+      - src/zstl/schema/families.py
+      - src/zstl/schema/keys.py
+      - src/zstl/schema/modalities.py
+      - src/zstl/sim/__init__.py
+      - src/zstl/sim/geometry.py
+      - src/zstl/sim/kinematics.py
+      - src/zstl/sim/scene.py
+      - src/zstl/stages/__init__.py
       - src/zstl/stages/split.py
-      - src/zstl/data.py
-      - src/zstl/inputs.py
-      - src/zstl/atomic.py
     params:
       - seed
       - split
@@ -44,20 +73,27 @@ stages:
     deps:
       - data/split/train
       - data/split/val
+      - src/zstl/__init__.py
+      - src/zstl/cli.py
+      - src/zstl/config.py
+      - src/zstl/core
+      - src/zstl/data/__init__.py
+      - src/zstl/data/dataset.py
+      - src/zstl/inference/__init__.py
       - src/zstl/models
-      - src/zstl/losses.py
-      - src/zstl/train.py
-      - src/zstl/batches.py
-      - src/zstl/checkpoint.py
-      - src/zstl/atomic.py
-      - src/zstl/distributed.py
-      - src/zstl/modalities.py
-      - src/zstl/kinematics.py
-      - src/zstl/execution.py
-      - src/zstl/data.py
-      - src/zstl/inputs.py
-      - src/zstl/sim
+      - src/zstl/schema/__init__.py
+      - src/zstl/schema/families.py
+      - src/zstl/schema/keys.py
+      - src/zstl/schema/modalities.py
+      - src/zstl/sim/__init__.py
+      - src/zstl/sim/execution.py
+      - src/zstl/sim/geometry.py
+      - src/zstl/sim/kinematics.py
+      - src/zstl/sim/scene.py
+      - src/zstl/stages/__init__.py
       - src/zstl/stages/train_embedding.py
+      - src/zstl/tracking.py
+      - src/zstl/training
     params:
       - seed
       - text
@@ -78,20 +114,27 @@ stages:
       - data/split/train
       - data/split/val
       - models/embedding
+      - src/zstl/__init__.py
+      - src/zstl/cli.py
+      - src/zstl/config.py
+      - src/zstl/core
+      - src/zstl/data/__init__.py
+      - src/zstl/data/dataset.py
+      - src/zstl/inference/__init__.py
       - src/zstl/models
-      - src/zstl/losses.py
-      - src/zstl/train.py
-      - src/zstl/batches.py
-      - src/zstl/checkpoint.py
-      - src/zstl/atomic.py
-      - src/zstl/distributed.py
-      - src/zstl/modalities.py
-      - src/zstl/kinematics.py
-      - src/zstl/execution.py
-      - src/zstl/data.py
-      - src/zstl/inputs.py
-      - src/zstl/sim
+      - src/zstl/schema/__init__.py
+      - src/zstl/schema/families.py
+      - src/zstl/schema/keys.py
+      - src/zstl/schema/modalities.py
+      - src/zstl/sim/__init__.py
+      - src/zstl/sim/execution.py
+      - src/zstl/sim/geometry.py
+      - src/zstl/sim/kinematics.py
+      - src/zstl/sim/scene.py
+      - src/zstl/stages/__init__.py
       - src/zstl/stages/train_trajectory.py
+      - src/zstl/tracking.py
+      - src/zstl/training
     params:
       - seed
       - text
@@ -127,25 +170,37 @@ stages:
       - data/generated/zs_layouts
       - models/trajectory
       - models/embedding
-      - src/zstl/metrics.py
+      - src/zstl/__init__.py
+      - src/zstl/cli.py
+      - src/zstl/config.py
+      - src/zstl/core
+      - src/zstl/data/__init__.py
+      - src/zstl/data/dataset.py
       - src/zstl/evaluation
-      - src/zstl/policy.py
-      - src/zstl/predict.py
-      - src/zstl/serving.py
-      - src/zstl/model_card.py
-      - src/zstl/safety.py
-      - src/zstl/modalities.py
-      - src/zstl/names.py
+      - src/zstl/inference
+      - src/zstl/models/__init__.py
+      - src/zstl/models/checkpoint.py
+      - src/zstl/models/embedding.py
+      - src/zstl/models/encoders.py
+      - src/zstl/models/text.py
+      - src/zstl/models/trajectory.py
+      - src/zstl/reporting/__init__.py
+      - src/zstl/reporting/plots.py
+      - src/zstl/reporting/render.py
+      - src/zstl/schema
+      - src/zstl/sim/__init__.py
+      - src/zstl/sim/execution.py
+      - src/zstl/sim/geometry.py
+      - src/zstl/sim/instructions.py
+      - src/zstl/sim/kinematics.py
+      - src/zstl/sim/scene.py
+      - src/zstl/sim/scene_json.py
+      - src/zstl/sim/sensors.py
+      - src/zstl/stages/__init__.py
       - src/zstl/stages/evaluate.py
-      - src/zstl/checkpoint.py
-      - src/zstl/models
-      - src/zstl/losses.py
-      - src/zstl/kinematics.py
-      - src/zstl/execution.py
-      - src/zstl/sim
-      - src/zstl/data.py
-      - src/zstl/inputs.py
-      - src/zstl/atomic.py
+      - src/zstl/tracking.py
+      - src/zstl/training/__init__.py
+      - src/zstl/training/losses.py
     params:
       - seed
       - evaluate
@@ -183,14 +238,35 @@ stages:
       - logs/generate.json
       - logs/train_trajectory.csv
       - logs/train_embedding.csv
-      - src/zstl/plots.py
-      - src/zstl/report.py
-      - src/zstl/names.py
-      - src/zstl/render.py
+      - src/zstl/__init__.py
+      - src/zstl/cli.py
+      - src/zstl/config.py
+      - src/zstl/core/__init__.py
+      - src/zstl/core/atomic.py
+      - src/zstl/core/errors.py
+      - src/zstl/core/inputs.py
+      - src/zstl/data/__init__.py
+      - src/zstl/data/dataset.py
+      - src/zstl/inference
+      - src/zstl/models/__init__.py
+      - src/zstl/models/checkpoint.py
+      - src/zstl/models/embedding.py
+      - src/zstl/models/encoders.py
+      - src/zstl/models/text.py
+      - src/zstl/models/trajectory.py
+      - src/zstl/reporting
+      - src/zstl/schema
+      - src/zstl/sim/__init__.py
+      - src/zstl/sim/execution.py
+      - src/zstl/sim/geometry.py
+      - src/zstl/sim/instructions.py
+      - src/zstl/sim/kinematics.py
+      - src/zstl/sim/scene.py
       - src/zstl/sim/scene_json.py
+      - src/zstl/sim/sensors.py
+      - src/zstl/stages/__init__.py
       - src/zstl/stages/plot.py
-      - src/zstl/serving.py
-      - src/zstl/vega_offline.py
+      - src/zstl/tracking.py
     params:
       - plot
     outs:

@@ -24,14 +24,14 @@ from pathlib import Path
 
 import torch
 
-from zstl import keys
-from zstl.batches import BatchLoader, SplitData, load_split, unique_instructions, with_depth_features
+from zstl.schema import keys
+from zstl.training.batches import BatchLoader, SplitData, load_split, unique_instructions, with_depth_features
 from zstl.config import Params, load_params
-from zstl.distributed import Context
-from zstl.generation import write_dataset
+from zstl.training.distributed import Context
+from zstl.data.generation import write_dataset
 from zstl.models import build_embedding_model, build_trajectory_model
-from zstl.train import build_embedding_objective, build_trajectory_objective, build_trainer, prepare, train_epoch
-from zstl.train import validate, warm_text_cache
+from zstl.training.train import build_embedding_objective, build_trajectory_objective, build_trainer, prepare, train_epoch
+from zstl.training.train import validate, warm_text_cache
 
 
 def _load() -> str:

@@ -18,10 +18,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zstl import metrics, policy
-from zstl.checkpoint import load_model
-from zstl.data import load
-from zstl.execution import execute_plan
+from zstl.evaluation import metrics
+
+from zstl.inference import policy
+from zstl.models.checkpoint import load_model
+from zstl.data.dataset import load
+from zstl.sim.execution import execute_plan
 
 # instruction, heading change (deg), forward displacement (m; None: not fixed)
 CASES = (

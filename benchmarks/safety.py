@@ -26,16 +26,16 @@ import time
 import numpy as np
 import torch
 
-from zstl import keys
-from zstl.checkpoint import load_model
+from zstl.schema import keys
+from zstl.models.checkpoint import load_model
 from zstl.config import load_params
-from zstl.data import load, scene_at
+from zstl.data.dataset import load, scene_at
 from zstl.evaluation import closed_loop
 from zstl.evaluation.guards import lidar_guard
 from zstl.evaluation.trajectory import guard_open_loop, plan_open_loop, score
-from zstl.execution import executed_commands, steps_mask
-from zstl.policy import model_policy, stored_observation, to_tensor
-from zstl.safety import filter_plan
+from zstl.sim.execution import executed_commands, steps_mask
+from zstl.inference.policy import model_policy, stored_observation, to_tensor
+from zstl.inference.safety import filter_plan
 from zstl.sim.scene import Scene
 from zstl.sim.sensors import lidar_scans
 

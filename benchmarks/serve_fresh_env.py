@@ -28,7 +28,7 @@ from pathlib import Path
 import mlflow
 import numpy as np
 
-from zstl import serving
+from zstl.inference import serving
 
 # Run by the fresh environment's python: argv[1] the model directory, argv[2] the request (JSON).
 PLAN = """
@@ -38,7 +38,7 @@ import pandas as pd
 
 request = json.loads(open(sys.argv[2]).read())
 plan = mlflow.pyfunc.load_model(sys.argv[1]).predict(pd.DataFrame(request))[0]
-import zstl.serving
+import zstl.inference.serving
 top = sorted({name.split(".")[0] for name in sys.modules} - set(sys.stdlib_module_names))
 print(json.dumps({"zstl": zstl.serving.__file__, "modules": [m for m in top if not m.startswith("_")], "plan": plan}))
 """

@@ -36,7 +36,7 @@ from typing import Iterator
 import numpy as np
 import psutil
 
-from zstl import serving
+from zstl.inference import serving
 
 HOST = "127.0.0.1"
 INSTRUCTIONS = ("take the next left", "turn around", "go forward two meters", "turn right 90 degrees")

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zstl import keys
-from zstl.checkpoint import load_model
-from zstl.data import load
+from zstl.schema import keys
+from zstl.models.checkpoint import load_model
+from zstl.data.dataset import load
 from zstl.evaluation.trajectory import score
-from zstl.execution import Plan, executed_commands, stop_from_running
-from zstl.policy import stored_observation, to_tensor
+from zstl.sim.execution import Plan, executed_commands, stop_from_running
+from zstl.inference.policy import stored_observation, to_tensor
 
 
 def _decode(model: torch.nn.Module, data: dict, context: str, batch_size: int = 64) -> tuple[torch.Tensor, ...]:

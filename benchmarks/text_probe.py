@@ -19,9 +19,9 @@ import numpy as np
 import torch
 from sklearn.linear_model import LogisticRegression
 
-from zstl import keys
+from zstl.schema import keys
 from zstl.config import TextConfig
-from zstl.data import load
+from zstl.data.dataset import load
 from zstl.models.text import build_text_encoder
 
 SETS = {"train": "data/split/train", "val": "data/split/val", "zs_instructions": "data/generated/zs_instructions"}

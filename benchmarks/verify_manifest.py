@@ -14,10 +14,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from zstl import keys
+from zstl.schema import keys
 from zstl.config import load_params
-from zstl.data import read_table, shard_files, verify
-from zstl.generation import write_dataset
+from zstl.data.dataset import read_table, shard_files, verify
+from zstl.data.generation import write_dataset
 
 
 def best_of(runs: int, func, *args) -> tuple[float, object]:

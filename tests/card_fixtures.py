@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from zstl import names
+from zstl.schema import names
 
 
 def _block(n: int, **metrics: float) -> dict[str, float]:

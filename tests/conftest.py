@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from zstl.config import params_from_dict
-from zstl.generation import generate
+from zstl.data.generation import generate
 from zstl.stages import split as split_stage
 
 REPO = Path(__file__).resolve().parents[1]

@@ -15,9 +15,11 @@ from typing import Any
 import pytest
 import torch
 
-from zstl import checkpoint, keys
+from zstl.models import checkpoint
+
+from zstl.schema import keys
 from zstl.config import Params, load_params
-from zstl.data import load
+from zstl.data.dataset import load
 from zstl.sim.instructions import CATEGORIES
 from zstl.stages import evaluate as evaluate_stage
 

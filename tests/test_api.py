@@ -13,8 +13,9 @@ import torch
 
 import zstl
 from eval_fixtures import tiny_models  # noqa: F401  (fixture)
-from test_predict import SCENE
-from zstl import checkpoint, predict
+from scene_fixtures import SCENE
+from zstl.models import checkpoint
+from zstl.inference import predict
 from zstl.cli import main
 
 INSTRUCTION = "take the next left"

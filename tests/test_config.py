@@ -1,7 +1,7 @@
 import pytest
 import yaml
 
-from zstl import keys
+from zstl.schema import keys
 from zstl.config import ConfigError, load_params, params_from_checkpoint, params_from_dict
 from conftest import REPO
 

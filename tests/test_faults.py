@@ -30,7 +30,9 @@ from conftest import tiny_params_dict
 from eval_fixtures import tiny_models  # noqa: F401  (fixture)
 from fault_fixtures import copy_generated, damage, flip_bit, rewrite_shard, shard_table
 from train_fixtures import stage_args, tiny_train_params, write_params
-from zstl import atomic, checkpoint, keys
+from zstl.core import atomic
+from zstl.models import checkpoint
+from zstl.schema import keys
 from zstl.cli import main
 
 # ----- helpers -------------------------------------------------------------------------
@@ -186,7 +188,7 @@ def test_nan_in_a_test_sample_is_refused_by_evaluate_and_metrics_stay(previous, 
 def test_a_failing_registration_changes_neither_metrics_nor_eval(previous, tiny_models, capsys, monkeypatch):
     from mlflow.exceptions import MlflowException
 
-    from zstl import serving
+    from zstl.inference import serving
 
     root = previous["root"]
     metrics, out = root / "metrics", root / "eval"
@@ -345,7 +347,7 @@ def test_scene_errors_are_reported_before_the_model_loads(tiny_models, tmp_path,
     def build_model(*args: object) -> None:
         raise AssertionError("the model was built before the scene was checked")
 
-    monkeypatch.setattr("zstl.predict.model_from", build_model)
+    monkeypatch.setattr("zstl.inference.predict.model_from", build_model)
     scene = scene_file(tmp_path, {**SCENE, "approach": [[50.0, 50.0, 0.0]]})
     refused(capsys, predict_args(tiny_models["trajectory"], scene), r"approach.*arena")
 
@@ -485,7 +487,7 @@ def test_sizes_and_seeds_out_of_bounds_are_refused_before_work_starts(previous, 
 
 
 def test_generate_refuses_what_the_disk_cannot_hold(previous, capsys, monkeypatch):
-    from zstl import generation
+    from zstl.data.dataset import generation
 
     monkeypatch.setattr(generation.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9 - 10**6, 10**6))
     refused(capsys, generate_args(previous["params"], previous), r"need about .* GB of disk, and .* has 0\.0 GB free", keep=generate_outputs(previous))

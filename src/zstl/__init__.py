@@ -15,16 +15,14 @@ from __future__ import annotations
 import os
 from typing import TYPE_CHECKING, Any
 
-from zstl import errors
-from zstl.errors import UserError
+from zstl.core import errors
+from zstl.core.errors import UserError
+from zstl.inference import DEFAULT_CHECKPOINT
 
 if TYPE_CHECKING:
-    from zstl.predict import Planner
+    from zstl.inference.predict import Planner
 
 __all__ = ["DEFAULT_CHECKPOINT", "Planner", "UserError", "errors", "plan"]
-
-DEFAULT_CHECKPOINT = "models/trajectory"  # the pipeline's trajectory model, from the repo root
-
 
 def plan(
     scene: dict[str, Any] | str | os.PathLike,
@@ -57,14 +55,14 @@ def plan(
         zstl.errors.UserError: bad input (the scene, the instruction, the checkpoint), with the
             message ``zstl predict`` prints after ``error:``.
     """
-    from zstl.predict import cached_planner  # torch loads here, not on `import zstl`
+    from zstl.inference.predict import cached_planner  # torch loads here, not on `import zstl`
 
     return cached_planner(checkpoint).plan(scene, instruction, safety=safety)
 
 
 def __getattr__(name: str) -> Any:
     if name == "Planner":  # imported on first use, as plan's model
-        from zstl.predict import Planner
+        from zstl.inference.predict import Planner
 
         return Planner
     raise AttributeError(f"module 'zstl' has no attribute {name!r}")

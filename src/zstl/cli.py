@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from zstl.errors import UserError
+from zstl.core.errors import UserError
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -27,8 +27,9 @@ def _params(p: argparse.ArgumentParser) -> None:
 
 def _stage(module: str, func: str = "run") -> Callable[..., object]:
     def call(**kwargs: object) -> object:
-        return getattr(importlib.import_module(f"zstl.{module}"), func)(**kwargs)
+        return getattr(importlib.import_module(call.module), func)(**kwargs)
 
+    call.module = f"zstl.{module}"  # the command's entry point, read by the test of dvc.yaml's deps
     return call
 
 
@@ -41,28 +42,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--metrics", type=Path, required=True, help="dataset figures JSON (the same for the same params)")
     p.add_argument("--timings", type=Path, default=None, help="optional JSON of the seconds and samples/s (not for DVC)")
-    p.set_defaults(func=_stage("stages.generate"), keys=("params", "out", "metrics", "timings"))
+    p.set_defaults(func=_stage("stages.generate"), passed=("params", "out", "metrics", "timings"))
 
     p = sub.add_parser("split", help="split the main set into train/val/test")
     _params(p)
     p.add_argument("--data", type=Path, required=True, help="main dataset directory")
     p.add_argument("--out", type=Path, required=True, help="output directory for train/, val/, test/")
     p.add_argument("--metrics", type=Path, required=True, help="split sizes JSON")
-    p.set_defaults(func=_stage("stages.split"), keys=("params", "data", "out", "metrics"))
+    p.set_defaults(func=_stage("stages.split"), passed=("params", "data", "out", "metrics"))
 
     p = sub.add_parser("show", help="render one sample to PNG")
     _params(p)
     p.add_argument("--data", type=Path, required=True, help="dataset directory or shard")
     p.add_argument("--index", type=int, default=0, help="row index in the dataset")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
-    p.set_defaults(func=_stage("stages.show"), keys=("params", "data", "index", "out"))
+    p.set_defaults(func=_stage("stages.show"), passed=("params", "data", "index", "out"))
 
     p = sub.add_parser("bench", help="print throughput figures")
     p.add_argument("what", choices=["generate"], help="what to benchmark")
     _params(p)
     p.add_argument("--samples", type=int, default=200, help="samples to generate")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
-    p.set_defaults(func=_stage("bench"), keys=("what", "params", "samples", "workers"))
+    p.set_defaults(func=_stage("stages.bench"), passed=("what", "params", "samples", "workers"))
 
     _add_later_stages(sub)
     return parser
@@ -71,11 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check-params", help="validate the whole params file")
     _params(p)
-    p.set_defaults(func=_stage("stages.check_params"), keys=("params",))
+    p.set_defaults(func=_stage("stages.check_params"), passed=("params",))
 
     p = sub.add_parser("info", help="print model parameter counts")
     _params(p)
-    p.set_defaults(func=_stage("stages.info"), keys=("params",))
+    p.set_defaults(func=_stage("stages.param_counts"), passed=("params",))
 
     for name, module, prev in (
         ("train-embedding", "stages.train_embedding", None),
@@ -89,8 +90,8 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
             p.add_argument(prev, type=Path, required=True, help="embedding model directory")
         p.add_argument("--out", type=Path, required=True, help="model output directory")
         p.add_argument("--log-csv", type=Path, required=True, help="per-epoch metrics CSV")
-        keys = ("params", "train", "val", "out", "log_csv") + (("embedding",) if prev else ())
-        p.set_defaults(func=_stage(module), keys=keys)
+        passed = ("params", "train", "val", "out", "log_csv") + (("embedding",) if prev else ())
+        p.set_defaults(func=_stage(module), passed=passed)
 
     p = sub.add_parser("evaluate", help="stage evaluate")
     _params(p)
@@ -104,7 +105,7 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timings", type=Path, default=None, help="optional JSON of latency and phase seconds (not for DVC)")
     p.set_defaults(
         func=_stage("stages.evaluate"),
-        keys=("params", "splits", "generated", "trajectory", "embedding", "future_trajectory", "metrics_dir", "out", "timings"),
+        passed=("params", "splits", "generated", "trajectory", "embedding", "future_trajectory", "metrics_dir", "out", "timings"),
     )
 
     p = sub.add_parser("plot", help="stage plot")
@@ -112,11 +113,11 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval", type=Path, required=True, help="evaluate's prediction directory")
     p.add_argument("--logs", type=Path, required=True, help="directory of the per-epoch CSVs and generate/split logs")
     p.add_argument("--out", type=Path, required=True, help="plots directory")
-    p.set_defaults(func=_stage("stages.plot"), keys=("params", "eval", "logs", "out"))
+    p.set_defaults(func=_stage("stages.plot"), passed=("params", "eval", "logs", "out"))
 
     p = sub.add_parser("mlflow-reroot", help="point a copied or moved repo's MLflow store at its own mlartifacts/")
     p.add_argument("--root", type=Path, default=None, help="repo root (default: the DVC project around the working directory)")
-    p.set_defaults(func=_stage("stages.reroot"), keys=("root",))
+    p.set_defaults(func=_stage("stages.reroot"), passed=("root",))
 
     p = sub.add_parser("predict", help="predict a trajectory for a scene and an instruction")
     p.add_argument("--checkpoint", type=Path, required=True, help="trajectory model directory or checkpoint file")
@@ -127,13 +128,13 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--png", type=Path, default=None, help="optional PNG of the plan")
     p.add_argument("--safety", choices=("on", "off"), default=None, help="screen the plan with the safety filter (default: safety.enabled)")
     p.set_defaults(
-        func=_stage("predict"), keys=("checkpoint", "scene", "data", "sample_id", "instruction", "png", "safety")
+        func=_stage("inference.predict"), passed=("checkpoint", "scene", "data", "sample_id", "instruction", "png", "safety")
     )
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    kwargs = {k: getattr(args, k) for k in args.keys}
+    kwargs = {k: getattr(args, k) for k in args.passed}
     kwargs = {("params_path" if k == "params" else k): v for k, v in kwargs.items()}
     try:
         args.func(**kwargs)

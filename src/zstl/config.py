@@ -41,11 +41,11 @@ from typing import Annotated, Any, Literal
 
 import yaml
 
-from zstl import keys
-from zstl.errors import UserError
-from zstl.inputs import read_text
-from zstl.modalities import split_pair
-from zstl.sim.families import LayoutFamily
+from zstl.schema import keys
+from zstl.core.errors import UserError
+from zstl.core.inputs import read_text
+from zstl.schema.modalities import split_pair
+from zstl.schema.families import LayoutFamily
 
 
 MAX_PARAMS_BYTES = 1 << 20  # params.yaml is ~10 KB

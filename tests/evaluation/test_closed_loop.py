@@ -7,10 +7,11 @@ import numpy as np
 import torch
 
 from eval_fixtures import params, zs  # noqa: F401  (fixtures)
-from zstl import keys, policy
+from zstl.schema import keys
+from zstl.inference import policy
 from zstl.evaluation import closed_loop, trajectory
 from zstl.config import Params
-from zstl.execution import Plan
+from zstl.sim.execution import Plan
 from zstl.sim.instructions import CATEGORIES
 
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from eval_fixtures import params, zs  # noqa: F401  (fixtures)
-from zstl import keys
+from zstl.schema import keys
 from zstl.evaluation import embedding
-from zstl.modalities import MODALITIES
+from zstl.schema.modalities import MODALITIES
 from zstl.config import Params
-from zstl.data import load
+from zstl.data.dataset import load
 from zstl.sim.instructions import CATEGORIES, TEMPLATES
 
 

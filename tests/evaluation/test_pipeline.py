@@ -10,9 +10,10 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from eval_fixtures import evaluated, tiny_models  # noqa: F401  (fixtures)
-from zstl import keys, tracking
+from zstl import tracking
+from zstl.schema import keys
 from zstl.evaluation.embedding import PAIRS
-from zstl.errors import UserError
+from zstl.core.errors import UserError
 from zstl.stages import evaluate as evaluate_stage
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from eval_fixtures import evaluated, tiny_models  # noqa: F401  (fixtures)
-from zstl.errors import UserError
+from zstl.core.errors import UserError
 from zstl.evaluation import pipeline, summary
 from zstl.stages import evaluate as evaluate_stage
 

@@ -12,12 +12,14 @@ import pytest
 import torch
 
 from eval_fixtures import params, tiny_models, zs  # noqa: F401  (fixtures)
-from zstl import keys, names, policy
+from zstl.schema import keys
+from zstl.schema import names
+from zstl.inference import policy
 from zstl.evaluation import trajectory
 from zstl.evaluation.guards import lidar_guard
-from zstl.execution import executed_commands
+from zstl.sim.execution import executed_commands
 from zstl.config import Params
-from zstl.data import load
+from zstl.data.dataset import load
 from zstl.sim.instructions import CATEGORIES
 
 
@@ -91,7 +93,7 @@ def test_standing_still_fails_every_moving_task(zs: dict, params: Params) -> Non
 
 def test_the_no_label_rows_never_read_the_mask(tiny_dataset: dict[str, Path], tiny_models: dict[str, Path], params: Params) -> None:
     """Corrupting the mask of the evaluated data changes the paper's masked rows only."""
-    from zstl.checkpoint import load_model
+    from zstl.models.checkpoint import load_model
 
     model, _ = load_model(tiny_models["trajectory"], "trajectory")
     data, train = load(tiny_dataset["split"] / "test"), load(tiny_dataset["split"] / "train")
@@ -139,13 +141,3 @@ def test_success_threshold_is_respected(
     assert result["success"][0] == success
 
 
-def test_position_spread_is_zero_without_noise_and_grows_with_it(zs: dict, params: Params) -> None:
-    mu = torch.tensor(zs[keys.ACTIONS][:2], dtype=torch.float64)
-    start, mask = (
-        torch.tensor(zs[keys.START][:2], dtype=torch.float64),
-        torch.tensor(zs[keys.MASK][:2], dtype=torch.float64),
-    )
-    tight = trajectory.position_spread(mu, torch.full_like(mu, -30.0), start, mask, params.data)
-    wide = trajectory.position_spread(mu, torch.full_like(mu, -2.0), start, mask, params.data)
-    assert tight.abs().max() < 1e-8
-    assert torch.all(wide[:, -1, 0, 0] > 1e-4) and torch.allclose(wide[:, 0], torch.zeros(2, 2, 2, dtype=torch.float64))

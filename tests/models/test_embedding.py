@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from zstl.config import EmbeddingConfig, LidarConfig, Params, TextConfig
-from zstl.losses import contrastive_loss
+from zstl.training.losses import contrastive_loss
 from zstl.models.embedding import MAX_LOGIT_SCALE, build_embedding_model
 
 B = 3

@@ -6,7 +6,7 @@ import pytest
 import torch
 import torchvision
 
-from zstl.errors import UserError
+from zstl.core.errors import UserError
 from zstl.models.encoders import ActionEncoder, DepthEncoder, LidarEncoder
 
 SECTORS = 8

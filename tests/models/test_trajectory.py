@@ -6,10 +6,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from zstl.batches import BatchLoader, load_split
+from zstl.training.batches import BatchLoader, load_split
 from zstl.config import EmbeddingConfig, LidarConfig, Params, TextConfig, TrajectoryConfig
-from zstl.kinematics import execute
-from zstl.losses import collision_loss, contrastive_loss, gaussian_nll, stop_loss, total_loss
+from zstl.sim.kinematics import execute
+from zstl.training.losses import collision_loss, contrastive_loss, gaussian_nll, stop_loss, total_loss
 from zstl.sim.geometry import collision_free, path_clearance
 from zstl.models.embedding import build_embedding_model
 from zstl.models.trajectory import LOG_VAR_MAX, build_trajectory_model, load_encoders_from_embedding
@@ -192,7 +192,7 @@ def test_queries_start_from_the_instruction(decoder):
 
 def _turn_batch(angles: list[int], g: torch.Generator) -> dict:
     """In-place turn samples (positive angle: left) over random perception, with the expert's commands."""
-    from zstl.kinematics import rollout
+    from zstl.sim.kinematics import rollout
     from zstl.sim.instructions import angle_phrase
 
     import numpy as np
@@ -221,8 +221,8 @@ def _turn_batch(angles: list[int], g: torch.Generator) -> dict:
 def test_a_tiny_trained_model_turns_the_way_the_words_say():
     """Trained for seconds on turn samples, the model plans "turn left 90 degrees" and
     "turn right 90 degrees" on one scene as heading changes of opposite signs, left positive."""
-    from zstl.kinematics import rollout
-    from zstl.losses import pose_loss
+    from zstl.sim.kinematics import rollout
+    from zstl.training.losses import pose_loss
 
     torch.manual_seed(0)
     params = Params(

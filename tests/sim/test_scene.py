@@ -4,7 +4,7 @@ import torch
 
 from zstl.config import DataConfig
 from zstl.sim.geometry import sdf
-from zstl.sim.families import LAYOUT_FAMILIES
+from zstl.schema.families import LAYOUT_FAMILIES
 from zstl.sim.scene import make_scene
 
 CFG = DataConfig()

@@ -19,16 +19,19 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from zstl import keys, metrics, names
+from zstl.schema import keys
+
+
+from zstl.schema import names
 from zstl.config import CameraConfig, DataConfig, EvaluateConfig, LidarConfig
-from zstl.data import scene_at
+from zstl.data.dataset import scene_at
 from zstl.evaluation.guards import Guard
 from zstl.evaluation.trajectory import Scored, aggregate, score
-from zstl.execution import Plan, executed_commands, steps_mask
-from zstl.kinematics import execute
-from zstl.progress import progress
-from zstl.policy import Observation, Policy, expert_policy, model_policy, num_samples, subset, to_tensor
-from zstl.safety import Screened
+from zstl.sim.execution import Plan, executed_commands, steps_mask, stop_steps
+from zstl.sim.kinematics import execute
+from zstl.core.progress import progress
+from zstl.inference.policy import Observation, Policy, expert_policy, model_policy, num_samples, subset, to_tensor
+from zstl.inference.safety import Screened
 from zstl.sim.scene import Scene
 from zstl.sim.sensors import depth_image, lidar_scans
 
@@ -104,7 +107,7 @@ def closed_loop(
     observation and executes the first k steps of the plan's executed commands
     (``execution.executed_commands``: up to its stop step). It halts after a chunk whose
     plan stands still from within that chunk on (the plan's commands, from their stop
-    step ``metrics.stop_steps`` at ``stop_speed``, fall inside the k steps: the planner
+    step ``execution.stop_steps`` at ``stop_speed``, fall inside the k steps: the planner
     is done), or when ``max_steps`` are executed. A ``guard`` screens each plan for
     the steps it will execute, against the scans the robot holds at that moment.
     """
@@ -135,7 +138,7 @@ def closed_loop(
             commands_exec[rows, t : t + k] = commands[:, :k]
             if t < horizon:
                 mu_exec[rows, t:], log_var_exec[rows, t:] = plan.mu[:, : horizon - t], plan.log_var[:, : horizon - t]
-            done = (metrics.stop_steps(commands, stop_speed) <= k).numpy()
+            done = (stop_steps(commands, stop_speed) <= k).numpy()
             halted[rows[done]], steps[rows[done]] = True, t + k
             poses = execute(commands[:, :k], here, world)
             for j, i in enumerate(rows):

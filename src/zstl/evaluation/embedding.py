@@ -8,9 +8,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
-from zstl import keys, metrics
-from zstl.modalities import MODALITIES
-from zstl.policy import num_samples, to_tensor
+from zstl.schema import keys
+
+from zstl.evaluation import metrics
+from zstl.schema.modalities import MODALITIES
+from zstl.inference.policy import num_samples, to_tensor
 from zstl.sim.instructions import CATEGORIES, phrasings, render
 
 PAIRS = (("text", "depth"), ("text", "lidar"), ("text", "action"), ("depth", "lidar"))

@@ -16,8 +16,8 @@ import numpy as np
 from torch import Tensor
 
 from zstl.config import DataConfig, LidarConfig, SafetyConfig
-from zstl.data import scene_batch
-from zstl.safety import Screened, filter_plan, screen
+from zstl.data.dataset import scene_batch
+from zstl.inference.safety import Screened, filter_plan, screen
 
 Guard = Callable[[np.ndarray, Tensor, Tensor, Tensor, np.ndarray, np.ndarray, Tensor], Screened]
 

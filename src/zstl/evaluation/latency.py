@@ -8,11 +8,13 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import torch
 
-from zstl import keys, metrics
+from zstl.schema import keys
+
+from zstl.evaluation import metrics
 from zstl.config import DataConfig, LidarConfig, SafetyConfig
-from zstl.execution import steps_mask
-from zstl.policy import model_policy, stored_observation, to_tensor
-from zstl.safety import filter_plan
+from zstl.sim.execution import steps_mask
+from zstl.inference.policy import model_policy, stored_observation, to_tensor
+from zstl.inference.safety import filter_plan
 
 
 def time_calls(call: Callable[[], object], runs: int, warmup: int = 5) -> list[float]:

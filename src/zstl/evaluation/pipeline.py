@@ -7,13 +7,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from zstl import keys, names
+from zstl.schema import keys
+
+from zstl.schema import names
 from zstl.config import Params
 from zstl.evaluation import closed_loop, embedding, latency, trajectory
 from zstl.evaluation.guards import Guard, lidar_guard, oracle_guard
 from zstl.evaluation.summary import meta
-from zstl.policy import subset
-from zstl.progress import Phases
+from zstl.inference.policy import subset
+from zstl.core.progress import Phases
 
 SETS = (names.VAL, names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # val: for choosing configurations
 EMBEDDING_SETS = (names.TEST, names.ZS_INSTRUCTIONS)

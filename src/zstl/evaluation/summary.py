@@ -9,9 +9,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from zstl import names
+from zstl.schema import names
 from zstl.config import Params
-from zstl.errors import UserError
+from zstl.core.errors import UserError
 
 # Summary metric -> its short name in metrics/*.json (rates are percentages).
 SHORT = {

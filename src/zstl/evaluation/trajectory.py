@@ -24,15 +24,19 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from zstl import keys, metrics, names
+from zstl.schema import keys
+
+from zstl.evaluation import metrics
+
+from zstl.schema import names
 from zstl.config import DataConfig, EvaluateConfig
-from zstl.data import scene_at, scene_batch
+from zstl.data.dataset import scene_at, scene_batch
 from zstl.evaluation.guards import Guard
-from zstl.execution import Plan, executed_commands, steps_mask
-from zstl.kinematics import execute
-from zstl.progress import progress
-from zstl.policy import Policy, blind_policy, expert_policy, model_policy, num_samples, stored_observation, to_tensor
-from zstl.safety import Screened
+from zstl.sim.execution import Plan, executed_commands, position_spread, steps_mask, stop_steps, stopped
+from zstl.sim.kinematics import execute
+from zstl.core.progress import progress
+from zstl.inference.policy import Policy, blind_policy, expert_policy, model_policy, num_samples, stored_observation, to_tensor
+from zstl.inference.safety import Screened
 from zstl.sim.geometry import collision_free, path_clearance
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.scene_json import scene_to_dict
@@ -102,7 +106,7 @@ def _stop_metrics(commands: Tensor, target: Tensor, world: DataConfig, cfg: Eval
     """Stop step, its error against the expert's, on time, overshoot and stopped, of executed commands
     (N, M, 3) against the expert's zero-padded ones (N, M, 3). The expert's end is its own stop step,
     found by the same rule, so the expert row scores exactly 0 and nothing reads the mask."""
-    stop, expert_end = metrics.stop_steps(commands, cfg.stop_speed), metrics.stop_steps(target, cfg.stop_speed)
+    stop, expert_end = stop_steps(commands, cfg.stop_speed), stop_steps(target, cfg.stop_speed)
     error = stop - expert_end
     distance, turn = metrics.overshoot(
         commands, expert_end, metres_per_step=world.v_max * world.dt, radians_per_step=world.w_max * world.dt
@@ -113,7 +117,7 @@ def _stop_metrics(commands: Tensor, target: Tensor, world: DataConfig, cfg: Eval
         "stop_on_time": error.abs() <= cfg.stop_tolerance_steps,
         "overshoot_cm": distance,
         "overshoot_deg": turn,
-        "stopped": metrics.stopped(commands, cfg.stop_speed, cfg.stopped_steps, target),
+        "stopped": stopped(commands, cfg.stop_speed, cfg.stopped_steps, target),
     }
 
 
@@ -186,20 +190,6 @@ def aggregate(per_sample: Mapping[str, np.ndarray], categories: np.ndarray) -> d
         names.PERCEPTION: rows(np.isin(categories, PERCEPTION_CATEGORIES)),
         names.PER_CATEGORY: {c: rows(categories == c) for c in CATEGORIES if np.any(categories == c)},
     }
-
-
-def position_spread(
-    mu: Tensor, log_var: Tensor, start: Tensor, mask: Tensor, world: DataConfig, samples: int = 64, seed: int = 0
-) -> Tensor:
-    """Covariance (N, T + 1, 2, 2) of the positions reached by commands sampled from N(mu, sigma^2).
-
-    Monte Carlo through the shared execution; the 1-sigma ellipses drawn in the galleries.
-    """
-    generator = torch.Generator().manual_seed(seed)
-    noise = torch.randn((samples, *mu.shape), generator=generator, dtype=mu.dtype)
-    poses = execute(mu + torch.exp(0.5 * log_var) * noise, start.expand(samples, *start.shape), world, mask=mask)
-    xy = poses[..., :2] - poses[..., :2].mean(dim=0)  # (S, N, T + 1, 2)
-    return torch.einsum("snti,sntj->ntij", xy, xy) / max(samples - 1, 1)
 
 
 def _example(parts: list[Screened]) -> dict[str, np.ndarray]:

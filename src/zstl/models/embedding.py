@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from zstl.config import Params
-from zstl.modalities import MODALITIES
+from zstl.schema.modalities import MODALITIES
 from zstl.models.encoders import ActionEncoder, DepthEncoder, LidarEncoder, Projection
 from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
 from zstl.models.text import TextEncoder, build_text_encoder

@@ -23,10 +23,10 @@ import torch
 import torchvision
 from torch import Tensor, nn
 
-from zstl import keys
+from zstl.schema import keys
 from zstl.config import LidarConfig, VisionConfig
-from zstl.errors import UserError
-from zstl.inputs import load_tensors, read_bytes
+from zstl.core.errors import UserError
+from zstl.core.inputs import load_tensors, read_bytes
 
 RESNET_CHANNELS = 512
 RESNET_STRIDE = 32

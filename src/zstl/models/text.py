@@ -33,7 +33,7 @@ from transformers import PreTrainedModel, PreTrainedTokenizerBase
 from transformers.utils import logging as hf_logging
 
 from zstl.config import TextConfig
-from zstl.errors import UserError
+from zstl.core.errors import UserError
 
 MINILM = "all-MiniLM-L6-v2"
 MINILM_ALIASES = (MINILM, "sentence-transformers/all-MiniLM-L6-v2")

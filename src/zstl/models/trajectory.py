@@ -38,10 +38,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from zstl import keys
+from zstl.schema import keys
 from zstl.config import Params, TrajectoryConfig
-from zstl.execution import Plan, full_length, stop_from_running
-from zstl.modalities import MODALITIES, pair_modalities
+from zstl.sim.execution import Plan, full_length, stop_from_running
+from zstl.schema.modalities import MODALITIES, pair_modalities
 from zstl.models.encoders import RESNET_STRIDE, ActionEncoder, DepthEncoder, LidarEncoder, Projection
 from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
 from zstl.models.text import TextEncoder, build_text_encoder

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from zstl.kinematics import interpolate_positions
+from zstl.sim.kinematics import interpolate_positions
 
 FAR = 1.0e6  # distance reported for padded primitives and rays that hit nothing
 

@@ -11,10 +11,10 @@ import json
 
 import numpy as np
 
-from zstl import keys
+from zstl.schema import keys
 from zstl.config import DataConfig, LidarConfig
 from zstl.sim.instructions import CATEGORIES, phrasings, render
-from zstl.sim.families import main_families
+from zstl.schema.families import main_families
 from zstl.sim.scene import Scene, make_scene
 from zstl.sim.sensors import depth_image, lidar_scans
 from zstl.sim.tasks import Infeasible, approach_path, expert_poses, sample_task

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from zstl.errors import UserError
+from zstl.core.errors import UserError
 from zstl.sim.scene import Scene, outer_walls
 
 SCENE_FIELDS = {"arena_size": None, "segments": 4, "walls": 5, "boxes": 5, "circles": 3}

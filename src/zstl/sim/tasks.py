@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from zstl.config import DataConfig
-from zstl.kinematics import rollout
+from zstl.sim.kinematics import rollout
 from zstl.sim.geometry import collision_free, path_clearance, raycast, sdf
 from zstl.sim.scene import Scene
 

@@ -27,13 +27,21 @@ from typing import Any
 import numpy as np
 from mlflow.exceptions import MlflowException
 
-from zstl import atomic, keys, names, serving, tracking
-from zstl.checkpoint import load_model
+from zstl import tracking
+
+from zstl.core import atomic
+
+from zstl.schema import keys
+
+from zstl.schema import names
+
+from zstl.inference import serving
+from zstl.models.checkpoint import load_model
 from zstl.config import load_params, to_dict
-from zstl.data import load
-from zstl.errors import UserError
+from zstl.data.dataset import load
+from zstl.core.errors import UserError
 from zstl.evaluation import pipeline, summary
-from zstl.progress import Phases
+from zstl.core.progress import Phases
 
 
 def _models(trajectory_dir: Path, future_trajectory: Path | None) -> dict[str, tuple[Any, str]]:

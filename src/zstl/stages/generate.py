@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from zstl.atomic import write_json
+from zstl.core.atomic import write_json
 from zstl.config import load_params
-from zstl.generation import generate
+from zstl.data.generation import generate
 
 
 def run(params_path: Path, out: Path, metrics: Path, timings: Path | None = None) -> dict:

@@ -20,11 +20,19 @@ import os
 from pathlib import Path
 from typing import Any
 
-from zstl import plots, report, serving, tracking, vega_offline
+from zstl import tracking
+
+from zstl.reporting import plots
+
+from zstl.reporting import report
+
+from zstl.inference import serving
+
+from zstl.reporting import vega_offline
 from zstl.config import Params, load_params, to_dict
-from zstl.atomic import write_files
-from zstl.errors import UserError
-from zstl.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
+from zstl.core.atomic import write_files
+from zstl.core.errors import UserError
+from zstl.schema.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
 
 SETS = (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS)
 LOGS = {"trajectory": "train_trajectory.csv", "embedding": "train_embedding.csv"}

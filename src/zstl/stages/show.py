@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from zstl import keys
+from zstl.schema import keys
 from zstl.config import load_params
-from zstl.data import load
-from zstl.errors import UserError
-from zstl.render import render_sample
+from zstl.data.dataset import load
+from zstl.core.errors import UserError
+from zstl.reporting.render import render_sample
 
 
 def run(params_path: Path, data: Path, index: int, out: Path) -> None:

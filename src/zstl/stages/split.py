@@ -10,10 +10,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from zstl import keys
-from zstl.atomic import replace_dir, write_json
+from zstl.schema import keys
+from zstl.core.atomic import replace_dir, write_json
 from zstl.config import ConfigError, load_params
-from zstl.data import MANIFEST, read_table, split_indices, write_split
+from zstl.data.dataset import MANIFEST, read_table, split_indices, write_split
 
 
 def run(params_path: Path, data: Path, out: Path, metrics: Path) -> dict:

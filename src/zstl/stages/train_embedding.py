@@ -10,9 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from zstl.config import load_params
-from zstl.modalities import MODALITIES, pair_modalities
+from zstl.schema.modalities import MODALITIES, pair_modalities
 from zstl.models import build_embedding_model
-from zstl.train import Job, TrainState, build_embedding_objective, fingerprint, load_splits, prepare, run_job
+from zstl.training.train import Job, TrainState, build_embedding_objective, fingerprint, load_splits, prepare, run_job
 
 STAGE = "train-embedding"
 TRACKED_PARAMS = ("seed", "text", "vision", "lidar", "embedding", "tau")  # the stage's params in dvc.yaml

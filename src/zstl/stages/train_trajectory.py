@@ -18,11 +18,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from zstl import checkpoint
-from zstl.batches import with_depth_features
+from zstl.models import checkpoint
+from zstl.training.batches import with_depth_features
 from zstl.config import load_params
 from zstl.models import TrajectoryModel, build_trajectory_model, load_encoders_from_embedding
-from zstl.train import Job, TrainState, build_trajectory_objective, fingerprint, load_splits, prepare, run_job
+from zstl.training.train import Job, TrainState, build_trajectory_objective, fingerprint, load_splits, prepare, run_job
 
 STAGE = "train-trajectory"
 # The stage's params in dvc.yaml, plus what the collision loss and action encoder read.

@@ -1,0 +1,66 @@
+import dataclasses
+
+import pytest
+
+from zstl.schema import keys
+from zstl.config import params_from_dict
+from zstl.data.dataset import MANIFEST, load, shard_files
+from zstl.data.generation import generate, write_dataset
+from zstl.sim import samples
+from conftest import tiny_params_dict
+
+
+def small_params(num_samples: int, **data):
+    raw = tiny_params_dict()
+    raw["data"].update(num_samples=num_samples, zs_instructions_samples=2, zs_layouts_samples=2, shard_size=4, **data)
+    return params_from_dict(raw)
+
+
+def test_same_bytes_whatever_the_worker_count(tmp_path):
+    params = params_from_dict(tiny_params_dict())
+    params = dataclasses.replace(params, data=dataclasses.replace(params.data, shard_size=7))
+    write_dataset(params, keys.MAIN, 16, tmp_path / "w1", workers=1)
+    write_dataset(params, keys.MAIN, 16, tmp_path / "w2", workers=2)
+    one, two = shard_files(tmp_path / "w1" / keys.MAIN), shard_files(tmp_path / "w2" / keys.MAIN)
+    assert [f.name for f in one] == [f.name for f in two] and len(one) == 3
+    assert all(a.read_bytes() == b.read_bytes() for a, b in zip(one, two))
+    assert (tmp_path / "w1" / MANIFEST).read_bytes() == (tmp_path / "w2" / MANIFEST).read_bytes()
+
+
+def test_seed_changes_the_data(tmp_path):
+    raw = tiny_params_dict()
+    write_dataset(params_from_dict(raw), keys.MAIN, 4, tmp_path / "a", workers=1)
+    raw["seed"] = 1
+    write_dataset(params_from_dict(raw), keys.MAIN, 4, tmp_path / "b", workers=1)
+    assert shard_files(tmp_path / "a" / keys.MAIN)[0].read_bytes() != shard_files(tmp_path / "b" / keys.MAIN)[0].read_bytes()
+
+
+def test_generate_is_byte_deterministic_manifest_included(tmp_path):
+    params = small_params(6)
+    generate(params, tmp_path / "a")
+    generate(params, tmp_path / "b")
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert [str(f) for f in files if f.parent.name == "meta"] == ["meta/info.json", "meta/stats.json"]
+    assert all((tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes() for f in files)
+    assert str(tmp_path) not in (tmp_path / "a" / MANIFEST).read_text()
+
+
+def test_rerun_replaces_the_folder_and_a_failed_run_leaves_it_intact(tmp_path, monkeypatch):
+    out = tmp_path / "generated"
+    generate(small_params(10), out)
+    generate(small_params(5), out)
+    assert len(load(out / keys.MAIN, [keys.SAMPLE_ID])[keys.SAMPLE_ID]) == 5
+    assert [f.name for f in shard_files(out / keys.MAIN)] == ["shard-00000.parquet", "shard-00001.parquet"]
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    real = samples.make_sample
+
+    def fail_at_sample_6(data, lidar, seed, dataset, index):
+        if index == 6:
+            raise KeyboardInterrupt
+        return real(data, lidar, seed, dataset, index)
+
+    monkeypatch.setattr("zstl.data.generation.make_sample", fail_at_sample_6)
+    with pytest.raises(KeyboardInterrupt):
+        generate(small_params(12), out)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["generated"]
