@@ -25,7 +25,7 @@ stages:
       - src/zstl/stages/generate.py
     params:
       - seed
-      - data
+      - world
       - lidar.num_rays
       - lidar.max_range
     outs:
@@ -60,7 +60,7 @@ stages:
     params:
       - seed
       - split
-      - data.shard_size
+      - world.shard_size
     outs:
       - data/split
       - logs/split.json:
@@ -147,10 +147,10 @@ stages:
       - w_pose
       - w_stop
       - tau
-      - data.robot_radius
-      - data.dt
-      - data.v_max
-      - data.w_max
+      - world.robot_radius
+      - world.dt
+      - world.v_max
+      - world.w_max
       - embedding.action_hidden
     outs:
       - models/trajectory
@@ -204,14 +204,14 @@ stages:
     params:
       - seed
       - evaluate
-      - data.dt
-      - data.v_max
-      - data.w_max
-      - data.robot_radius
-      - data.arena_size
-      - data.collision_substeps
-      - data.camera
-      - data.held_out_phrasings
+      - world.dt
+      - world.v_max
+      - world.w_max
+      - world.robot_radius
+      - world.arena_size
+      - world.collision_substeps
+      - world.camera
+      - world.held_out_phrasings
       - lidar.num_rays
       - lidar.max_range
       - safety

@@ -13,7 +13,7 @@ w_pose: 1.0        # pose loss: executed poses against the expert's, through the
 w_stop: 1.0        # stop head: BCE of the per-step "still running" probability against the mask
 tau: 0.07
 
-data:
+world:
   num_samples: 1100          # paper: 5000
   zs_instructions_samples: 220
   zs_layouts_samples: 220
@@ -127,7 +127,7 @@ plot:
 safety:                      # LiDAR-only filter over the Gaussian plans (evaluate reports with and without)
   enabled: true              # zstl predict's default (--safety on|off)
   samples: 32                # K candidates: mu and K - 1 smooth draws from N(mu, sigma^2)
-  margin_m: 0.05             # m kept beyond data.robot_radius from every LiDAR point
+  margin_m: 0.05             # m kept beyond world.robot_radius from every LiDAR point
   fallback: stop             # stop (at the last clear step) | slow (speed x slow_scale, then stop)
   slow_scale: 0.5
   correlation: 0.9           # step-to-step correlation of the candidates' noise

@@ -94,18 +94,18 @@ def main() -> None:
         "train-trajectory freeze_vision=true": dataclasses.replace(params, trajectory=dataclasses.replace(traj, freeze_vision=True)),
     }
     with tempfile.TemporaryDirectory() as tmp:
-        write_dataset(params, keys.MAIN, args.samples, Path(tmp), params.data.workers)
+        write_dataset(params, keys.MAIN, args.samples, Path(tmp), params.world.workers)
         data = load_split(Path(tmp) / keys.MAIN, params.lidar.context)
         print(f"torch {torch.__version__}, text.model {params.text.model}, load average {_load()}")
         for name, cfg_params in configs.items():
             figures = bench_stage(name.split()[0], cfg_params, data, args.epochs)
             kind_cfg = cfg_params.embedding if name == "train-embedding" else cfg_params.trajectory
             line = ", ".join(f"{k} {v:.1f}" for k, v in figures.items())
-            committed = _projection(cfg_params, figures, params.data.num_samples, kind_cfg.epochs)
+            committed = _projection(cfg_params, figures, params.world.num_samples, kind_cfg.epochs)
             paper = _projection(cfg_params, figures, 5000, 50)
             print(f"{name} (batch {kind_cfg.batch_size}, {torch.get_num_threads()} threads): {line} samples/s")
             print(
-                f"  projected epochs: {committed / 60:.1f} min at num_samples {params.data.num_samples} x "
+                f"  projected epochs: {committed / 60:.1f} min at num_samples {params.world.num_samples} x "
                 f"{kind_cfg.epochs} epochs; {paper / 60:.1f} min at 5000 x 50"
             )
         print(f"load average {_load()}")

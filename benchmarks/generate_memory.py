@@ -4,7 +4,7 @@
     python benchmarks/generate_memory.py --samples 500 2000
 
 Each size runs ``zstl generate`` in a fresh process on the committed params with only the
-main set (``data.workers``: 1, so that one process does all the work and its peak RSS is
+main set (``world.workers``: 1, so that one process does all the work and its peak RSS is
 the whole cost), into a temporary directory, and prints the seconds and the peak resident
 memory (``ru_maxrss``) of that process. The shard size stays the committed one, so a
 flat column means that nothing is kept per sample beyond a shard.
@@ -45,10 +45,10 @@ def main() -> None:
     parser.add_argument("--params", type=Path, default=REPO / "params.yaml")
     args = parser.parse_args()
     raw = yaml.safe_load(args.params.read_text())
-    print(f"shard_size {raw['data']['shard_size']}, 1 worker; {resource.getpagesize()} B pages")
+    print(f"shard_size {raw['world']['shard_size']}, 1 worker; {resource.getpagesize()} B pages")
     print("samples  seconds  peak RSS (MB)")
     for n in args.samples:
-        raw["data"].update(num_samples=n, zs_instructions_samples=0, zs_layouts_samples=0, workers=1)
+        raw["world"].update(num_samples=n, zs_instructions_samples=0, zs_layouts_samples=0, workers=1)
         with tempfile.TemporaryDirectory() as tmp:
             seconds, rss = peak_rss_mb(raw, Path(tmp))
         print(f"{n:7d}  {seconds:7.1f}  {rss:13.0f}")

@@ -47,7 +47,7 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=3)
     args = parser.parse_args()
     model, params = load_model(args.checkpoint, "trajectory")
-    data, world = load(args.data), params.data
+    data, world = load(args.data), params.world
     planner = policy.model_policy(model)
     rows = np.arange(args.scenes)
     stored = policy.stored_observation(data, rows, params.lidar.context)

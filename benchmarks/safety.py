@@ -50,7 +50,7 @@ def latency(samples: int, runs: int) -> None:
         rows = np.arange(i, i + 1)
         plan = policy(stored_observation(data, rows, params.lidar.context))
         args = (plan.mu, plan.log_var, to_tensor(data[keys.START][rows]), data[keys.LIDAR_HISTORY][rows], data[keys.APPROACH_POSES][rows])
-        rest = (params.data, params.lidar.max_range, cfg, params.data.collision_substeps, steps_mask(plan.stop, plan.mu.shape[1]))
+        rest = (params.world, params.lidar.max_range, cfg, params.world.collision_substeps, steps_mask(plan.stop, plan.mu.shape[1]))
         filter_plan(*args, *rest)  # untimed: the first call of a shape
         start = time.perf_counter()
         filter_plan(*args, *rest)
@@ -70,7 +70,7 @@ def _boxless_scans(data: dict, params) -> np.ndarray:
     """The stored LiDAR histories rendered again with every box removed (N, 51, R)."""
     scans = []
     for i in range(len(data[keys.SAMPLE_ID])):
-        scene = _without_boxes(scene_at(data, i, params.data.arena_size))
+        scene = _without_boxes(scene_at(data, i, params.world.arena_size))
         scans.append(lidar_scans(scene, data[keys.APPROACH_POSES][i], params.lidar.num_rays, params.lidar.max_range))
     return np.stack(scans)
 
@@ -81,15 +81,15 @@ def _closed_loop_collision_free(model, data: dict, params, boxless: bool) -> flo
         data = {**data, keys.LIDAR_HISTORY: _boxless_scans(data, params)}
         closed_loop.lidar_scans = lambda scene, *args: lidar_scans(_without_boxes(scene), *args)
     try:
-        guard = lidar_guard(params.data, params.lidar, params.safety, params.data.collision_substeps)
+        guard = lidar_guard(params.world, params.lidar, params.safety, params.world.collision_substeps)
         cfg = params.evaluate
         executed = closed_loop.closed_loop(
-            model_policy(model), data, params.data, params.lidar, cfg.replan_every, cfg.batch_size, guard,
+            model_policy(model), data, params.world, params.lidar, cfg.replan_every, cfg.batch_size, guard,
             max_steps=cfg.max_steps, stop_speed=cfg.stop_speed,
         )  # fmt: skip
     finally:
         closed_loop.lidar_scans = lidar_scans
-    return 100.0 * score(data, executed.mu, executed.log_var, executed.commands, params.data, cfg)[0]["collision_free"].mean()
+    return 100.0 * score(data, executed.mu, executed.log_var, executed.commands, params.world, cfg)[0]["collision_free"].mean()
 
 
 def invisible() -> None:
@@ -97,17 +97,17 @@ def invisible() -> None:
     model, _ = load_model("models/trajectory", "trajectory")
     data = load("data/split/test")
     plan = plan_open_loop(model_policy(model), data, params.lidar.context, params.evaluate.batch_size)
-    guard = lidar_guard(params.data, params.lidar, params.safety, params.data.collision_substeps)
+    guard = lidar_guard(params.world, params.lidar, params.safety, params.world.collision_substeps)
     has_box = np.asarray([len(b) > w for b, w in zip(data[keys.BOXES], data[keys.WALL_BOXES])])
     for label, history in (("LiDAR sees the boxes", data[keys.LIDAR_HISTORY]), ("boxes invisible", _boxless_scans(data, params))):
         commands, extra, _ = guard_open_loop(guard, {**data, keys.LIDAR_HISTORY: history}, plan, params.evaluate.batch_size)
-        free = score(data, commands, plan.log_var, commands, params.data, params.evaluate)[0]["collision_free"]
+        free = score(data, commands, plan.log_var, commands, params.world, params.evaluate)[0]["collision_free"]
         print(
             f"{label:22s} collision-free {100 * free.mean():.1f}% of {len(free)} test plans; "
             f"{100 * free[has_box].mean():.1f}% of the {int(has_box.sum())} in scenes with boxes; "
             f"fallback {100 * extra['fallback'].mean():.1f}%"
         )
-    bare = score(data, plan.mu, plan.log_var, executed_commands(plan), params.data, params.evaluate)[0]["collision_free"]
+    bare = score(data, plan.mu, plan.log_var, executed_commands(plan), params.world, params.evaluate)[0]["collision_free"]
     print(f"{'no filter':22s} collision-free {100 * bare.mean():.1f}%; {100 * bare[has_box].mean():.1f}% in scenes with boxes")
     for boxless in (False, True):
         label = "boxes invisible" if boxless else "LiDAR sees the boxes"

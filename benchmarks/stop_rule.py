@@ -55,7 +55,7 @@ def main() -> None:
     }
     expert = to_tensor(data[keys.MASK]).sum(1).round().long()
     for name, stop in rules.items():
-        per_sample = score(data, mu, log_var, executed_commands(Plan(mu, log_var, stop)), params.data, params.evaluate)[0]
+        per_sample = score(data, mu, log_var, executed_commands(Plan(mu, log_var, stop)), params.world, params.evaluate)[0]
         print(
             f"{name:22s} pose success {100 * per_sample['pose_success'].mean():.1f}%, "
             f"stop on time {100 * per_sample['stop_on_time'].mean():.1f}%, "

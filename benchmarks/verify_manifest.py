@@ -50,8 +50,8 @@ def main() -> None:
         return
     params = load_params(args.params)
     with tempfile.TemporaryDirectory() as tmp:
-        print(f"generating {args.samples} samples with {params.data.workers} workers ...")
-        write_dataset(params, keys.MAIN, args.samples, Path(tmp), params.data.workers)
+        print(f"generating {args.samples} samples with {params.world.workers} workers ...")
+        write_dataset(params, keys.MAIN, args.samples, Path(tmp), params.world.workers)
         report(Path(tmp) / keys.MAIN, args.runs)
 
 

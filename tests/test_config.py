@@ -22,9 +22,9 @@ def test_committed_params_load_with_the_paper_values_and_the_measured_departures
     "patch,message",
     [
         ({"w_coll": -1}, "w_coll must be >= 0.0, got -1"),
-        ({"data": {"robot_radius": 2.0}}, "data.robot_radius must be in"),
+        ({"world": {"robot_radius": 2.0}}, "world.robot_radius must be in"),
         ({"lidar": {"context": "past"}}, "lidar.context must be one of"),
-        ({"data": {"num_samples": "many"}}, "data.num_samples must be an integer"),
+        ({"world": {"num_samples": "many"}}, "world.num_samples must be an integer"),
         ({"embedding": {"epochs": 0}}, "embedding.epochs must be in [1, 100000], got 0"),
         ({"split": {"train": 0.9}}, "split.train + split.val + split.test must be 1"),
         ({"trajectory": {"heads": 7}}, "trajectory.dim (256) must be divisible by trajectory.heads (7)"),
@@ -44,9 +44,9 @@ def test_bad_values_name_the_key(params_dict, patch, message):
 @pytest.mark.parametrize(
     "path,value,fixed",
     [
-        (("data", "horizon"), 30, keys.HORIZON),
+        (("world", "horizon"), 30, keys.HORIZON),
         (("lidar", "num_rays"), 180, keys.NUM_RAYS),
-        (("data", "camera", "image_size"), 64, keys.IMAGE_SIZE),
+        (("world", "camera", "image_size"), 64, keys.IMAGE_SIZE),
     ],
 )
 def test_shapes_fixed_by_the_dataset_schema_cannot_be_changed(params_dict, path, value, fixed):
@@ -58,8 +58,8 @@ def test_shapes_fixed_by_the_dataset_schema_cannot_be_changed(params_dict, path,
 
 
 def test_unknown_keys_are_rejected(params_dict):
-    params_dict["data"]["num_sample"] = 3
-    with pytest.raises(ConfigError, match="unknown key.*data.num_sample"):
+    params_dict["world"]["num_sample"] = 3
+    with pytest.raises(ConfigError, match="unknown key.*world.num_sample"):
         params_from_dict(params_dict)
 
 
@@ -70,7 +70,7 @@ def _parent(raw: dict, path: tuple[str, ...]) -> dict:
     return raw
 
 
-@pytest.mark.parametrize("path", [("data",), ("trajectory", "lr"), ("data", "camera", "fov_deg"), ("embedding", "num_threads")])
+@pytest.mark.parametrize("path", [("world",), ("trajectory", "lr"), ("world", "camera", "fov_deg"), ("embedding", "num_threads")])
 def test_a_missing_section_or_key_is_an_error_naming_it(params_dict, path):
     del _parent(params_dict, path)[path[-1]]
     with pytest.raises(ConfigError, match=f"missing key\\(s\\) in params: {'.'.join(path)}$"):
@@ -85,7 +85,7 @@ def test_a_missing_section_or_key_is_an_error_naming_it(params_dict, path):
         ("embedding", {"pairs": {}}, "embedding.pairs must not be empty"),
         ("trajectory", {"contrastive_pairs": {"text-depth": -1}}, "trajectory.contrastive_pairs.text-depth must be >= 0.0"),
         ("trajectory", {"grad_clip": 0}, "trajectory.grad_clip must be > 0, got 0"),
-        ("data", {"zs_layout_family": "maze"}, "data.zs_layout_family must be one of ['open_room',"),
+        ("world", {"zs_layout_family": "maze"}, "world.zs_layout_family must be one of ['open_room',"),
         ("vision", {"weights": 3}, "vision.weights must be a string, got 3"),
     ],
 )

@@ -106,7 +106,7 @@ def _kill_when(proc: subprocess.Popen, ready: Callable[[], bool], timeout: float
 
 def test_generate_killed_after_6_shards_leaves_the_previous_datasets(previous, capsys):
     raw = tiny_params_dict()
-    raw["data"].update(num_samples=30, shard_size=1, zs_instructions_samples=0, zs_layouts_samples=0)
+    raw["world"].update(num_samples=30, shard_size=1, zs_instructions_samples=0, zs_layouts_samples=0)
     params = write_params(previous["root"] / "params-30.yaml", raw)
     out, metrics = previous["generated"], previous["root"] / "generate.json"
     before = snapshot(out, metrics)
@@ -121,7 +121,7 @@ def test_generate_killed_after_6_shards_leaves_the_previous_datasets(previous, c
 
 def test_generate_rerun_with_fewer_samples_replaces_the_folder(previous, capsys):
     raw = tiny_params_dict()
-    raw["data"].update(num_samples=20, shard_size=8, zs_instructions_samples=0, zs_layouts_samples=0)
+    raw["world"].update(num_samples=20, shard_size=8, zs_instructions_samples=0, zs_layouts_samples=0)
     params = write_params(previous["root"] / "params-20.yaml", raw)
     args = ["generate", "--params", params, "--out", previous["generated"], "--metrics", previous["root"] / "generate.json"]
     assert run_cli(capsys, args)[0] == 0
@@ -283,12 +283,12 @@ def test_a_malicious_pickle_is_refused_without_the_unsafe_advice(model_copy, tmp
 
 @pytest.mark.parametrize(
     "section, key, value",
-    [("data", "horizon", 30), ("lidar", "num_rays", 180), ("camera", "image_size", 64)],
-    ids=["data.horizon", "lidar.num_rays", "camera.image_size"],
+    [("world", "horizon", 30), ("lidar", "num_rays", 180), ("camera", "image_size", 64)],
+    ids=["world.horizon", "lidar.num_rays", "camera.image_size"],
 )
 def test_values_fixed_by_the_dataset_schema_are_refused(previous, capsys, section, key, value):
     raw = tiny_params_dict()
-    (raw["data"]["camera"] if section == "camera" else raw[section])[key] = value
+    (raw["world"]["camera"] if section == "camera" else raw[section])[key] = value
     params = write_params(previous["root"] / "bad.yaml", raw)
     args = ["generate", "--params", params, "--out", previous["generated"], "--metrics", previous["root"] / "generate.json"]
     refused(capsys, args, key, keep=(previous["generated"], previous["root"] / "generate.json"))
@@ -300,7 +300,7 @@ def _params_text(drop: str | None = None) -> str:
     return yaml.safe_dump(raw)
 
 
-@pytest.mark.parametrize("text, pattern", [(_params_text(drop="data"), r"\bdata\b"), ("", r"params|empty")], ids=["no-data-section", "empty-file"])
+@pytest.mark.parametrize("text, pattern", [(_params_text(drop="world"), r"\bworld\b"), ("", r"params|empty")], ids=["no-world-section", "empty-file"])
 def test_a_missing_section_or_an_empty_file_is_refused(previous, capsys, text, pattern):
     params = write_yaml(previous["root"] / "bad.yaml", text)
     refused(capsys, split_args(params, previous["main"], previous["root"]), pattern, keep=outputs(previous))
@@ -425,7 +425,7 @@ def no_leftovers(directory: Path) -> None:
 @pytest.mark.parametrize("budget", [0, 200_000], ids=["at-once", "after-a-shard"])
 def test_a_full_disk_during_generate_leaves_the_previous_datasets(previous, capsys, full_disk, budget):
     raw = tiny_params_dict()
-    raw["data"].update(num_samples=20, shard_size=4, zs_instructions_samples=0, zs_layouts_samples=0)
+    raw["world"].update(num_samples=20, shard_size=4, zs_instructions_samples=0, zs_layouts_samples=0)
     params = write_params(previous["root"] / "p.yaml", raw)
     full_disk(budget)
     refused(capsys, generate_args(params, previous), r"cannot write .*shard-\d+\.parquet: No space left on device", keep=generate_outputs(previous))
@@ -473,8 +473,8 @@ def test_a_split_that_leaves_val_and_test_empty_is_refused(previous, capsys):
     "section, key, value, pattern",
     [
         (None, "seed", 2**64, r"seed must be in \[0, 2147483647\]"),
-        ("data", "num_samples", 10**9, r"data\.num_samples must be in \[1, 1000000\]"),
-        ("data", "shard_size", 10**6, r"data\.shard_size must be in"),
+        ("world", "num_samples", 10**9, r"world\.num_samples must be in \[1, 1000000\]"),
+        ("world", "shard_size", 10**6, r"world\.shard_size must be in"),
         ("trajectory", "batch_size", 10**6, r"trajectory\.batch_size must be in"),
     ],
     ids=["seed-2^64", "num_samples-1e9", "shard_size-1e6", "batch_size-1e6"],

@@ -45,8 +45,8 @@ def test_metrics_files_flatten_to_the_dotted_names_mlflow_logs():
 
 def test_flatten_and_select_stage_params():
     flat = tracking.flatten({"w_coll": 2.1, "trajectory": {"lr": 1e-4, "pairs": {"text-action": 1.0}}, "data": {"dt": 0.1}})
-    assert flat == {"w_coll": 2.1, "trajectory.lr": 1e-4, "trajectory.pairs.text-action": 1.0, "data.dt": 0.1}
-    assert tracking.select(flat, ("w_coll", "trajectory")) == {k: v for k, v in flat.items() if k != "data.dt"}
+    assert flat == {"w_coll": 2.1, "trajectory.lr": 1e-4, "trajectory.pairs.text-action": 1.0, "world.dt": 0.1}
+    assert tracking.select(flat, ("w_coll", "trajectory")) == {k: v for k, v in flat.items() if k != "world.dt"}
     assert tracking.select({"w_c": 1, "w_coll": 2}, ("w_c",)) == {"w_c": 1}
 
 

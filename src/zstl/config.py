@@ -17,7 +17,7 @@ declaration cannot say, are short ``__post_init__`` checks.
 
 A params file gives every key: the defaults serve code and tests that build a
 section directly, never a file. Shapes that the dataset schema fixes (``zstl.keys``:
-``data.horizon``, ``lidar.num_rays``, ``data.camera.image_size``) are ``Fixed``:
+``world.horizon``, ``lidar.num_rays``, ``world.camera.image_size``) are ``Fixed``:
 params may repeat them, not change them.
 
 Adding a section: write a frozen dataclass of declared fields (with an ``Args:``
@@ -157,7 +157,7 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
-class DataConfig:
+class WorldConfig:
     """The procedural world and the generated dataset.
 
     Args:
@@ -366,7 +366,7 @@ class EvaluateConfig:
         replan_every: closed loop executes this many steps before observing again.
         max_steps: closed loop's step budget: it replans until the planner stops (a plan
             whose stop step falls within the steps about to be executed) or this many
-            steps are executed. At least ``data.horizon``.
+            steps are executed. At least ``world.horizon``.
         stop_speed: a step stands still when its |v| and |omega| (normalised) are both
             below this: the stop step of executed commands is the step after their last
             moving one.
@@ -406,7 +406,7 @@ class SafetyConfig:
         enabled: ``zstl predict`` screens its plan by default (``--safety`` overrides);
             evaluate always reports the model with and without the filter.
         samples: K candidates per plan: mu and K - 1 draws from N(mu, sigma^2).
-        margin_m: clearance kept beyond ``data.robot_radius`` from every LiDAR point.
+        margin_m: clearance kept beyond ``world.robot_radius`` from every LiDAR point.
         fallback: when no candidate is clear: ``stop`` at the last clear step, or
             ``slow`` (speed scaled by ``slow_scale``, then stopped if still not clear).
         slow_scale: speed factor of the ``slow`` fallback.
@@ -449,7 +449,7 @@ class Params:
     w_pose: NonNegative = 0.0
     w_stop: NonNegative = 1.0
     tau: Positive = 0.07
-    data: DataConfig = field(default_factory=DataConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
     text: TextConfig = field(default_factory=TextConfig)
     vision: VisionConfig = field(default_factory=VisionConfig)

@@ -30,12 +30,12 @@ def test_stored_poses_are_the_rollout_of_the_actions(tiny_dataset):
     params = load_params(tiny_dataset["params"])
     data = load(tiny_dataset["generated"] / "main")
     for i in range(0, 33, 4):
-        poses = expert_poses(data[keys.ACTIONS][i].astype(np.float64), data[keys.START][i].astype(np.float64), params.data)
+        poses = expert_poses(data[keys.ACTIONS][i].astype(np.float64), data[keys.START][i].astype(np.float64), params.world)
         assert np.allclose(poses, data[keys.EXPERT_POSES][i], atol=1e-4)
         assert np.allclose(data[keys.APPROACH_POSES][i][-1], data[keys.START][i])
-        scene = scene_at(data, i, params.data.arena_size)
-        assert clearance(scene, data[keys.EXPERT_POSES][i], params.data.collision_substeps) >= params.data.robot_radius
-        assert clearance(scene, data[keys.APPROACH_POSES][i], params.data.collision_substeps) >= params.data.robot_radius
+        scene = scene_at(data, i, params.world.arena_size)
+        assert clearance(scene, data[keys.EXPERT_POSES][i], params.world.collision_substeps) >= params.world.robot_radius
+        assert clearance(scene, data[keys.APPROACH_POSES][i], params.world.collision_substeps) >= params.world.robot_radius
 
 
 def test_lidar_protocols_share_the_start_scan(tiny_dataset):

@@ -12,13 +12,13 @@ from conftest import tiny_params_dict
 
 def small_params(num_samples: int, **data):
     raw = tiny_params_dict()
-    raw["data"].update(num_samples=num_samples, zs_instructions_samples=2, zs_layouts_samples=2, shard_size=4, **data)
+    raw["world"].update(num_samples=num_samples, zs_instructions_samples=2, zs_layouts_samples=2, shard_size=4, **data)
     return params_from_dict(raw)
 
 
 def test_same_bytes_whatever_the_worker_count(tmp_path):
     params = params_from_dict(tiny_params_dict())
-    params = dataclasses.replace(params, data=dataclasses.replace(params.data, shard_size=7))
+    params = dataclasses.replace(params, world=dataclasses.replace(params.world, shard_size=7))
     write_dataset(params, keys.MAIN, 16, tmp_path / "w1", workers=1)
     write_dataset(params, keys.MAIN, 16, tmp_path / "w2", workers=2)
     one, two = shard_files(tmp_path / "w1" / keys.MAIN), shard_files(tmp_path / "w2" / keys.MAIN)

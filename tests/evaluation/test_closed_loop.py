@@ -18,7 +18,7 @@ from zstl.sim.instructions import CATEGORIES
 def test_expert_in_closed_loop_reproduces_its_path(zs: dict, params: Params) -> None:
     """Replaying the expert through observe/plan/execute rounds checks the executor."""
     executed = _run(policy.expert_policy(zs), zs, params, replan_every=7)
-    per_sample = trajectory.score(zs, executed.mu, executed.log_var, executed.commands, params.data, params.evaluate)[0]
+    per_sample = trajectory.score(zs, executed.mu, executed.log_var, executed.commands, params.world, params.evaluate)[0]
     overall = trajectory.aggregate(per_sample, zs[keys.CATEGORY])["overall"]
     assert overall["fpe_cm"] < 1e-3 and overall["pose_success_pct"] == 100.0 and overall["collision_free_pct"] == 100.0
     assert np.all(per_sample["stop_error_steps"] == 0) and np.all(per_sample["overshoot_cm"] == 0)
@@ -28,7 +28,7 @@ def test_expert_in_closed_loop_reproduces_its_path(zs: dict, params: Params) -> 
 def _run(plan: policy.Policy, data: dict, params: Params, replan_every: int, guard=None) -> closed_loop.Executed:
     cfg = params.evaluate
     return closed_loop.closed_loop(
-        plan, data, params.data, params.lidar, replan_every, 4, guard, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed
+        plan, data, params.world, params.lidar, replan_every, 4, guard, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed
     )
 
 

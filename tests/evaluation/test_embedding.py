@@ -28,9 +28,9 @@ def test_retrieval_is_perfect_for_identical_embeddings(zs: dict) -> None:
 
 def test_zero_shot_prompts_never_use_held_out_phrasings(tiny_dataset: dict[str, Path], params: Params) -> None:
     train = load(tiny_dataset["split"] / "train", columns=[keys.CATEGORY, keys.TASK_PARAMS])
-    texts, labels = embedding.category_prompts(train, params.data.held_out_phrasings, seed=0)
+    texts, labels = embedding.category_prompts(train, params.world.held_out_phrasings, seed=0)
     zs = load(tiny_dataset["generated"] / keys.ZS_INSTRUCTIONS, columns=[keys.INSTRUCTION])
     assert set(texts).isdisjoint(set(zs[keys.INSTRUCTION]))
-    held_out = [t for c in CATEGORIES for t in TEMPLATES[c][-params.data.held_out_phrasings :] if "{" not in t]
+    held_out = [t for c in CATEGORIES for t in TEMPLATES[c][-params.world.held_out_phrasings :] if "{" not in t]
     assert held_out and not any(h in text for h in held_out for text in texts)
     assert set(labels) <= set(range(len(CATEGORIES)))

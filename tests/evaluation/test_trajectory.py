@@ -27,12 +27,12 @@ def _score_plans(data: dict, mu: np.ndarray, params: Params, **evaluate_override
     """Plans (N, T, 3) run for all their steps, scored with no ground-truth length."""
     cfg = dataclasses.replace(params.evaluate, **evaluate_overrides)
     mu = torch.as_tensor(mu, dtype=torch.float64)
-    return trajectory.score(data, mu, torch.zeros_like(mu), mu.clamp(-1.0, 1.0), params.data, cfg)[0]
+    return trajectory.score(data, mu, torch.zeros_like(mu), mu.clamp(-1.0, 1.0), params.world, cfg)[0]
 
 
 def _masked_plans(data: dict, mu: np.ndarray, params: Params) -> dict[str, np.ndarray]:
     mu = torch.as_tensor(mu, dtype=torch.float64)
-    return trajectory.score_masked(data, mu, torch.zeros_like(mu), params.data, params.evaluate)
+    return trajectory.score_masked(data, mu, torch.zeros_like(mu), params.world, params.evaluate)
 
 
 @pytest.mark.parametrize("split", ["test", keys.ZS_INSTRUCTIONS, keys.ZS_LAYOUTS])
@@ -42,8 +42,8 @@ def test_expert_gives_zero_error_and_full_rates(tiny_dataset: dict[str, Path], p
     data = load(tiny_dataset["split"] / split if split == "test" else tiny_dataset["generated"] / split)
     plan = trajectory.plan_open_loop(policy.expert_policy(data), data, "history", 4)
     commands = executed_commands(plan)
-    no_label = trajectory.score(data, plan.mu, plan.log_var, commands, params.data, params.evaluate)[0]
-    masked = trajectory.score_masked(data, plan.mu, plan.log_var, params.data, params.evaluate)
+    no_label = trajectory.score(data, plan.mu, plan.log_var, commands, params.world, params.evaluate)[0]
+    masked = trajectory.score_masked(data, plan.mu, plan.log_var, params.world, params.evaluate)
     for per_sample in (no_label, masked):
         overall = trajectory.aggregate(per_sample, data[keys.CATEGORY])["overall"]
         assert overall["fpe_cm"] < 1e-3 and overall["mpe_cm"] < 1e-3 and overall["vel_mse"] == 0.0
@@ -66,7 +66,7 @@ def test_a_plan_that_keeps_driving_fails_and_the_masked_protocol_hides_it(zs: di
     masked, no_label = _masked_plans(data, plan, params), _score_plans(data, plan, params)
     assert masked["pose_success"][0] == 1.0 and masked["fpe_cm"][0] < 1e-3
     assert no_label["pose_success"][0] == 0.0 and no_label["stopped"][0] == 0.0
-    metres = (keys.HORIZON - end) * abs(plan[0, -1, 0]) * params.data.v_max * params.data.dt
+    metres = (keys.HORIZON - end) * abs(plan[0, -1, 0]) * params.world.v_max * params.world.dt
     assert no_label["overshoot_cm"][0] == pytest.approx(100.0 * metres)
     assert no_label["fpe_cm"][0] == pytest.approx(100.0 * metres, rel=1e-6)
     assert no_label["stop_error_steps"][0] == keys.HORIZON - end and no_label["stop_on_time"][0] == 0.0
@@ -98,10 +98,10 @@ def test_the_no_label_rows_never_read_the_mask(tiny_dataset: dict[str, Path], ti
     model, _ = load_model(tiny_models["trajectory"], "trajectory")
     data, train = load(tiny_dataset["split"] / "test"), load(tiny_dataset["split"] / "train")
     corrupt = {**data, keys.MASK: np.ones_like(data[keys.MASK])}
-    guards = {"test": {names.MODEL_SAFETY: lidar_guard(params.data, params.lidar, params.safety, 1)}}
+    guards = {"test": {names.MODEL_SAFETY: lidar_guard(params.world, params.lidar, params.safety, 1)}}
     models = {names.MODEL: (model, "history")}
     runs = [
-        trajectory.evaluate_open_loop(models, {"test": d}, train, guards, params.data, params.evaluate)
+        trajectory.evaluate_open_loop(models, {"test": d}, train, guards, params.world, params.evaluate)
         for d in (data, corrupt)
     ]
     (results, scored), (corrupt_results, corrupt_scored) = runs

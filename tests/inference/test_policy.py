@@ -35,9 +35,9 @@ def test_blind_baseline_is_the_training_mean_of_the_category_and_parameters(zs: 
 def test_sense_renders_the_stored_observation(zs: dict, params: Params) -> None:
     i = CATEGORIES.index("follow_corridor")
     depth, scans = policy.sense(
-        scene_at(zs, i, params.data.arena_size),
+        scene_at(zs, i, params.world.arena_size),
         zs[keys.APPROACH_POSES][i].astype(np.float64),
-        params.data.camera,
+        params.world.camera,
         params.lidar,
     )
     assert np.abs(depth - zs[keys.DEPTH][i]).max() < 1e-5

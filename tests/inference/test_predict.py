@@ -95,7 +95,7 @@ def test_a_dataset_scene_round_trips_through_the_json_schema(tiny_dataset: dict,
     params = load_params(tiny_dataset["params"])
     data = load(tiny_dataset["generated"] / keys.ZS_INSTRUCTIONS)
     i = 8  # follow_corridor: walls on both sides
-    scene = scene_at(data, i, params.data.arena_size)
+    scene = scene_at(data, i, params.world.arena_size)
     path = _scene_file(
         tmp_path,
         {
@@ -104,8 +104,8 @@ def test_a_dataset_scene_round_trips_through_the_json_schema(tiny_dataset: dict,
             "approach": data[keys.APPROACH_POSES][i][:-1].tolist(),
         },
     )
-    parsed, start, approach = read_scene_file(path, params.data.arena_size, params.data.robot_radius, params.predict.max_primitives)
-    depth, scans = sense(parsed, approach, params.data.camera, params.lidar)
+    parsed, start, approach = read_scene_file(path, params.world.arena_size, params.world.robot_radius, params.predict.max_primitives)
+    depth, scans = sense(parsed, approach, params.world.camera, params.lidar)
     assert np.abs(depth - data[keys.DEPTH][i]).max() < 1e-5
     assert np.abs(scans - data[keys.LIDAR_HISTORY][i]).max() < 1e-4
     assert scene_to_dict(scene_from_dict(scene_to_dict(scene), 8.0)) == scene_to_dict(scene)

@@ -48,12 +48,12 @@ def _plan(v: float, omega: float, log_var: float) -> tuple[torch.Tensor, torch.T
 def _filter(params: Params, mu: torch.Tensor, log_var: torch.Tensor, scene: Scene, **cfg: object) -> safety.Screened:
     scans, poses = _sensed(scene, params)
     settings = dataclasses.replace(params.safety, **cfg)
-    substeps = params.data.collision_substeps
-    return safety.filter_plan(mu, log_var, START, scans, poses, params.data, params.lidar.max_range, settings, substeps)
+    substeps = params.world.collision_substeps
+    return safety.filter_plan(mu, log_var, START, scans, poses, params.world, params.lidar.max_range, settings, substeps)
 
 
 def _true_clearance(screened: safety.Screened, scene: Scene, params: Params) -> float:
-    return float(path_clearance(screened.poses, scene.batch, params.data.collision_substeps)[0])
+    return float(path_clearance(screened.poses, scene.batch, params.world.collision_substeps)[0])
 
 
 @pytest.mark.parametrize("log_var", [math.log(1e-4), math.log(0.25), 0.0])
@@ -61,11 +61,11 @@ def _true_clearance(screened: safety.Screened, scene: Scene, params: Params) -> 
 def test_a_plan_into_a_wall_is_never_executed(params: Params, log_var: float, fallback: str) -> None:
     scene = _wall_ahead(0.5)
     mu, lv = _plan(1.0, 0.0, log_var)  # 5 m at full speed, straight into the wall
-    unfiltered = path_clearance(execute(mu, START, params.data), scene.batch, params.data.collision_substeps)
-    assert unfiltered.item() < params.data.robot_radius
+    unfiltered = path_clearance(execute(mu, START, params.world), scene.batch, params.world.collision_substeps)
+    assert unfiltered.item() < params.world.robot_radius
     screened = _filter(params, mu, lv, scene, fallback=fallback)
     assert screened.filtered.item()
-    assert _true_clearance(screened, scene, params) >= params.data.robot_radius
+    assert _true_clearance(screened, scene, params) >= params.world.robot_radius
     if screened.fallback.item():  # no clear candidate: it stopped before contact, having moved towards the goal
         assert screened.clear.sum() == 0 and screened.poses[0, -1, 0] > 0.0
 
@@ -75,8 +75,8 @@ def test_with_a_narrow_plan_it_stops_before_the_wall(params: Params) -> None:
     screened = _filter(params, *_plan(1.0, 0.0, math.log(1e-6)), scene)
     assert screened.fallback.item() and screened.clear.sum() == 0
     final_x = float(screened.poses[0, -1, 0])
-    assert 0.5 - final_x >= params.data.robot_radius + params.safety.margin_m - 1e-6  # the margin is kept
-    assert final_x > 0.5 - params.data.robot_radius - params.safety.margin_m - 0.11  # within one step of it
+    assert 0.5 - final_x >= params.world.robot_radius + params.safety.margin_m - 1e-6  # the margin is kept
+    assert final_x > 0.5 - params.world.robot_radius - params.safety.margin_m - 0.11  # within one step of it
 
 
 def test_a_wide_plan_swerves_to_a_clear_candidate(params: Params) -> None:
@@ -84,7 +84,7 @@ def test_a_wide_plan_swerves_to_a_clear_candidate(params: Params) -> None:
     screened = _filter(params, *_plan(0.5, 0.0, 0.0), scene, samples=64)  # sigma 1: the draws turn
     assert not screened.fallback.item() and screened.chosen.item() != 0
     assert screened.clear[0, screened.chosen.item()] and not screened.clear[0, 0]
-    assert _true_clearance(screened, scene, params) >= params.data.robot_radius
+    assert _true_clearance(screened, scene, params) >= params.world.robot_radius
 
 
 def test_a_clear_plan_with_no_spread_is_returned_unchanged(params: Params) -> None:
@@ -92,7 +92,7 @@ def test_a_clear_plan_with_no_spread_is_returned_unchanged(params: Params) -> No
     screened = _filter(params, mu, log_var, _wall_ahead(3.5))
     assert not screened.filtered.item() and screened.chosen.item() == 0
     assert torch.equal(screened.commands, mu)
-    assert torch.equal(screened.poses, execute(mu, START, params.data))
+    assert torch.equal(screened.poses, execute(mu, START, params.world))
 
 
 def test_mu_wins_whenever_it_is_clear(params: Params) -> None:
@@ -139,15 +139,15 @@ def test_screening_against_points_matches_the_full_swept_check(params: Params) -
     scene = _wall_ahead(1.2)
     mu, log_var = _plan(0.6, 0.2, math.log(0.3))
     scans, poses = _sensed(scene, params)
-    cfg, substeps = params.safety, params.data.collision_substeps
-    proposal = safety.propose(mu, log_var, START, params.data, cfg)
+    cfg, substeps = params.safety, params.world.collision_substeps
+    proposal = safety.propose(mu, log_var, START, params.world, cfg)
     clouds = [np.concatenate([scan_points(scans[0, -cfg.scans :], poses[0, -cfg.scans :], params.lidar.max_range)], 0)]
     obstacles = SceneBatch.from_arrays([np.zeros((0, 4))], [np.zeros((0, 5))], [np.pad(clouds[0], ((0, 0), (0, 1)))])
     full = path_clearance(proposal.poses, obstacles, substeps)[0]  # (K,) every swept point measured
-    expected = full >= params.data.robot_radius + cfg.margin_m
+    expected = full >= params.world.robot_radius + cfg.margin_m
     assert expected.any() and not expected.all()
-    assert torch.equal(safety.decide(proposal, obstacles, params.data, cfg, substeps).clear[0], expected)
-    filtered = safety.filter_plan(mu, log_var, START, scans, poses, params.data, params.lidar.max_range, cfg, substeps)
+    assert torch.equal(safety.decide(proposal, obstacles, params.world, cfg, substeps).clear[0], expected)
+    filtered = safety.filter_plan(mu, log_var, START, scans, poses, params.world, params.lidar.max_range, cfg, substeps)
     assert torch.equal(filtered.clear[0], expected)  # with the point cloud's bounds and pruning
 
 

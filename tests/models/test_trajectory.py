@@ -149,7 +149,7 @@ def test_forward_and_losses_on_a_generated_batch(tiny_dataset):
     loader = BatchLoader(split, batch_size=4, shuffle=True)
     loader.set_epoch(0)
     batch = next(iter(loader))
-    d, t = params.data, params.trajectory
+    d, t = params.world, params.trajectory
     kinematics = {"dt": d.dt, "v_max": d.v_max, "w_max": d.w_max}
     torch.manual_seed(0)
     model = build_trajectory_model(params)
@@ -165,7 +165,7 @@ def test_forward_and_losses_on_a_generated_batch(tiny_dataset):
     (nll + coll + contrastive).backward()
     # the expert's own commands keep the robot clear of every obstacle
     expert = execute(batch["actions"], batch["start"], d, mask=batch["mask"])
-    clearance = path_clearance(expert, batch["scene"], params.data.collision_substeps)
+    clearance = path_clearance(expert, batch["scene"], params.world.collision_substeps)
     assert collision_free(clearance, d.robot_radius).all()
     embeddings = build_embedding_model(params)(batch)
     assert all(e.shape == (4, 16) for e in embeddings.values())

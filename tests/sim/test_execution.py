@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from zstl.config import DataConfig
+from zstl.config import WorldConfig
 from zstl.sim.execution import (
     Plan,
     execute_plan,
@@ -37,7 +37,7 @@ def test_execute_plan_is_the_rollout_of_the_executed_commands():
     mu = torch.randn(3, 50, 3, generator=g, dtype=torch.float64)
     plan = Plan(mu, torch.zeros_like(mu), torch.tensor([50, 17, 0]))
     start = torch.randn(3, 3, generator=g, dtype=torch.float64)
-    world = DataConfig()
+    world = WorldConfig()
     commands, poses = execute_plan(plan, start, world)
     torch.testing.assert_close(poses, execute(commands, start, world))
     assert torch.all(poses[1, 18:] == poses[1, 17]) and torch.all(poses[2] == start[2])  # it stands still after the stop
@@ -61,7 +61,7 @@ def test_position_spread_is_zero_without_noise_and_grows_with_it() -> None:
     g = torch.Generator().manual_seed(0)
     mu = torch.rand(2, 50, 3, generator=g, dtype=torch.float64) * 2 - 1
     start, mask = torch.zeros(2, 3, dtype=torch.float64), torch.ones(2, 50, dtype=torch.float64)
-    tight = position_spread(mu, torch.full_like(mu, -30.0), start, mask, DataConfig())
-    wide = position_spread(mu, torch.full_like(mu, -2.0), start, mask, DataConfig())
+    tight = position_spread(mu, torch.full_like(mu, -30.0), start, mask, WorldConfig())
+    wide = position_spread(mu, torch.full_like(mu, -2.0), start, mask, WorldConfig())
     assert tight.abs().max() < 1e-8
     assert torch.all(wide[:, -1, 0, 0] > 1e-4) and torch.allclose(wide[:, 0], torch.zeros(2, 2, 2, dtype=torch.float64))

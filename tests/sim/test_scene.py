@@ -2,12 +2,12 @@ import numpy as np
 import pytest
 import torch
 
-from zstl.config import DataConfig
+from zstl.config import WorldConfig
 from zstl.sim.geometry import sdf
 from zstl.schema.families import LAYOUT_FAMILIES
 from zstl.sim.scene import make_scene
 
-CFG = DataConfig()
+CFG = WorldConfig()
 
 
 @pytest.mark.parametrize("family", LAYOUT_FAMILIES)

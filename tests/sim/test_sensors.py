@@ -2,11 +2,11 @@ import math
 
 import numpy as np
 
-from zstl.config import CameraConfig, DataConfig
+from zstl.config import CameraConfig, WorldConfig
 from zstl.sim.scene import Scene, outer_walls
 from zstl.sim.sensors import denormalize_ranges, depth_image, lidar_scans
 
-CFG = DataConfig()
+CFG = WorldConfig()
 
 
 def wall_scene(distance: float) -> Scene:

@@ -3,13 +3,13 @@ import math
 import numpy as np
 import pytest
 
-from zstl.config import DataConfig, LidarConfig
+from zstl.config import WorldConfig, LidarConfig
 from zstl.sim.geometry import raycast
 from zstl.sim.instructions import CATEGORIES
 from zstl.sim.scene import make_scene
 from zstl.sim.tasks import Infeasible, clearance, expert_poses, sample_task
 
-CFG = DataConfig()
+CFG = WorldConfig()
 LIDAR = LidarConfig()
 
 

@@ -107,7 +107,7 @@ def test_mlflow_has_both_runs_with_params_and_curves(trained):
     assert pipeline.info.run_name == "workspace" and pipeline.data.params["evaluate.batch_size"]  # every param
     traj = runs["train-trajectory"]
     assert traj.info.status == "FINISHED" and traj.data.params["w_coll"] == "2.1"
-    assert traj.data.params["trajectory.batch_size"] == "8" and "data.robot_radius" in traj.data.params
+    assert traj.data.params["trajectory.batch_size"] == "8" and "world.robot_radius" in traj.data.params
     assert "embedding.lr" not in traj.data.params and "evaluate.batch_size" not in traj.data.params
     history = client.get_metric_history(traj.info.run_id, "trajectory/val_collision")
     assert [m.step for m in history] == [1, 2, 3]

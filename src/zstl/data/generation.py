@@ -2,7 +2,7 @@
 
 Sample ``i`` is a pure function of ``(seed, dataset, i)`` (``sim.samples.make_sample``)
 and shard ``k`` always holds samples ``k*shard_size ..``, so the shards are
-byte-identical whatever ``data.workers`` is. ``generate`` builds everything in a
+byte-identical whatever ``world.workers`` is. ``generate`` builds everything in a
 temporary sibling of its output directory and swaps it in, so the directory holds
 either the previous datasets or the complete new ones, with a manifest that lists
 each shard's rows and SHA-256 (``zstl.data``).
@@ -35,7 +35,7 @@ DATASETS = (keys.MAIN, keys.ZS_INSTRUCTIONS, keys.ZS_LAYOUTS)
 
 
 def dataset_sizes(params: Params) -> dict[str, int]:
-    d = params.data
+    d = params.world
     return {keys.MAIN: d.num_samples, keys.ZS_INSTRUCTIONS: d.zs_instructions_samples, keys.ZS_LAYOUTS: d.zs_layouts_samples}
 
 
@@ -104,15 +104,15 @@ class DatasetStats:
 
 def shard_tasks(params: Params, counts: Mapping[str, int], root: Path) -> list[ShardTask]:
     """Every shard of every dataset (in ``root/<dataset>``), in dataset and index order."""
-    size = params.data.shard_size
+    size = params.world.shard_size
     return [ShardTask(name, n, root / name, k) for name, n in counts.items() for k in range(-(-n // size))]
 
 
 def _make_shard(params: Params, task: ShardTask) -> ShardResult:
     """Make and write one shard."""
-    first = task.shard * params.data.shard_size
-    indices = range(first, min(first + params.data.shard_size, task.count))
-    rows = [make_sample(params.data, params.lidar, params.seed, task.dataset, i) for i in indices]
+    first = task.shard * params.world.shard_size
+    indices = range(first, min(first + params.world.shard_size, task.count))
+    rows = [make_sample(params.world, params.lidar, params.seed, task.dataset, i) for i in indices]
     entry = write_table(rows_to_table(rows), shard_path(task.out_dir, task.shard))
     return ShardResult(task.dataset, entry, [{c: r[c] for c in LIGHT_COLUMNS} for r in rows])
 
@@ -184,14 +184,14 @@ def check_resources(params: Params, total: int, out: Path) -> None:
     if need > free:
         raise UserError(
             f"generate: {total} samples need about {need / 1e9:.1f} GB of disk, and {parent} has {free / 1e9:.1f} GB free; "
-            "lower data.num_samples or free some space"
+            "lower world.num_samples or free some space"
         )
-    memory, shard = available_memory(), min(params.data.shard_size, total)
-    need = min(params.data.workers, -(-total // max(shard, 1))) * shard * MEMORY_BYTES_PER_SAMPLE
+    memory, shard = available_memory(), min(params.world.shard_size, total)
+    need = min(params.world.workers, -(-total // max(shard, 1))) * shard * MEMORY_BYTES_PER_SAMPLE
     if memory is not None and need > memory:
         raise UserError(
-            f"generate: {params.data.workers} workers building shards of {shard} samples need about {need / 1e9:.1f} GB of memory, "
-            f"and {memory / 1e9:.1f} GB is available; lower data.shard_size or data.workers"
+            f"generate: {params.world.workers} workers building shards of {shard} samples need about {need / 1e9:.1f} GB of memory, "
+            f"and {memory / 1e9:.1f} GB is available; lower world.shard_size or world.workers"
         )
 
 
@@ -205,13 +205,13 @@ def generation_info(params: Params, sizes: dict[str, int]) -> dict[str, Any]:
         "normalisation": {
             "lidar": f"range_m = (value + 1) * {params.lidar.max_range} / 2",
             "lidar_max_range_m": params.lidar.max_range,
-            "depth": f"depth_m = value * {params.data.camera.max_depth}",
-            "depth_max_m": params.data.camera.max_depth,
-            "actions": f"v_mps = v * {params.data.v_max}, omega_radps = omega * {params.data.w_max}",
+            "depth": f"depth_m = value * {params.world.camera.max_depth}",
+            "depth_max_m": params.world.camera.max_depth,
+            "actions": f"v_mps = v * {params.world.v_max}, omega_radps = omega * {params.world.w_max}",
         },
         "params": {
             "seed": params.seed,
-            "data": to_dict(params.data),
+            "world": to_dict(params.world),
             "lidar": {"num_rays": params.lidar.num_rays, "max_range": params.lidar.max_range},
         },
     }
@@ -226,7 +226,7 @@ def generate(params: Params, out: Path) -> tuple[dict[str, Any], dict[str, float
     counts = {name: n for name, n in sizes.items() if n}
     check_resources(params, sum(sizes.values()), out)
     with replace_dir(out) as build:
-        written = write_datasets(params, counts, build, params.data.workers)
+        written = write_datasets(params, counts, build, params.world.workers)
         atomic_write_json(build / "meta" / "stats.json", written.stats)
         atomic_write_json(build / MANIFEST, {**generation_info(params, sizes), "datasets": written.manifest})
     seconds = time.perf_counter() - start
@@ -234,7 +234,7 @@ def generate(params: Params, out: Path) -> tuple[dict[str, Any], dict[str, float
     stats = written.stats
     figures = {
         "samples": total,
-        "workers": params.data.workers,
+        "workers": params.world.workers,
         "diversity_ratio": round(stats[keys.MAIN]["diversity_ratio"], 4) if keys.MAIN in stats else None,
     }
     timings = {"seconds": round(seconds, 2), "samples_per_second": round(total / max(seconds, 1e-9), 2)}

@@ -23,7 +23,7 @@ from zstl.schema import keys
 
 
 from zstl.schema import names
-from zstl.config import CameraConfig, DataConfig, EvaluateConfig, LidarConfig
+from zstl.config import CameraConfig, WorldConfig, EvaluateConfig, LidarConfig
 from zstl.data.dataset import scene_at
 from zstl.evaluation.guards import Guard
 from zstl.evaluation.trajectory import Scored, aggregate, score
@@ -92,7 +92,7 @@ def _screen(guard: Guard, robots: list[_Robot], rows: np.ndarray, plan: Plan, he
 def closed_loop(
     policy: Policy,
     data: Mapping[str, Any],
-    world: DataConfig,
+    world: WorldConfig,
     lidar: LidarConfig,
     replan_every: int,
     batch_size: int,
@@ -159,7 +159,7 @@ def evaluate_closed_loop(
     rows: np.ndarray,
     open_loop: Scored,
     guards: Mapping[str, Guard],
-    world: DataConfig,
+    world: WorldConfig,
     lidar: LidarConfig,
     cfg: EvaluateConfig,
     expert: bool = True,

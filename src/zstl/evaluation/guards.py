@@ -15,14 +15,14 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from torch import Tensor
 
-from zstl.config import DataConfig, LidarConfig, SafetyConfig
+from zstl.config import WorldConfig, LidarConfig, SafetyConfig
 from zstl.data.dataset import scene_batch
 from zstl.inference.safety import Screened, filter_plan, screen
 
 Guard = Callable[[np.ndarray, Tensor, Tensor, Tensor, np.ndarray, np.ndarray, Tensor], Screened]
 
 
-def lidar_guard(world: DataConfig, lidar: LidarConfig, cfg: SafetyConfig, substeps: int) -> Guard:
+def lidar_guard(world: WorldConfig, lidar: LidarConfig, cfg: SafetyConfig, substeps: int) -> Guard:
     """The deployable filter: screens against the latest scans only."""
 
     def guard(
@@ -33,7 +33,7 @@ def lidar_guard(world: DataConfig, lidar: LidarConfig, cfg: SafetyConfig, subste
     return guard
 
 
-def oracle_guard(data: Mapping[str, Any], world: DataConfig, cfg: SafetyConfig, substeps: int) -> Guard:
+def oracle_guard(data: Mapping[str, Any], world: WorldConfig, cfg: SafetyConfig, substeps: int) -> Guard:
     """The privileged filter: screens against the true scenes of ``data``'s rows."""
 
     def guard(

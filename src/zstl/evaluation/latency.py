@@ -11,7 +11,7 @@ import torch
 from zstl.schema import keys
 
 from zstl.evaluation import metrics
-from zstl.config import DataConfig, LidarConfig, SafetyConfig
+from zstl.config import WorldConfig, LidarConfig, SafetyConfig
 from zstl.sim.execution import steps_mask
 from zstl.inference.policy import model_policy, stored_observation, to_tensor
 from zstl.inference.safety import filter_plan
@@ -49,7 +49,7 @@ def measure_latency(model: torch.nn.Module, data: Mapping[str, Any], lidar_conte
 def measure_safety_latency(
     model: torch.nn.Module,
     data: Mapping[str, Any],
-    world: DataConfig,
+    world: WorldConfig,
     lidar: LidarConfig,
     cfg: SafetyConfig,
     substeps: int,

@@ -24,10 +24,10 @@ ZERO_SHOT_SETS = (names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # closed loop runs o
 
 def _guards(params: Params, data: dict[str, Any]) -> dict[str, Guard]:
     """The safety rows' guards for one set: the LiDAR filter, and the privileged oracle."""
-    substeps = params.data.collision_substeps
+    substeps = params.world.collision_substeps
     return {
-        names.MODEL_SAFETY: lidar_guard(params.data, params.lidar, params.safety, substeps),
-        names.MODEL_ORACLE: oracle_guard(data, params.data, params.safety, substeps),
+        names.MODEL_SAFETY: lidar_guard(params.world, params.lidar, params.safety, substeps),
+        names.MODEL_ORACLE: oracle_guard(data, params.world, params.safety, substeps),
     }
 
 
@@ -44,7 +44,7 @@ def _closed_loop(model: Any, data: dict[str, Any], open_loop: Any, params: Param
     """Closed-loop results on ``evaluate.closed_loop_samples`` of the set's samples."""
     rows = closed_loop.closed_loop_rows(len(data[keys.SAMPLE_ID]), params.evaluate.closed_loop_samples)
     guards = _guards(params, subset(data, rows))
-    world, cfg = params.data, params.evaluate
+    world, cfg = params.world, params.evaluate
     desc = f"evaluate: closed loop, {split}"
     return closed_loop.evaluate_closed_loop(model, data, rows, open_loop, guards, world, params.lidar, cfg, expert, desc)
 
@@ -67,7 +67,7 @@ def evaluate(
         phases: announces and times the phases (open loop, closed loop per set, embedding).
     """
     phases = phases or Phases("evaluate")
-    world, cfg, (model, context) = params.data, params.evaluate, models[names.MODEL]
+    world, cfg, (model, context) = params.world, params.evaluate, models[names.MODEL]
     guards = {split: _guards(params, data) for split, data in sets.items()}
     with phases("open loop"):
         results, scored = trajectory.evaluate_open_loop(models, sets, train, guards, world, cfg)
@@ -98,6 +98,6 @@ def measure_latency(params: Params, test: dict[str, Any], model: torch.nn.Module
     """Planning and safety-filter latency, batch 1, on the test set's first samples: timing."""
     timings = latency.measure_latency(model, test, context, params.evaluate.latency_runs)
     timings["safety"] = latency.measure_safety_latency(
-        model, test, params.data, params.lidar, params.safety, params.data.collision_substeps, params.evaluate.latency_runs
+        model, test, params.world, params.lidar, params.safety, params.world.collision_substeps, params.evaluate.latency_runs
     )
     return timings

@@ -193,14 +193,14 @@ def meta(params: Params, contexts: dict[str, str], closed_loop_note: str | None)
     out = {
         "success_threshold_cm": params.evaluate.success_threshold_cm,
         "heading_threshold_deg": params.evaluate.heading_threshold_deg,
-        "collision_substeps": params.data.collision_substeps,
+        "collision_substeps": params.world.collision_substeps,
         "replan_every": params.evaluate.replan_every,
         "max_steps": params.evaluate.max_steps,
         "stop_speed": params.evaluate.stop_speed,
         "stopped_steps": params.evaluate.stopped_steps,
         "stop_tolerance_steps": params.evaluate.stop_tolerance_steps,
-        "robot_radius": params.data.robot_radius,
-        "arena_size": params.data.arena_size,
+        "robot_radius": params.world.robot_radius,
+        "arena_size": params.world.arena_size,
         "model_lidar_context": contexts[names.MODEL],
         "future_model": names.FUTURE_MODEL in contexts,
         "safety": {

@@ -29,7 +29,7 @@ from zstl.schema import keys
 from zstl.evaluation import metrics
 
 from zstl.schema import names
-from zstl.config import DataConfig, EvaluateConfig
+from zstl.config import WorldConfig, EvaluateConfig
 from zstl.data.dataset import scene_at, scene_batch
 from zstl.evaluation.guards import Guard
 from zstl.sim.execution import Plan, executed_commands, position_spread, steps_mask, stop_steps, stopped
@@ -72,7 +72,7 @@ def _pad_zeros(values: Tensor, length: int) -> Tensor:
 
 
 def _pose_metrics(
-    poses: Tensor, expert: Tensor, mask: Tensor, scenes: Any, world: DataConfig, cfg: EvaluateConfig, at_rest: Tensor | None = None
+    poses: Tensor, expert: Tensor, mask: Tensor, scenes: Any, world: WorldConfig, cfg: EvaluateConfig, at_rest: Tensor | None = None
 ) -> dict[str, Tensor]:
     """Position, heading, clearance and success of executed poses (N, M + 1, 3) against the expert's,
     the final pose being the one after the last step of ``mask`` (N, M). With ``at_rest`` (N,) bool,
@@ -102,7 +102,7 @@ def _distribution_metrics(mu: Tensor, log_var: Tensor, target: Tensor, mask: Ten
     }
 
 
-def _stop_metrics(commands: Tensor, target: Tensor, world: DataConfig, cfg: EvaluateConfig) -> dict[str, Tensor]:
+def _stop_metrics(commands: Tensor, target: Tensor, world: WorldConfig, cfg: EvaluateConfig) -> dict[str, Tensor]:
     """Stop step, its error against the expert's, on time, overshoot and stopped, of executed commands
     (N, M, 3) against the expert's zero-padded ones (N, M, 3). The expert's end is its own stop step,
     found by the same rule, so the expert row scores exactly 0 and nothing reads the mask."""
@@ -122,7 +122,7 @@ def _stop_metrics(commands: Tensor, target: Tensor, world: DataConfig, cfg: Eval
 
 
 def score(
-    data: Mapping[str, Any], mu: Tensor, log_var: Tensor, commands: Tensor, world: DataConfig, cfg: EvaluateConfig
+    data: Mapping[str, Any], mu: Tensor, log_var: Tensor, commands: Tensor, world: WorldConfig, cfg: EvaluateConfig
 ) -> tuple[dict[str, np.ndarray], Tensor]:
     """Per-sample metrics of executed commands against the dataset's experts, with no ground-truth length.
 
@@ -159,7 +159,7 @@ def score(
 
 
 def score_masked(
-    data: Mapping[str, Any], mu: Tensor, log_var: Tensor, world: DataConfig, cfg: EvaluateConfig
+    data: Mapping[str, Any], mu: Tensor, log_var: Tensor, world: WorldConfig, cfg: EvaluateConfig
 ) -> dict[str, np.ndarray]:
     """Per-sample metrics under the paper's protocol: plans (N, T, 3) executed for the expert's number
     of valid steps (the dataset's mask, a label no robot has), errors and NLL over those steps."""
@@ -260,7 +260,7 @@ def _policies(
 
 
 def _guarded_rows(
-    model: Scored, guards: Mapping[str, Guard], data: Mapping[str, Any], world: DataConfig, cfg: EvaluateConfig
+    model: Scored, guards: Mapping[str, Guard], data: Mapping[str, Any], world: WorldConfig, cfg: EvaluateConfig
 ) -> dict[str, Scored]:
     """The model's plans through each guard, scored like any row."""
     rows = {}
@@ -276,7 +276,7 @@ def evaluate_open_loop(
     sets: Mapping[str, Mapping[str, Any]],
     train: Mapping[str, Any],
     guards: Mapping[str, Mapping[str, Guard]],
-    world: DataConfig,
+    world: WorldConfig,
     cfg: EvaluateConfig,
 ) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Scored]]]:
     """Every model (name -> (model, its lidar.context)), the expert, the blind baseline and the
@@ -306,7 +306,7 @@ def evaluate_open_loop(
     return results, scored
 
 
-def prediction_arrays(data: Mapping[str, Any], rows: Mapping[str, Scored], world: DataConfig) -> dict[str, np.ndarray]:
+def prediction_arrays(data: Mapping[str, Any], rows: Mapping[str, Scored], world: WorldConfig) -> dict[str, np.ndarray]:
     """Per-sample arrays of the model's plans for the figures: scenes, paths, 1-sigma spreads, metrics.
 
     The model's metrics keep their names; every other row's (``blind``, ...) are prefixed with it.

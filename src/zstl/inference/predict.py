@@ -241,7 +241,7 @@ def check_scene_context(params: Params, checkpoint: Path | str) -> None:
 def scene_sample(obj: dict[str, Any], params: Params, where: str) -> dict[str, Any]:
     """A parsed scene object (``parse_scene_json``), checked, with its depth and LiDAR history rendered:
     the sample ``plan`` takes. ``where`` names the scene in errors and in the plan's ``source``."""
-    world = params.data
+    world = params.world
     scene, start, approach = scene_from_json(obj, world.arena_size, world.robot_radius, params.predict.max_primitives, where)
     depth, scans = sense(scene, approach, world.camera, params.lidar)
     return {
@@ -272,7 +272,7 @@ def _safety_flag(safety: str | bool | None, params: Params) -> bool:
 def _screen(sample: dict[str, Any], planned: Plan, start: torch.Tensor, params: Params) -> Screened:
     """The safety filter on the plan's executed steps, against the latest scans of the robot's LiDAR history."""
     scans, poses = sample["history"][None], history_poses(sample["approach"])[None]
-    world, substeps = params.data, params.data.collision_substeps
+    world, substeps = params.world, params.world.collision_substeps
     executed = steps_mask(planned.stop, planned.mu.shape[1], planned.mu.dtype)
     return filter_plan(
         planned.mu, planned.log_var, start, scans, poses, world, params.lidar.max_range, params.safety, substeps, executed
@@ -330,15 +330,15 @@ def plan(
     start = torch.as_tensor(sample["start"][None], dtype=torch.float64)
     if use_safety:
         screened = _screen(sample, planned, start, params)
-        commands, poses = screened.commands, execute(screened.commands, start, params.data)
+        commands, poses = screened.commands, execute(screened.commands, start, params.world)
     else:
-        screened, (commands, poses) = None, execute_plan(planned, start, params.data)
+        screened, (commands, poses) = None, execute_plan(planned, start, params.world)
     return Planned(planned, start, commands, poses, screened)
 
 
 def summary(text: str, sample: dict[str, Any], planned: Planned, params: Params) -> dict[str, Any]:
     """The plan as ``zstl predict`` prints it (see the module docstring), rounded to 5 decimals."""
-    clearance = path_clearance(planned.poses, sample["scene"].batch, params.data.collision_substeps)
+    clearance = path_clearance(planned.poses, sample["scene"].batch, params.world.collision_substeps)
     screened, cfg = planned.screened, params.evaluate
     stop = planned.stop_step(cfg.stop_speed)
     return {
@@ -354,7 +354,7 @@ def summary(text: str, sample: dict[str, Any], planned: Planned, params: Params)
         "final_pose": np.round(planned.poses[0, -1].numpy(), 5).tolist(),
         "stopped": bool(stopped(planned.commands, cfg.stop_speed, cfg.stopped_steps)[0]),
         "min_clearance_m": round(float(clearance[0]), 5),
-        "collision_free": bool(collision_free(clearance, params.data.robot_radius)[0]),
+        "collision_free": bool(collision_free(clearance, params.world.robot_radius)[0]),
         "filtered": bool(screened.filtered[0]) if screened is not None else False,
         "candidates_clear": int(screened.clear[0].sum()) if screened is not None else 0,
         "fallback": bool(screened.fallback[0]) if screened is not None else False,
@@ -415,7 +415,7 @@ class Planner:
             check_scene_context(self.params, self.checkpoint)
             sample = _scene_sample(scene, self.params)
         else:
-            sample = _dataset_sample(data, sample_id, self.params.lidar.context, self.params.data.arena_size)
+            sample = _dataset_sample(data, sample_id, self.params.lidar.context, self.params.world.arena_size)
         planned = plan(self.policy(), self.params, sample, text, use_safety, self.checkpoint)
         return Prediction(text, sample, planned, summary(text, sample, planned, self.params))
 
@@ -485,7 +485,7 @@ def _draw(png: Path, prediction: Prediction, params: Params) -> None:
     from zstl.reporting.plots import plan_figure, save_png  # matplotlib loads only when a figure is asked for
 
     sample, text, planned = prediction.sample, prediction.text, prediction.planned
-    world, screened, mu = params.data, planned.screened, planned.plan.mu
+    world, screened, mu = params.world, planned.screened, planned.plan.mu
     executed = steps_mask(planned.plan.stop, mu.shape[1], mu.dtype)
     cov = position_spread(mu, planned.plan.log_var, planned.start, executed, world)[0]
     candidates = None if screened is None else (screened.candidate_poses[0].numpy(), screened.clear[0].numpy())

@@ -7,10 +7,10 @@ the filter screens it against what the robot itself sensed:
    along the horizon (an AR(1) process of unit variance, so the draws are smooth and
    drivable), clamped to [-1, 1].
 2. **Rollout.** Every candidate is executed with the one ``kinematics.execute``, batched.
-3. **Clearance.** Each candidate's swept path (``data.collision_substeps`` points
+3. **Clearance.** Each candidate's swept path (``world.collision_substeps`` points
    per step) is measured against the LiDAR returns of the latest ``safety.scans`` scans,
    turned into world-frame points with the poses they were taken at. A candidate is
-   clear when the robot disc never comes closer to a point than ``data.robot_radius +
+   clear when the robot disc never comes closer to a point than ``world.robot_radius +
    safety.margin_m`` (or than it already is at the start, when the start lies inside
    that band: the robot may move away from an obstacle, never towards it). A candidate
    whose commands or poses hold NaN or inf is never clear, and is executed by no fallback.
@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from zstl.config import DataConfig, SafetyConfig
+from zstl.config import WorldConfig, SafetyConfig
 from zstl.sim.kinematics import execute
 from zstl.sim.kinematics import interpolate_positions
 from zstl.sim.geometry import SceneBatch, sdf
@@ -172,7 +172,7 @@ class Proposal:
 
 
 def propose(
-    mu: Tensor, log_var: Tensor, start: Tensor, world: DataConfig, cfg: SafetyConfig, mask: Tensor | None = None
+    mu: Tensor, log_var: Tensor, start: Tensor, world: WorldConfig, cfg: SafetyConfig, mask: Tensor | None = None
 ) -> Proposal:
     """Candidates of plans (B, T, 3) from ``start`` (B, 3), executed for the steps in ``mask`` (B, T)."""
     mask = torch.ones(mu.shape[:2], dtype=mu.dtype) if mask is None else mask.to(mu.dtype)
@@ -187,7 +187,7 @@ def propose(
 def decide(
     proposal: Proposal,
     obstacles: SceneBatch,
-    world: DataConfig,
+    world: WorldConfig,
     cfg: SafetyConfig,
     substeps: int,
     bounds: Tensor | None = None,
@@ -224,7 +224,7 @@ def screen(
     log_var: Tensor,
     start: Tensor,
     obstacles: SceneBatch,
-    world: DataConfig,
+    world: WorldConfig,
     cfg: SafetyConfig,
     substeps: int,
     mask: Tensor | None = None,
@@ -251,7 +251,7 @@ def _fallback(
     start: Tensor,
     obstacles: SceneBatch,
     required: Tensor,
-    world: DataConfig,
+    world: WorldConfig,
     cfg: SafetyConfig,
     substeps: int,
     mask: Tensor,
@@ -305,7 +305,7 @@ def filter_plan(
     start: Tensor,
     scans: np.ndarray,
     scan_poses: np.ndarray,
-    world: DataConfig,
+    world: WorldConfig,
     max_range: float,
     cfg: SafetyConfig,
     substeps: int,

@@ -1,6 +1,6 @@
 """The layout families of the procedural world, by name (``sim.scene`` draws them).
 
-A leaf module: the config declares ``data.zs_layout_family`` as a ``LayoutFamily``
+A leaf module: the config declares ``world.zs_layout_family`` as a ``LayoutFamily``
 without importing the scene generator.
 """
 

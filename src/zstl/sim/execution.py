@@ -18,7 +18,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from zstl.config import DataConfig
+from zstl.config import WorldConfig
 from zstl.sim.kinematics import execute
 
 VELOCITY_CHANNELS = [0, 2]  # v and omega of [v, 0, omega]
@@ -61,7 +61,7 @@ def executed_commands(plan: Plan) -> Tensor:
     return plan.mu.clamp(-1.0, 1.0) * mask[..., None]
 
 
-def execute_plan(plan: Plan, start: Tensor, world: DataConfig) -> tuple[Tensor, Tensor]:
+def execute_plan(plan: Plan, start: Tensor, world: WorldConfig) -> tuple[Tensor, Tensor]:
     """The executed commands (B, T, 3) of ``plan`` and the poses (B, T + 1, 3) they reach from ``start`` (B, 3)."""
     commands = executed_commands(plan)
     return commands, execute(commands, start, world)
@@ -90,7 +90,7 @@ def stopped(commands: Tensor, speed: float, steps: int, expert: Tensor | None = 
 
 
 def position_spread(
-    mu: Tensor, log_var: Tensor, start: Tensor, mask: Tensor, world: DataConfig, samples: int = 64, seed: int = 0
+    mu: Tensor, log_var: Tensor, start: Tensor, mask: Tensor, world: WorldConfig, samples: int = 64, seed: int = 0
 ) -> Tensor:
     """Covariance (N, T + 1, 2, 2) of the positions reached by commands sampled from N(mu, sigma^2).
 

@@ -146,7 +146,7 @@ def swept_sdf(scene: SceneBatch, poses: Tensor, substeps: int) -> Tensor:
 def path_clearance(poses: Tensor, scene: SceneBatch, substeps: int) -> Tensor:
     """Minimum signed distance (B,) from the swept centre path of ``poses`` (B, ..., T + 1, 3) to ``scene``.
 
-    The path is checked at ``substeps`` points per step (``data.collision_substeps``),
+    The path is checked at ``substeps`` points per step (``world.collision_substeps``),
     since a collision can happen between poses; the result has the leading shape of ``poses``.
     """
     return swept_sdf(scene, poses, substeps).min(dim=-1).values

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from zstl.config import DataConfig
+from zstl.config import WorldConfig
 
 
 def rollout(
@@ -50,7 +50,7 @@ def rollout(
     return torch.stack([x, y, theta], dim=-1)
 
 
-def execute(commands: Tensor, start: Tensor, world: DataConfig, mask: Tensor | None = None) -> Tensor:
+def execute(commands: Tensor, start: Tensor, world: WorldConfig, mask: Tensor | None = None) -> Tensor:
     """Execute a plan as the robot does: its commands clamped to [-1, 1], then ``rollout``.
 
     Args:

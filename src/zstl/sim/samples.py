@@ -12,7 +12,7 @@ import json
 import numpy as np
 
 from zstl.schema import keys
-from zstl.config import DataConfig, LidarConfig
+from zstl.config import WorldConfig, LidarConfig
 from zstl.sim.instructions import CATEGORIES, phrasings, render
 from zstl.schema.families import main_families
 from zstl.sim.scene import Scene, make_scene
@@ -27,11 +27,11 @@ def sample_rng(seed: int, dataset: str, index: int) -> np.random.Generator:
     return np.random.default_rng([seed, DATASET_CODES[dataset], index])
 
 
-def _families(cfg: DataConfig, dataset: str) -> tuple[str, ...]:
+def _families(cfg: WorldConfig, dataset: str) -> tuple[str, ...]:
     return (cfg.zs_layout_family,) if dataset == keys.ZS_LAYOUTS else main_families(cfg.zs_layout_family)
 
 
-def _feasible_task(category: str, cfg: DataConfig, lidar: LidarConfig, dataset: str, rng: np.random.Generator):
+def _feasible_task(category: str, cfg: WorldConfig, lidar: LidarConfig, dataset: str, rng: np.random.Generator):
     families = _families(cfg, dataset)
     for _ in range(MAX_ATTEMPTS):
         scene = make_scene(families[int(rng.integers(len(families)))], cfg, rng)
@@ -41,7 +41,7 @@ def _feasible_task(category: str, cfg: DataConfig, lidar: LidarConfig, dataset: 
             continue
     raise RuntimeError(
         f"no feasible {category!r} task in {MAX_ATTEMPTS} scenes of {list(families)}: "
-        "check data.arena_size, data.robot_radius and data.max_obstacles"
+        "check world.arena_size, world.robot_radius and world.max_obstacles"
     )
 
 
@@ -65,7 +65,7 @@ def scene_columns(scene: Scene) -> dict:
     }
 
 
-def make_sample(cfg: DataConfig, lidar: LidarConfig, seed: int, dataset: str, index: int) -> dict:
+def make_sample(cfg: WorldConfig, lidar: LidarConfig, seed: int, dataset: str, index: int) -> dict:
     """Build sample ``index`` of ``dataset`` as a row of column name -> value."""
     rng = sample_rng(seed, dataset, index)
     category = CATEGORIES[index % len(CATEGORIES)]

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zstl.config import DataConfig
+from zstl.config import WorldConfig
 from zstl.sim.geometry import SceneBatch
 
 
@@ -181,7 +181,7 @@ def _obstacles(
     return np.asarray(boxes, dtype=np.float64).reshape(-1, 5), np.asarray(circles, dtype=np.float64).reshape(-1, 3)
 
 
-def make_scene(family: str, cfg: DataConfig, rng: np.random.Generator, obstacles: int | None = None) -> Scene:
+def make_scene(family: str, cfg: WorldConfig, rng: np.random.Generator, obstacles: int | None = None) -> Scene:
     """Sample one scene of ``family``.
 
     Args:

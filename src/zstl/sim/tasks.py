@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from zstl.config import DataConfig
+from zstl.config import WorldConfig
 from zstl.sim.kinematics import rollout
 from zstl.sim.geometry import collision_free, path_clearance, raycast, sdf
 from zstl.sim.scene import Scene
@@ -55,7 +55,7 @@ def _t(x: np.ndarray) -> torch.Tensor:
     return torch.tensor(np.asarray(x), dtype=torch.float64)
 
 
-def expert_poses(actions: np.ndarray, start: np.ndarray, cfg: DataConfig) -> np.ndarray:
+def expert_poses(actions: np.ndarray, start: np.ndarray, cfg: WorldConfig) -> np.ndarray:
     """(T + 1, 3) poses of ``actions`` (T, 3) from ``start``, by the shared rollout."""
     return rollout(_t(actions), _t(start), dt=cfg.dt, v_max=cfg.v_max, w_max=cfg.w_max).numpy()
 
@@ -65,7 +65,7 @@ def clearance(scene: Scene, poses: np.ndarray, substeps: int) -> float:
     return float(path_clearance(_t(poses)[None].float(), scene.batch, substeps)[0])
 
 
-def is_clear(scene: Scene, poses: np.ndarray, cfg: DataConfig) -> bool:
+def is_clear(scene: Scene, poses: np.ndarray, cfg: WorldConfig) -> bool:
     """The path of ``poses`` (T + 1, 3) keeps ``CLEARANCE_SLACK`` beyond the robot radius."""
     distance = path_clearance(_t(poses)[None].float(), scene.batch, cfg.collision_substeps)
     return bool(collision_free(distance, cfg.robot_radius + CLEARANCE_SLACK)[0])
@@ -81,11 +81,11 @@ def constant_steps(amount: float, per_step: float, sign: float, channel: int) ->
     return out
 
 
-def _straight(d: float, cfg: DataConfig, sign: float) -> np.ndarray:
+def _straight(d: float, cfg: WorldConfig, sign: float) -> np.ndarray:
     return constant_steps(d, cfg.v_max * cfg.dt, sign, 0)
 
 
-def _turn(angle_deg: float, cfg: DataConfig, sign: float) -> np.ndarray:
+def _turn(angle_deg: float, cfg: WorldConfig, sign: float) -> np.ndarray:
     return constant_steps(math.radians(angle_deg), cfg.w_max * cfg.dt, sign, 2)
 
 
@@ -115,7 +115,7 @@ def _closest_arc(path: np.ndarray, arc: np.ndarray, xy: np.ndarray) -> float:
     return float(arc[i] + t[i] * np.linalg.norm(e[i]))
 
 
-def track_path(path: np.ndarray, start: np.ndarray, cfg: DataConfig, speed: float = PATH_SPEED) -> np.ndarray:
+def track_path(path: np.ndarray, start: np.ndarray, cfg: WorldConfig, speed: float = PATH_SPEED) -> np.ndarray:
     """Pure-pursuit commands (T, 3) that follow ``path`` (M, 2) and stop at its end.
 
     Each step is integrated with the shared ``rollout`` so the controller sees the
@@ -146,7 +146,7 @@ def track_path(path: np.ndarray, start: np.ndarray, cfg: DataConfig, speed: floa
 # ----- start poses --------------------------------------------------------------------
 
 
-def random_free_pose(scene: Scene, cfg: DataConfig, rng: np.random.Generator, clearance: float = 0.1) -> np.ndarray:
+def random_free_pose(scene: Scene, cfg: WorldConfig, rng: np.random.Generator, clearance: float = 0.1) -> np.ndarray:
     """A pose with the robot disc clear of everything, anywhere in a free cell."""
     cells = np.argwhere(scene.free)
     for _ in range(100):
@@ -158,7 +158,7 @@ def random_free_pose(scene: Scene, cfg: DataConfig, rng: np.random.Generator, cl
     raise Infeasible("no free start pose")
 
 
-def _corridor_pose(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> tuple[np.ndarray, tuple[int, int], tuple[int, int]]:
+def _corridor_pose(scene: Scene, cfg: WorldConfig, rng: np.random.Generator) -> tuple[np.ndarray, tuple[int, int], tuple[int, int]]:
     """A pose near a free cell's centre, heading along a free neighbouring direction."""
     n = scene.free.shape[0]
     cells = np.argwhere(scene.free)
@@ -188,7 +188,7 @@ def _right_of(d: tuple[int, int]) -> tuple[int, int]:
 # ----- experts ------------------------------------------------------------------------
 
 
-def _expert_open_loop(category: str, cfg: DataConfig, rng: np.random.Generator) -> Expert:
+def _expert_open_loop(category: str, cfg: WorldConfig, rng: np.random.Generator) -> Expert:
     if category == "forward":
         d = float(rng.choice(FORWARD_DISTANCES))
         return Expert(_straight(d, cfg, 1.0), {"distance": d})
@@ -210,7 +210,7 @@ def _expert_open_loop(category: str, cfg: DataConfig, rng: np.random.Generator) 
     raise ValueError(category)
 
 
-def _expert_approach(scene: Scene, start: np.ndarray, cfg: DataConfig, max_range: float) -> Expert:
+def _expert_approach(scene: Scene, start: np.ndarray, cfg: WorldConfig, max_range: float) -> Expert:
     ahead, index = _range_ahead(scene, start, max_range)
     if index < 0:
         raise Infeasible("nothing ahead")
@@ -240,7 +240,7 @@ def _corridor_path(scene: Scene, cell: tuple[int, int], d: tuple[int, int], star
     return np.asarray(points)
 
 
-def _expert_follow(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> tuple[np.ndarray, Expert]:
+def _expert_follow(scene: Scene, cfg: WorldConfig, rng: np.random.Generator) -> tuple[np.ndarray, Expert]:
     if scene.family == "open_room":
         raise Infeasible("no corridor")
     start, cell, d = _corridor_pose(scene, cfg, rng)
@@ -248,7 +248,7 @@ def _expert_follow(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> t
     return start, Expert(track_path(path, start, cfg), {})
 
 
-def _expert_opening(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> tuple[np.ndarray, Expert]:
+def _expert_opening(scene: Scene, cfg: WorldConfig, rng: np.random.Generator) -> tuple[np.ndarray, Expert]:
     if scene.family == "open_room":
         raise Infeasible("no corridor")
     start, (row, col), d = _corridor_pose(scene, cfg, rng)
@@ -274,7 +274,7 @@ def _expert_opening(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> 
     return start, Expert(track_path(np.asarray(points), start, cfg), {"side": side})
 
 
-def _expert_go_around(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -> tuple[Scene, np.ndarray, Expert]:
+def _expert_go_around(scene: Scene, cfg: WorldConfig, rng: np.random.Generator) -> tuple[Scene, np.ndarray, Expert]:
     """Place an obstacle ahead of a free pose and pass it on the side with more clearance."""
     start = random_free_pose(scene, cfg, rng, clearance=0.2)
     heading = np.array([math.cos(start[2]), math.sin(start[2])])
@@ -310,7 +310,7 @@ def _expert_go_around(scene: Scene, cfg: DataConfig, rng: np.random.Generator) -
 
 
 def sample_task(
-    category: str, scene: Scene, cfg: DataConfig, max_range: float, rng: np.random.Generator
+    category: str, scene: Scene, cfg: WorldConfig, max_range: float, rng: np.random.Generator
 ) -> tuple[Scene, np.ndarray, Expert]:
     """Sample a start pose and the expert for ``category``; raise ``Infeasible`` if unsafe."""
     if category == "follow_corridor":
@@ -331,7 +331,7 @@ def sample_task(
     return scene, start, Expert(actions, expert.task)
 
 
-def approach_path(scene: Scene, start: np.ndarray, cfg: DataConfig, rng: np.random.Generator) -> np.ndarray:
+def approach_path(scene: Scene, start: np.ndarray, cfg: WorldConfig, rng: np.random.Generator) -> np.ndarray:
     """(horizon + 1, 3) collision-free poses of the motion that brought the robot to ``start``.
 
     Driven backwards from the start pose and reversed in time; a gentler or

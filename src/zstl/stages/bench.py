@@ -14,7 +14,7 @@ from zstl.data.generation import write_dataset
 
 def run(what: str, params_path: Path, samples: int, workers: int) -> None:
     params = load_params(params_path)
-    params = dataclasses.replace(params, data=dataclasses.replace(params.data, workers=workers))
+    params = dataclasses.replace(params, world=dataclasses.replace(params.world, workers=workers))
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         write_dataset(params, keys.MAIN, samples, Path(tmp), workers)

@@ -59,8 +59,8 @@ def _models(trajectory_dir: Path, future_trajectory: Path | None) -> dict[str, t
 
 # The stage's params in dvc.yaml, logged to its MLflow run.
 TRACKED_PARAMS = (
-    "seed", "evaluate", "safety", "data.dt", "data.v_max", "data.w_max", "data.robot_radius", "data.arena_size",
-    "data.collision_substeps", "data.camera", "data.held_out_phrasings", "lidar.num_rays", "lidar.max_range",
+    "seed", "evaluate", "safety", "world.dt", "world.v_max", "world.w_max", "world.robot_radius", "world.arena_size",
+    "world.collision_substeps", "world.camera", "world.held_out_phrasings", "lidar.num_rays", "lidar.max_range",
 )  # fmt: skip
 CONTEXTS = {names.VAL: "validation", names.TEST: "testing", names.ZS_INSTRUCTIONS: "zero-shot", names.ZS_LAYOUTS: "zero-shot"}
 

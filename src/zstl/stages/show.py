@@ -17,5 +17,5 @@ def run(params_path: Path, data: Path, index: int, out: Path) -> None:
     n = len(loaded[keys.SAMPLE_ID])
     if not 0 <= index < n:
         raise UserError(f"--index {index} is out of range: {data} has {n} samples")
-    render_sample(loaded, index, params.data.arena_size, params.data.robot_radius, params.lidar.max_range, out)
+    render_sample(loaded, index, params.world.arena_size, params.world.robot_radius, params.lidar.max_range, out)
     print(f"wrote {out}: {loaded[keys.SAMPLE_ID][index]}")

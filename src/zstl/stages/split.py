@@ -25,10 +25,10 @@ def run(params_path: Path, data: Path, out: Path, metrics: Path) -> dict:
     if empty:
         raise ConfigError(
             f"split: {', '.join(empty)} would hold no sample of the {len(table)} in {data}; training needs train and val "
-            f"and evaluate needs test: raise split.{empty[0]} or data.num_samples"
+            f"and evaluate needs test: raise split.{empty[0]} or world.num_samples"
         )
     with replace_dir(out) as build:
-        manifest = {name: write_split(table, idx, build / name, params.data.shard_size) for name, idx in zip(keys.SPLITS, parts)}
+        manifest = {name: write_split(table, idx, build / name, params.world.shard_size) for name, idx in zip(keys.SPLITS, parts)}
         write_json(build / MANIFEST, {"schema_version": keys.SCHEMA_VERSION, "source": data.name, "datasets": manifest})
     sizes = {name: int(len(idx)) for name, idx in zip(keys.SPLITS, parts)}
     write_json(metrics, {"total": len(table), **sizes})

@@ -28,7 +28,7 @@ STAGE = "train-trajectory"
 # The stage's params in dvc.yaml, plus what the collision loss and action encoder read.
 TRACKED_PARAMS = (
     "seed", "text", "vision", "lidar", "trajectory", "w_t", "w_coll", "w_c", "w_pose", "w_stop", "tau",
-    "data.robot_radius", "data.dt", "data.v_max", "data.w_max", "embedding.action_hidden",
+    "world.robot_radius", "world.dt", "world.v_max", "world.w_max", "embedding.action_hidden",
 )  # fmt: skip
 
 

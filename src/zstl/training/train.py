@@ -145,12 +145,12 @@ def build_embedding_objective(params: Params) -> EmbeddingObjective:
 
 
 def build_trajectory_objective(params: Params) -> TrajectoryObjective:
-    data, cfg = params.data, params.trajectory
+    data, cfg = params.world, params.trajectory
     collision = {
-        "dt": data.dt,
-        "v_max": data.v_max,
-        "w_max": data.w_max,
-        "robot_radius": data.robot_radius,
+        "dt": world.dt,
+        "v_max": world.v_max,
+        "w_max": world.w_max,
+        "robot_radius": world.robot_radius,
         "margin": cfg.collision_margin,
         "epsilon": cfg.collision_epsilon,
     }
