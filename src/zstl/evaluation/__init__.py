@@ -9,4 +9,8 @@
 - ``embedding``: retrieval, cosine similarity and zero-shot classification.
 - ``latency``: batch-1 CPU timings of planning and of the safety filter.
 - ``summary``: the compact tables of ``metrics/*.json``.
+- ``metrics``: the per-sample errors, rates, recall@K and calibration.
+
+May import every layer below it: core, schema, config, tracking, sim, data, models,
+training, reporting and inference.
 """

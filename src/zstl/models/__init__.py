@@ -1,4 +1,12 @@
-"""Encoders and the two models: embedding mode (contrastive) and trajectory mode (decoder)."""
+"""Encoders and the two models: embedding mode (contrastive) and trajectory mode (decoder).
+
+- ``encoders`` (depth, LiDAR, action) and ``text`` (the sentence encoder and its adapter);
+- ``embedding`` and ``trajectory``: the two models, built by ``build_*_model(params)``;
+- ``checkpoint``: saving and loading either model, hashed and checked;
+- ``param_counts``: parameter counts per component (``zstl info``).
+
+May import ``zstl.core``, ``zstl.schema``, ``zstl.config`` and ``zstl.sim``.
+"""
 
 from zstl.models.embedding import EmbeddingModel, build_embedding_model
 from zstl.models.text import TINY_RANDOM_BERT, TextEncoder, TextModelNotFound, tiny_text_backbone
