@@ -145,7 +145,7 @@ def build_embedding_objective(params: Params) -> EmbeddingObjective:
 
 
 def build_trajectory_objective(params: Params) -> TrajectoryObjective:
-    data, cfg = params.world, params.trajectory
+    world, cfg = params.world, params.trajectory
     collision = {
         "dt": world.dt,
         "v_max": world.v_max,
