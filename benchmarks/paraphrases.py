@@ -22,7 +22,7 @@ from zstl.evaluation import metrics
 
 from zstl.inference import policy
 from zstl.models.checkpoint import load_model
-from zstl.data.dataset import load
+from zstl.data.reader import load
 from zstl.sim.execution import execute_plan
 
 # instruction, heading change (deg), forward displacement (m; None: not fixed)

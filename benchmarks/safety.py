@@ -29,7 +29,8 @@ import torch
 from zstl.schema import keys
 from zstl.models.checkpoint import load_model
 from zstl.config import load_params
-from zstl.data.dataset import load, scene_at
+from zstl.data.reader import load
+from zstl.sim.stored import scene_at
 from zstl.evaluation import closed_loop
 from zstl.evaluation.guards import lidar_guard
 from zstl.evaluation.trajectory import guard_open_loop, plan_open_loop, score

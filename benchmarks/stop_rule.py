@@ -17,7 +17,7 @@ import torch
 
 from zstl.schema import keys
 from zstl.models.checkpoint import load_model
-from zstl.data.dataset import load
+from zstl.data.reader import load
 from zstl.evaluation.trajectory import score
 from zstl.sim.execution import Plan, executed_commands, stop_from_running
 from zstl.inference.policy import stored_observation, to_tensor

@@ -21,7 +21,7 @@ from sklearn.linear_model import LogisticRegression
 
 from zstl.schema import keys
 from zstl.config import TextConfig
-from zstl.data.dataset import load
+from zstl.data.reader import load
 from zstl.models.text import build_text_encoder
 
 SETS = {"train": "data/split/train", "val": "data/split/val", "zs_instructions": "data/generated/zs_instructions"}

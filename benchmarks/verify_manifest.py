@@ -16,7 +16,8 @@ from pathlib import Path
 
 from zstl.schema import keys
 from zstl.config import load_params
-from zstl.data.dataset import read_table, shard_files, verify
+from zstl.data.reader import read_table, verify
+from zstl.data.shards import shard_files
 from zstl.data.generation import write_dataset
 
 

@@ -19,7 +19,7 @@ from zstl.models import checkpoint
 
 from zstl.schema import keys
 from zstl.config import Params, load_params
-from zstl.data.dataset import load
+from zstl.data.reader import load
 from zstl.sim.instructions import CATEGORIES
 from zstl.stages import evaluate as evaluate_stage
 

@@ -12,7 +12,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from zstl.data.dataset import MANIFEST, dataset_entry, shard_files, shard_path, write_table
+from zstl.data.manifest import MANIFEST, dataset_entry
+from zstl.data.shards import shard_files, shard_path, write_table
 
 
 def copy_generated(tiny_dataset: dict[str, Path], dest: Path) -> Path:

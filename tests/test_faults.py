@@ -487,7 +487,7 @@ def test_sizes_and_seeds_out_of_bounds_are_refused_before_work_starts(previous, 
 
 
 def test_generate_refuses_what_the_disk_cannot_hold(previous, capsys, monkeypatch):
-    from zstl.data.dataset import generation
+    from zstl.data import generation
 
     monkeypatch.setattr(generation.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9 - 10**6, 10**6))
     refused(capsys, generate_args(previous["params"], previous), r"need about .* GB of disk, and .* has 0\.0 GB free", keep=generate_outputs(previous))

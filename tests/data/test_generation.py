@@ -1,10 +1,14 @@
 import dataclasses
+import json
 
+import numpy as np
 import pytest
 
 from zstl.schema import keys
 from zstl.config import params_from_dict
-from zstl.data.dataset import MANIFEST, load, shard_files
+from zstl.data.manifest import MANIFEST
+from zstl.data.reader import load
+from zstl.data.shards import shard_files
 from zstl.data.generation import generate, write_dataset
 from zstl.sim import samples
 from conftest import tiny_params_dict
@@ -64,3 +68,23 @@ def test_rerun_replaces_the_folder_and_a_failed_run_leaves_it_intact(tmp_path, m
         generate(small_params(12), out)
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["generated"]
+
+
+def test_lidar_protocols_share_the_start_scan(tiny_dataset):
+    data = load(tiny_dataset["generated"] / "main", [keys.LIDAR_HISTORY, keys.LIDAR_FUTURE])
+    assert np.array_equal(data[keys.LIDAR_HISTORY][:, -1], data[keys.LIDAR_FUTURE][:, 0])
+
+
+def test_categories_are_balanced_and_zero_shot_sets_hold_out(tiny_dataset):
+    gen = tiny_dataset["generated"]
+    main = load(gen / "main", [keys.CATEGORY, keys.TEMPLATE_ID, keys.FAMILY])
+    counts = {c: int((main[keys.CATEGORY] == c).sum()) for c in set(main[keys.CATEGORY])}
+    assert len(counts) == 11 and set(counts.values()) == {3}
+    zs_i = load(gen / "zs_instructions", [keys.TEMPLATE_ID])
+    assert not set(zs_i[keys.TEMPLATE_ID]) & set(main[keys.TEMPLATE_ID])
+    zs_l = load(gen / "zs_layouts", [keys.FAMILY])
+    assert set(zs_l[keys.FAMILY]) == {"cross"} and "cross" not in set(main[keys.FAMILY])
+    stats = json.loads((gen / "meta" / "stats.json").read_text())
+    assert 0 < stats["main"]["diversity_ratio"] <= 1
+    info = json.loads((gen / "meta" / "info.json").read_text())
+    assert info["counts"]["main"] == 33 and info["shapes"]["lidar_history"] == [51, 360]

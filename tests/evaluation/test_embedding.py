@@ -12,7 +12,7 @@ from zstl.schema import keys
 from zstl.evaluation import embedding
 from zstl.schema.modalities import MODALITIES
 from zstl.config import Params
-from zstl.data.dataset import load
+from zstl.data.reader import load
 from zstl.sim.instructions import CATEGORIES, TEMPLATES
 
 

@@ -19,7 +19,7 @@ from zstl.evaluation import trajectory
 from zstl.evaluation.guards import lidar_guard
 from zstl.sim.execution import executed_commands
 from zstl.config import Params
-from zstl.data.dataset import load
+from zstl.data.reader import load
 from zstl.sim.instructions import CATEGORIES
 
 

@@ -9,7 +9,7 @@ from eval_fixtures import params, zs  # noqa: F401  (fixtures)
 from zstl.schema import keys
 from zstl.inference import policy
 from zstl.config import Params
-from zstl.data.dataset import scene_at
+from zstl.sim.stored import scene_at
 from zstl.sim.instructions import CATEGORIES
 
 

@@ -19,7 +19,8 @@ from zstl.schema import keys
 from zstl.inference import predict
 from zstl.cli import main
 from zstl.config import LidarConfig, Params, TextConfig, TrajectoryConfig, load_params
-from zstl.data.dataset import load, scene_at
+from zstl.data.reader import load
+from zstl.sim.stored import scene_at
 from zstl.sim.execution import Plan
 from zstl.sim.kinematics import rollout
 from zstl.models import build_trajectory_model

@@ -5,7 +5,8 @@ from torch.utils.data import DistributedSampler
 
 from zstl.schema import keys
 from zstl.training.batches import BatchLoader, group_ids, load_split, unique_instructions, with_depth_features
-from zstl.data.dataset import load, scene_batch
+from zstl.data.reader import load
+from zstl.sim.stored import scene_batch
 from zstl.sim.geometry import sdf
 
 

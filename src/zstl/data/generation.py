@@ -25,7 +25,8 @@ import torch
 from zstl.schema import keys
 from zstl.config import Params, to_dict
 from zstl.core.atomic import replace_dir, write_json as atomic_write_json
-from zstl.data.dataset import MANIFEST, dataset_entry, rows_to_table, shard_path, write_table
+from zstl.data.manifest import dataset_entry, write_manifest
+from zstl.data.shards import rows_to_table, shard_path, write_table
 from zstl.core.errors import UserError
 from zstl.core.progress import progress
 from zstl.sim.instructions import CATEGORIES
@@ -156,7 +157,7 @@ def write_dataset(params: Params, dataset: str, count: int, root: Path, workers:
     """Generate one dataset into ``root/<dataset>``, with its manifest ``root/meta/info.json``;
     return its stats."""
     written = write_datasets(params, {dataset: count}, root, workers)
-    atomic_write_json(root / MANIFEST, {"schema_version": keys.SCHEMA_VERSION, "datasets": written.manifest})
+    write_manifest(root, written.manifest)
     return written.stats[dataset]
 
 
@@ -196,9 +197,8 @@ def check_resources(params: Params, total: int, out: Path) -> None:
 
 
 def generation_info(params: Params, sizes: dict[str, int]) -> dict[str, Any]:
-    """Deterministic description of the data: ``info.json`` is part of the DVC output."""
+    """Deterministic description of the data, for the manifest ``info.json`` (part of the DVC output)."""
     return {
-        "schema_version": keys.SCHEMA_VERSION,
         "counts": sizes,
         "shapes": {k: list(v) for k, v in keys.FIXED_SHAPES.items()},
         "primitive_widths": keys.PRIMITIVE_WIDTHS,
@@ -228,7 +228,7 @@ def generate(params: Params, out: Path) -> tuple[dict[str, Any], dict[str, float
     with replace_dir(out) as build:
         written = write_datasets(params, counts, build, params.world.workers)
         atomic_write_json(build / "meta" / "stats.json", written.stats)
-        atomic_write_json(build / MANIFEST, {**generation_info(params, sizes), "datasets": written.manifest})
+        write_manifest(build, written.manifest, generation_info(params, sizes))
     seconds = time.perf_counter() - start
     total = sum(sizes.values())
     stats = written.stats

@@ -24,7 +24,7 @@ from zstl.schema import keys
 
 from zstl.schema import names
 from zstl.config import CameraConfig, WorldConfig, EvaluateConfig, LidarConfig
-from zstl.data.dataset import scene_at
+from zstl.sim.stored import scene_at
 from zstl.evaluation.guards import Guard
 from zstl.evaluation.trajectory import Scored, aggregate, score
 from zstl.sim.execution import Plan, executed_commands, steps_mask, stop_steps

@@ -16,7 +16,7 @@ import numpy as np
 from torch import Tensor
 
 from zstl.config import WorldConfig, LidarConfig, SafetyConfig
-from zstl.data.dataset import scene_batch
+from zstl.sim.stored import scene_batch
 from zstl.inference.safety import Screened, filter_plan, screen
 
 Guard = Callable[[np.ndarray, Tensor, Tensor, Tensor, np.ndarray, np.ndarray, Tensor], Screened]

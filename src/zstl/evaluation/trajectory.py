@@ -30,7 +30,7 @@ from zstl.evaluation import metrics
 
 from zstl.schema import names
 from zstl.config import WorldConfig, EvaluateConfig
-from zstl.data.dataset import scene_at, scene_batch
+from zstl.sim.stored import scene_at, scene_batch
 from zstl.evaluation.guards import Guard
 from zstl.sim.execution import Plan, executed_commands, position_spread, steps_mask, stop_steps, stopped
 from zstl.sim.kinematics import execute

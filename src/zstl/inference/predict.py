@@ -64,8 +64,8 @@ from zstl.schema import keys
 
 from zstl.models.checkpoint import checkpoint_path, digest_path, model_from, read_checkpoint
 from zstl.config import Params, PredictConfig
-from zstl.data.dataset import load as load_data
-from zstl.data.dataset import scene_at
+from zstl.data.reader import load as load_data
+from zstl.sim.stored import scene_at
 from zstl.core.errors import UserError
 from zstl.sim.execution import Plan, execute_plan, position_spread, steps_mask, stop_steps, stopped
 from zstl.core.inputs import MIB, parse_json, read_bytes, read_text

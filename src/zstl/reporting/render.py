@@ -15,7 +15,7 @@ from matplotlib.patches import Circle, Ellipse, Polygon  # noqa: E402
 
 from zstl.schema import keys  # noqa: E402
 from zstl.core.atomic import write_bytes  # noqa: E402
-from zstl.data.dataset import scene_at  # noqa: E402
+from zstl.sim.stored import scene_at  # noqa: E402
 from zstl.sim.scene import Scene  # noqa: E402
 from zstl.sim.sensors import denormalize_ranges, lidar_angles  # noqa: E402
 

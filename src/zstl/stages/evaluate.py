@@ -38,7 +38,7 @@ from zstl.schema import names
 from zstl.inference import serving
 from zstl.models.checkpoint import load_model
 from zstl.config import load_params, to_dict
-from zstl.data.dataset import load
+from zstl.data.reader import load
 from zstl.core.errors import UserError
 from zstl.evaluation import pipeline, summary
 from zstl.core.progress import Phases

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from zstl.schema import keys
 from zstl.config import load_params
-from zstl.data.dataset import load
+from zstl.data.reader import load
 from zstl.core.errors import UserError
 from zstl.reporting.render import render_sample
 

@@ -32,7 +32,8 @@ from torch import Tensor
 from torch.utils.data import DistributedSampler
 
 from zstl.schema import keys
-from zstl.data.dataset import load, scene_batch
+from zstl.data.reader import load
+from zstl.sim.stored import scene_batch
 from zstl.sim.geometry import SceneBatch
 
 Batch = dict[str, Any]
