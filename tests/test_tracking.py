@@ -44,10 +44,33 @@ def test_metrics_files_flatten_to_the_dotted_names_mlflow_logs():
 
 
 def test_flatten_and_select_stage_params():
-    flat = tracking.flatten({"w_coll": 2.1, "trajectory": {"lr": 1e-4, "pairs": {"text-action": 1.0}}, "data": {"dt": 0.1}})
+    flat = tracking.flatten({"w_coll": 2.1, "trajectory": {"lr": 1e-4, "pairs": {"text-action": 1.0}}, "world": {"dt": 0.1}})
     assert flat == {"w_coll": 2.1, "trajectory.lr": 1e-4, "trajectory.pairs.text-action": 1.0, "world.dt": 0.1}
     assert tracking.select(flat, ("w_coll", "trajectory")) == {k: v for k, v in flat.items() if k != "world.dt"}
     assert tracking.select({"w_c": 1, "w_coll": 2}, ("w_c",)) == {"w_c": 1}
+    assert tracking.select(flat, None) == flat  # outside a DVC project: every param
+
+
+def test_stage_params_are_the_params_listed_in_the_projects_dvc_yaml(repo, monkeypatch, tmp_path_factory):
+    stages = {"train": {"cmd": "zstl train", "params": ["seed", "world.dt", {"other.yaml": ["x"]}]}, "plot": {"cmd": "zstl plot"}}
+    (repo / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages}))
+    assert tracking.stage_params("train") == ("seed", "world.dt")  # found from a subdirectory
+    assert tracking.stage_params("plot") == ()
+    assert tracking.stage_params("absent") is None
+    elsewhere = tmp_path_factory.mktemp("elsewhere")
+    monkeypatch.chdir(elsewhere)
+    assert tracking.stage_params("train") is None  # no dvc.yaml here or above
+    monkeypatch.setenv("DVC_ROOT", str(repo))  # as DVC sets it for a stage, --temp and --queue too
+    assert tracking.stage_params("train") == ("seed", "world.dt")
+
+
+@pytest.mark.parametrize("stage", ["train-embedding", "train-trajectory", "evaluate"])
+def test_each_tracked_stage_logs_exactly_its_params_in_the_repos_dvc_yaml(stage, monkeypatch):
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.delenv("DVC_ROOT", raising=False)
+    monkeypatch.chdir(root / "src")
+    listed = yaml.safe_load((root / "dvc.yaml").read_text())["stages"][stage]["params"]
+    assert tracking.stage_params(stage) == tuple(listed)
 
 
 def _client(repo: Path) -> MlflowClient:

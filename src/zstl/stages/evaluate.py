@@ -57,11 +57,6 @@ def _models(trajectory_dir: Path, future_trajectory: Path | None) -> dict[str, t
     return models
 
 
-# The stage's params in dvc.yaml, logged to its MLflow run.
-TRACKED_PARAMS = (
-    "seed", "evaluate", "safety", "world.dt", "world.v_max", "world.w_max", "world.robot_radius", "world.arena_size",
-    "world.collision_substeps", "world.camera", "world.held_out_phrasings", "lidar.num_rays", "lidar.max_range",
-)  # fmt: skip
 CONTEXTS = {names.VAL: "validation", names.TEST: "testing", names.ZS_INSTRUCTIONS: "zero-shot", names.ZS_LAYOUTS: "zero-shot"}
 
 
@@ -123,7 +118,7 @@ def run(
     models = _models(trajectory, future_trajectory)
     every = tracking.flatten(to_dict(params))
     datasets = {s: (path, CONTEXTS[s]) for s, path in paths.items()}
-    with tracking.start_run("evaluate", tracking.select(every, TRACKED_PARAMS), pipeline_params=every, datasets=datasets) as run:
+    with tracking.start_run("evaluate", tracking.select(every, tracking.stage_params("evaluate")), pipeline_params=every, datasets=datasets) as run:
         phases = Phases("evaluate")
         result, arrays = pipeline.evaluate(params, sets, train, models, (embedding_model, embedding_params.lidar.context), phases)
         summary.check_finite(result)

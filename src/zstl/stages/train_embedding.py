@@ -9,13 +9,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from zstl import tracking
 from zstl.config import load_params
 from zstl.schema.modalities import MODALITIES, pair_modalities
 from zstl.models import build_embedding_model
 from zstl.training.train import Job, TrainState, build_embedding_objective, fingerprint, load_splits, prepare, run_job
 
 STAGE = "train-embedding"
-TRACKED_PARAMS = ("seed", "text", "vision", "lidar", "embedding", "tau")  # the stage's params in dvc.yaml
 
 
 def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path) -> TrainState:
@@ -28,4 +28,4 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path) -> 
     # DDP must be told when a modality is in no pair: its encoder then gets no gradient.
     unused = set(pair_modalities(cfg.pairs)) != set(MODALITIES)
     objective = build_embedding_objective(params)
-    return run_job(job, model, objective, train_data, val_data, ctx, tracked=TRACKED_PARAMS, datasets={"train": (train, "training"), "val": (val, "validation")}, find_unused=unused)
+    return run_job(job, model, objective, train_data, val_data, ctx, tracked=tracking.stage_params(STAGE), datasets={"train": (train, "training"), "val": (val, "validation")}, find_unused=unused)

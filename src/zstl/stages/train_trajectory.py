@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from zstl import tracking
 from zstl.models import checkpoint
 from zstl.training.batches import with_depth_features
 from zstl.config import load_params
@@ -25,11 +26,6 @@ from zstl.models import TrajectoryModel, build_trajectory_model, load_encoders_f
 from zstl.training.train import Job, TrainState, build_trajectory_objective, fingerprint, load_splits, prepare, run_job
 
 STAGE = "train-trajectory"
-# The stage's params in dvc.yaml, plus what the collision loss and action encoder read.
-TRACKED_PARAMS = (
-    "seed", "text", "vision", "lidar", "trajectory", "w_t", "w_coll", "w_c", "w_pose", "w_stop", "tau",
-    "world.robot_radius", "world.dt", "world.v_max", "world.w_max", "embedding.action_hidden",
-)  # fmt: skip
 
 
 def init_from_embedding(model: TrajectoryModel, embedding_dir: Path, *, verbose: bool) -> str:
@@ -56,4 +52,4 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, emb
         train_data, val_data = (with_depth_features(s, model.depth.feature_map, cfg.batch_size) for s in (train_data, val_data))
     run_id = fingerprint("trajectory", params, train_data, val_data, source)
     job = Job(STAGE, "trajectory", cfg, params, run_id, out, log_csv, amp=cfg.amp)
-    return run_job(job, model, build_trajectory_objective(params), train_data, val_data, ctx, tracked=TRACKED_PARAMS, datasets={"train": (train, "training"), "val": (val, "validation")})
+    return run_job(job, model, build_trajectory_objective(params), train_data, val_data, ctx, tracked=tracking.stage_params(STAGE), datasets={"train": (train, "training"), "val": (val, "validation")})
