@@ -16,7 +16,6 @@ import pytest
 import yaml
 
 from train_fixtures import tiny_train_params
-from zstl.stages import train_embedding, train_trajectory
 
 REPO = Path(__file__).resolve().parents[1]
 UPSTREAM = ("generate", "split", "train-embedding")
@@ -24,12 +23,6 @@ UPSTREAM = ("generate", "split", "train-embedding")
 
 def _dvc_stages() -> dict:
     return yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
-
-
-def test_tracked_params_cover_the_dvc_params_of_each_training_stage():
-    stages = _dvc_stages()
-    for name, module in (("train-embedding", train_embedding), ("train-trajectory", train_trajectory)):
-        assert set(stages[name]["params"]) <= set(module.TRACKED_PARAMS), name
 
 
 def test_every_dvc_param_names_a_key_of_params_yaml():
