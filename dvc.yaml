@@ -231,7 +231,12 @@ stages:
           cache: false
 
   plot:
-    cmd: zstl plot --params params.yaml --eval eval --logs logs --out plots
+    cmd: >-
+      zstl plot --params params.yaml --eval eval
+      --train-trajectory-log logs/train_trajectory.csv --train-embedding-log logs/train_embedding.csv
+      --split-metrics logs/split.json --generate-metrics logs/generate.json
+      --report plots/report.md --per-category plots/per_category.csv
+      --template plots/dvc_plots_template.html --figures plots/figures
     deps:
       - eval
       - logs/split.json

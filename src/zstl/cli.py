@@ -110,10 +110,20 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("plot", help="stage plot")
     _params(p)
-    p.add_argument("--eval", type=Path, required=True, help="evaluate's prediction directory")
-    p.add_argument("--logs", type=Path, required=True, help="directory of the per-epoch CSVs and generate/split logs")
-    p.add_argument("--out", type=Path, required=True, help="plots directory")
-    p.set_defaults(func=_stage("stages.plot"), passed=("params", "eval", "logs", "out"))
+    plot_paths = {
+        "--eval": "evaluate's prediction directory",
+        "--train-trajectory-log": "train-trajectory's per-epoch CSV",
+        "--train-embedding-log": "train-embedding's per-epoch CSV",
+        "--split-metrics": "split's sizes JSON (shown where present)",
+        "--generate-metrics": "generate's figures JSON (shown where present)",
+        "--report": "Markdown report to write",
+        "--per-category": "per-category metrics CSV to write",
+        "--template": "offline HTML page for `dvc plots show` to write",
+        "--figures": "directory of the PNG figures",
+    }
+    for flag, text in plot_paths.items():
+        p.add_argument(flag, type=Path, required=True, help=text)
+    p.set_defaults(func=_stage("stages.plot"), passed=("params", *(f[2:].replace("-", "_") for f in plot_paths)))
 
     p = sub.add_parser("mlflow-reroot", help="point a copied or moved repo's MLflow store at its own mlartifacts/")
     p.add_argument("--root", type=Path, default=None, help="repo root (default: the DVC project around the working directory)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import configparser
 import os
+import shlex
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,6 @@ import yaml
 from dvc_render import VegaRenderer, render_html
 
 from zstl.reporting import vega_offline
-from zstl.stages import plot as plot_stage
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -38,11 +38,18 @@ def test_dvc_renders_into_the_template_without_loading_anything(template: Path, 
     assert "vegaEmbed('#loss', spec)" in page and "cdn.jsdelivr" not in page and "{plot_divs}" not in page
 
 
+def _plot_argument(flag: str) -> str:
+    """The value of ``flag`` in the plot stage's command in dvc.yaml."""
+    cmd = shlex.split(yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]["plot"]["cmd"])
+    return cmd[cmd.index(flag) + 1]
+
+
 def test_dvc_config_names_the_template_that_the_plot_stage_writes() -> None:
+    # DVC reads the page only from `dvc plots show --html-template` or this config key, never from dvc.yaml
     config = configparser.ConfigParser()
     config.read(REPO / ".dvc" / "config")
     # DVC resolves a relative html_template from the .dvc/ directory
     path = os.path.normpath(Path(".dvc") / config["plots"]["html_template"])
-    assert path == f"plots/{plot_stage.DVC_PLOTS_TEMPLATE}"
+    assert path == os.path.normpath(_plot_argument("--template"))
     outs = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]["plot"]["outs"]
     assert path in outs

@@ -1,8 +1,9 @@
 import math
 
+import numpy as np
 import torch
 
-from zstl.sim.kinematics import interpolate_positions, rollout
+from zstl.sim.kinematics import interpolate_positions, rollout, wrap_angle
 
 
 def scalar_rollout(actions, start, dt, v_max, w_max):
@@ -54,3 +55,15 @@ def test_interpolation_is_exact_between_poses():
     torch.testing.assert_close(pts[0, ::5], poses[0, :, :2])
     torch.testing.assert_close(pts[0, 2], poses[0, 0, :2] + 0.4 * (poses[0, 1, :2] - poses[0, 0, :2]))
 
+
+def test_wrap_angle_agrees_across_libraries_and_keeps_the_type():
+    angles = np.array([0.0, 1.0, -1.0, math.pi, -math.pi, 3 * math.pi, 7.5, -12.25, 1e6])
+    expected = np.array([math.atan2(math.sin(a), math.cos(a)) for a in angles])
+    wrapped = wrap_angle(angles)
+    assert isinstance(wrapped, np.ndarray) and np.all(np.abs(wrapped) <= math.pi)
+    np.testing.assert_allclose(wrapped, expected, rtol=0, atol=1e-12)
+    tensor = wrap_angle(torch.from_numpy(angles))
+    assert tensor.dtype == torch.float64
+    np.testing.assert_allclose(tensor.numpy(), expected, rtol=0, atol=1e-12)
+    assert all(wrap_angle(float(a)) == e for a, e in zip(angles, expected))  # floats: math's own bits
+    assert math.isclose(wrap_angle(2 * math.pi + 0.5), 0.5) and math.isclose(wrap_angle(0.5 - 2 * math.pi), 0.5)

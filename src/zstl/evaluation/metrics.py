@@ -31,6 +31,7 @@ import torch
 from torch import Tensor
 
 from zstl.sim.execution import VELOCITY_CHANNELS
+from zstl.sim.kinematics import wrap_angle
 from zstl.training.losses import gaussian_nll
 
 RECALL_KS = (1, 5, 10)
@@ -91,7 +92,7 @@ def heading_errors_deg(poses: Tensor, reference: Tensor, mask: Tensor) -> Tensor
     """
     last = final_index(mask)[:, None]  # (N, 1)
     delta = poses[..., 2].gather(1, last) - reference[..., 2].gather(1, last)  # (N, 1)
-    wrapped = torch.atan2(torch.sin(delta), torch.cos(delta)).abs()
+    wrapped = wrap_angle(delta).abs()
     return torch.rad2deg(wrapped.squeeze(1))
 
 

@@ -482,7 +482,8 @@ def run(
 
 
 def _draw(png: Path, prediction: Prediction, params: Params) -> None:
-    from zstl.reporting.plots import plan_figure, save_png  # matplotlib loads only when a figure is asked for
+    from zstl.reporting.plan_figure import plan_figure  # matplotlib loads only when a figure is asked for
+    from zstl.reporting.render import save_png
 
     sample, text, planned = prediction.sample, prediction.text, prediction.planned
     world, screened, mu = params.world, planned.screened, planned.plan.mu

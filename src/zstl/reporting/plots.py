@@ -1,11 +1,12 @@
-"""Figures of the ``plot`` stage (matplotlib, headless); ``zstl.report`` writes the report that shows them.
+"""Figures of the ``plot`` stage (matplotlib, headless); ``reporting.report`` writes the report that shows them.
 
 Figures follow the paper's numbering: Fig. 3-5 are the training curves (trajectory
 NLL, total loss, collision loss) from the per-epoch CSVs, Fig. 6 the histogram of
 final position errors with the success threshold, Figs. 7-11 galleries of predicted
 against expert paths (corridor, long-horizon, cluttered, goal-misalignment and
-curved cases). Further figures: best / median / worst plans per category, per-category
-bars, the embedding model's cross-modal similarity matrices and recall bars.
+curved cases, chosen by ``reporting.cases``). Further figures: best / median / worst
+plans per category, per-category bars, the embedding model's cross-modal similarity
+matrices and recall bars.
 
 Every figure is drawn from evaluate's outputs only (``summary.json`` and the
 per-sample ``<set>.npz``); no model or dataset is loaded here.
@@ -13,7 +14,6 @@ per-sample ``<set>.npz``); no model or dataset is loaded here.
 
 from __future__ import annotations
 
-import io
 import json
 import textwrap
 from pathlib import Path
@@ -22,38 +22,25 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from zstl.core.atomic import write_bytes as atomic_write_bytes
 from zstl.core.errors import UserError
 from zstl.schema.names import BLIND, EXPERT, FUTURE_MODEL, MODEL, PER_CATEGORY, ROWS, SAFETY_ROWS, TEST
-from zstl.reporting.render import Axes, draw_band, draw_path, draw_robot, draw_scene, plt
+from zstl.reporting.cases import CASES, case_masks, spread_by_error
+from zstl.reporting.render import (
+    EXPERT_COLOR,
+    PREDICTED_COLOR,
+    Figure,
+    draw_band,
+    draw_candidates,
+    draw_path,
+    draw_robot,
+    draw_scene,
+    plt,
+)
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.scene import Scene
 from zstl.sim.scene_json import scene_from_dict
 
-Figure = Any  # matplotlib.figure.Figure
-
-PREDICTED_COLOR, EXPERT_COLOR = "tab:blue", "tab:green"
 ROW_COLORS = {MODEL: "tab:blue", FUTURE_MODEL: "tab:purple", BLIND: "tab:gray", EXPERT: "tab:green"}
-CASES = {  # figure number -> (case, title)
-    7: ("corridor", "Corridor cases (follow_corridor, take_opening)"),
-    8: ("long_horizon", "Long-horizon cases (longest quarter of expert paths)"),
-    9: ("cluttered", "Cluttered cases (most obstacles)"),
-    10: ("goal_misalignment", "Goal misalignment (goal more than 45 deg off the start heading)"),
-    11: ("curved", "Curved cases (expert turns by more than 1 rad while driving over 1 m)"),
-}
-
-
-def png_bytes(fig: Figure, dpi: int) -> bytes:
-    """``fig`` as PNG bytes; the figure is closed."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
-    return buf.getvalue()
-
-
-def save_png(fig: Figure, path: Path, dpi: int) -> None:
-    """Write ``fig`` as PNG atomically and close it."""
-    atomic_write_bytes(Path(path), png_bytes(fig, dpi))
 
 
 # ----- training curves ----------------------------------------------------------------
@@ -100,11 +87,6 @@ def loss_curves(logs: Mapping[str, pd.DataFrame | None], term: str, title: str) 
 
 
 # ----- per-sample figures -------------------------------------------------------------
-
-
-def load_predictions(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as npz:
-        return {k: npz[k] for k in npz.files}
 
 
 def fpe_histogram(fpe: Mapping[str, np.ndarray], threshold_cm: float) -> Figure:
@@ -178,34 +160,6 @@ def gallery(
     return fig
 
 
-def spread_by_error(fpe: np.ndarray, candidates: np.ndarray, k: int) -> list[int]:
-    """``k`` candidates at evenly spaced ranks of final position error: best, ..., median, ..., worst."""
-    ordered = candidates[np.argsort(fpe[candidates], kind="stable")]
-    if len(ordered) == 0:
-        return []
-    picks = np.unique(np.round(np.linspace(0, len(ordered) - 1, min(k, len(ordered)))).astype(int))
-    return [int(ordered[p]) for p in picks]
-
-
-def case_masks(pred: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Boolean (N,) membership of each gallery case, from the expert's path and the scene."""
-    poses, mask = pred["expert_poses"], pred["mask"]
-    steps = np.linalg.norm(np.diff(poses[..., :2], axis=1), axis=-1) * mask  # (N, T)
-    length = steps.sum(axis=1)
-    turning = (np.abs(np.diff(poses[..., 2], axis=1)) * mask).sum(axis=1)
-    goal = poses[:, -1, :2] - poses[:, 0, :2]
-    bearing = np.arctan2(goal[:, 1], goal[:, 0]) - poses[:, 0, 2]
-    bearing = np.abs(np.arctan2(np.sin(bearing), np.cos(bearing)))
-    obstacles = np.array([len(s["boxes"]) + len(s["circles"]) for s in map(json.loads, pred["scene"])])
-    return {
-        "corridor": np.isin(pred["category"], ("follow_corridor", "take_opening")),
-        "long_horizon": (length > 0) & (length >= np.quantile(length, 0.75)),
-        "cluttered": obstacles >= max(np.quantile(obstacles, 0.75), 1),
-        "goal_misalignment": (bearing > np.radians(45)) & (np.linalg.norm(goal, axis=1) > 0.3),
-        "curved": (turning > 1.0) & (length > 1.0),
-    }
-
-
 def case_gallery(pred: Mapping[str, np.ndarray], case: str, title: str, k: int, radius: float) -> Figure:
     rows = np.flatnonzero(case_masks(pred)[case])
     picks = spread_by_error(pred["fpe_cm"], rows, k)
@@ -223,14 +177,6 @@ def category_gallery(pred: Mapping[str, np.ndarray], k: int, radius: float) -> F
     return gallery(pred, rows, present, radius, "Best, median and worst test plans per category")
 
 
-def draw_candidates(ax: Axes, paths: np.ndarray, clear: np.ndarray) -> None:
-    """The safety filter's candidate paths (K, T + 1, 3): rejected ones grey, clear ones green."""
-    for path, ok in sorted(zip(paths, clear), key=lambda pc: bool(pc[1])):  # clear ones on top
-        ax.plot(path[:, 0], path[:, 1], color="tab:green" if ok else "0.7", lw=0.7, alpha=0.6 if ok else 0.5)
-    ax.plot([], [], color="tab:green", lw=0.7, label=f"clear candidates ({int(clear.sum())})")
-    ax.plot([], [], color="0.7", lw=0.7, label=f"rejected ({int((~clear.astype(bool)).sum())})")
-
-
 def safety_figure(pred: Mapping[str, np.ndarray], radius: float) -> Figure:
     """One test scene with the safety filter's candidates: rejected grey, clear green, the chosen one bold."""
     i = int(pred["safety_example_index"])
@@ -244,46 +190,6 @@ def safety_figure(pred: Mapping[str, np.ndarray], radius: float) -> Figure:
     fallback = " (fallback: no candidate clear)" if pred["model_safety_fallback"][i] else ""
     ax.set_title(f'"{pred["instruction"][i]}"{fallback}', fontsize=9)
     ax.legend(loc="lower left", fontsize=7)
-    fig.tight_layout()
-    return fig
-
-
-def plan_figure(
-    scene: Scene,
-    approach: np.ndarray,
-    poses: np.ndarray,
-    cov: np.ndarray,
-    depth: np.ndarray,
-    instruction: str,
-    radius: float,
-    candidates: tuple[np.ndarray, np.ndarray] | None = None,
-    stop_step: int | None = None,
-) -> Figure:
-    """``zstl predict --png``: the executed plan on the scene, beside the depth image the model saw.
-
-    ``candidates``: the safety filter's candidate paths (K, T + 1, 3), mu's first, and which
-    were clear (K,), drawn under the plan: clear in green, rejected greyed out; ``poses``
-    is then what the filter executes, drawn beside mu's path. ``stop_step``: the step from
-    which the robot stands still, marked on the executed path.
-    """
-    fig, (top, cam) = plt.subplots(1, 2, figsize=(10, 5))
-    draw_scene(top, scene)
-    mu_path = poses if candidates is None else candidates[0][0]
-    if candidates is not None:
-        draw_candidates(top, *candidates)
-        draw_path(top, mu_path, "tab:red", "plan (mu)")
-    draw_path(top, approach, "tab:gray", "approach")
-    draw_band(top, mu_path, cov, PREDICTED_COLOR)
-    draw_path(top, poses, PREDICTED_COLOR, "plan" if candidates is None else "executed", radius=radius)
-    draw_robot(top, poses[0], radius, "black")
-    if stop_step is not None:
-        x, y = poses[stop_step, :2]
-        top.plot([x], [y], marker="X", color="black", markersize=9, linestyle="none", label=f"stops (step {stop_step})")
-    top.legend(loc="lower left", fontsize=7)
-    top.set_title(f'"{instruction}"', fontsize=9)
-    cam.imshow(depth, cmap="gray", vmin=0, vmax=1)
-    cam.set_title("depth (near = dark)", fontsize=9)
-    cam.axis("off")
     fig.tight_layout()
     return fig
 
@@ -355,25 +261,6 @@ def recall_figure(embedding: Mapping[str, Any]) -> Figure:
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     return fig
-
-
-def per_category_table(
-    trajectory: Mapping[str, Any], rows: Sequence[str] = (MODEL, BLIND), split: str = TEST
-) -> pd.DataFrame:
-    """Per-category metrics of each row present, long format: one line per (category, policy).
-
-    The CSV that ``dvc plots`` draws as bars grouped by ``policy``; rows missing from
-    ``trajectory`` are left out.
-    """
-    columns = ("n", "pose_success_pct", "success_pct", "collision_free_pct", "fpe_cm", "heading_error_deg", "mpe_cm", "nll")
-    present = [row for row in rows if split in trajectory.get(row, {})]
-    return pd.DataFrame(
-        [
-            {"category": category, "policy": row, **{k: metrics[k] for k in columns}}
-            for row in present
-            for category, metrics in trajectory[row][split][PER_CATEGORY].items()
-        ]
-    )
 
 
 def figure_jobs(

@@ -1,9 +1,15 @@
-"""Top-down drawings of scenes and trajectories (matplotlib, headless)."""
+"""Top-down drawings of scenes and trajectories (matplotlib, headless), and figures as PNG.
+
+The drawing primitives that every figure shares: the scene, the robot, paths with their
+1-sigma band, LiDAR hits (``sensors.scan_points``) and the safety filter's candidates;
+``render_sample`` is ``zstl show``'s figure of one stored sample.
+"""
 
 from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -17,9 +23,24 @@ from zstl.schema import keys  # noqa: E402
 from zstl.core.atomic import write_bytes  # noqa: E402
 from zstl.sim.stored import scene_at  # noqa: E402
 from zstl.sim.scene import Scene  # noqa: E402
-from zstl.sim.sensors import denormalize_ranges, lidar_angles  # noqa: E402
+from zstl.sim.sensors import scan_points  # noqa: E402
 
 WALL, OBSTACLE = "#4a4a4a", "#b5651d"
+PREDICTED_COLOR, EXPERT_COLOR = "tab:blue", "tab:green"
+Figure = Any  # matplotlib.figure.Figure
+
+
+def png_bytes(fig: Figure, dpi: int) -> bytes:
+    """``fig`` as PNG bytes; the figure is closed."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def save_png(fig: Figure, path: Path, dpi: int) -> None:
+    """Write ``fig`` as PNG atomically and close it."""
+    write_bytes(Path(path), png_bytes(fig, dpi))
 
 
 def box_corners(box: np.ndarray) -> np.ndarray:
@@ -70,10 +91,16 @@ def draw_band(ax: Axes, poses: np.ndarray, cov: np.ndarray, color: str, every: i
 
 def draw_lidar(ax: Axes, pose: np.ndarray, scan: np.ndarray, max_range: float) -> None:
     """Hit points of one normalised scan taken at ``pose``."""
-    r = denormalize_ranges(scan, max_range)
-    a = pose[2] + lidar_angles(len(scan))
-    hit = r < max_range - 1e-3
-    ax.scatter(pose[0] + r[hit] * np.cos(a[hit]), pose[1] + r[hit] * np.sin(a[hit]), s=2, color="tab:red", label="LiDAR hits")
+    points = scan_points(scan[None], pose[None], max_range)  # (P, 2)
+    ax.scatter(points[:, 0], points[:, 1], s=2, color="tab:red", label="LiDAR hits")
+
+
+def draw_candidates(ax: Axes, paths: np.ndarray, clear: np.ndarray) -> None:
+    """The safety filter's candidate paths (K, T + 1, 3): rejected ones grey, clear ones green."""
+    for path, ok in sorted(zip(paths, clear), key=lambda pc: bool(pc[1])):  # clear ones on top
+        ax.plot(path[:, 0], path[:, 1], color="tab:green" if ok else "0.7", lw=0.7, alpha=0.6 if ok else 0.5)
+    ax.plot([], [], color="tab:green", lw=0.7, label=f"clear candidates ({int(clear.sum())})")
+    ax.plot([], [], color="0.7", lw=0.7, label=f"rejected ({int((~clear.astype(bool)).sum())})")
 
 
 def render_sample(data: dict, i: int, arena_size: float, radius: float, max_range: float, out: Path) -> None:
@@ -82,7 +109,7 @@ def render_sample(data: dict, i: int, arena_size: float, radius: float, max_rang
     fig, (top, cam) = plt.subplots(1, 2, figsize=(10, 5))
     draw_scene(top, scene)
     draw_path(top, data[keys.APPROACH_POSES][i], "tab:gray", "approach path")
-    draw_path(top, data[keys.EXPERT_POSES][i], "tab:green", "expert", radius=radius)
+    draw_path(top, data[keys.EXPERT_POSES][i], EXPERT_COLOR, "expert", radius=radius)
     draw_lidar(top, data[keys.START][i], data[keys.LIDAR_HISTORY][i][-1], max_range)
     draw_robot(top, data[keys.START][i], radius)
     top.legend(loc="lower left", fontsize=7)
@@ -91,7 +118,4 @@ def render_sample(data: dict, i: int, arena_size: float, radius: float, max_rang
     cam.set_title("depth (near = dark)", fontsize=9)
     cam.axis("off")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes(Path(out), buf.getvalue())
+    save_png(fig, out, dpi=110)

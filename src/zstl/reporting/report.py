@@ -6,28 +6,26 @@ protocols side by side, every set's open-loop metrics, the closed loop, the
 calibration of the predicted sigma, the embedding mode, and every figure. It holds no
 timing (latency is in MLflow and ``logs/timings/evaluate.json``), so the same inputs give
 the same bytes.
-It is drawn from ``summary.json`` only; the figures are ``zstl.plots``'.
+It is drawn from ``summary.json`` only; the figures are ``reporting.plots``'. The tables and
+row names are ``report_tables``', the safety and embedding sections their own modules'.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
-import numpy as np
-
+from zstl.reporting.report_embedding import embedding_section
+from zstl.reporting.report_safety import safety_section
+from zstl.reporting.report_tables import metric_rows, ordered_rows, row_label, table
 from zstl.schema.names import (
     BLIND,
     EXPERT,
     FUTURE_MODEL,
     MODEL,
     MODEL_OPEN_LOOP,
-    MODEL_ORACLE,
-    MODEL_SAFETY,
-    MASKED_SUFFIX,
     OVERALL,
     PER_CATEGORY,
     PERCEPTION,
-    ROWS,
     TEST,
     ZS_INSTRUCTIONS,
     ZS_LAYOUTS,
@@ -38,39 +36,6 @@ PAPER = {"fpe_cm": 9.97, "collision_free_pct": 65.9, "success_pct": 59.2}
 PROTOCOL_KEYS = ("fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct")
 PROTOCOL_NAMES = ("FPE cm", "collision-free %", "success %", "pose success %")
 EXPECTED_COVERAGE = {"within_1sigma_pct": 68.3, "within_2sigma_pct": 95.4}
-
-
-def _fmt(value: Any, digits: int = 2) -> str:
-    if value is None or (isinstance(value, float) and not np.isfinite(value)):
-        return "-"
-    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_fmt(v) for v in r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
-TRAJECTORY_COLUMNS = (
-    ("n", "n"),
-    ("fpe_cm", "FPE cm"),
-    ("fpe_cm_median", "FPE median cm"),
-    ("mpe_cm", "MPE cm"),
-    ("heading_error_deg", "heading error deg"),
-    ("collision_free_pct", "collision-free %"),
-    ("pose_success_pct", "pose success %"),
-    ("success_pct", "success %"),
-    ("vel_mse", "vel MSE"),
-    ("vel_mae", "vel MAE"),
-    ("nll", "NLL"),
-    ("within_1sigma_pct", "in 1 sigma %"),
-    ("within_2sigma_pct", "in 2 sigma %"),
-    ("stop_on_time_pct", "stop on time %"),
-    ("stopped_pct", "stopped %"),
-    ("overshoot_cm_median", "overshoot median cm"),
-    ("overshoot_deg_median", "overshoot median deg"),
-)
 STOP_COLUMNS = (
     ("n", "n"),
     ("stop_on_time_pct", "stop within tolerance %"),
@@ -84,46 +49,13 @@ STOP_COLUMNS = (
 )
 
 
-def _metric_rows(named: Mapping[str, Mapping[str, float]]) -> str:
-    return _table(
-        ["", *(c[1] for c in TRAJECTORY_COLUMNS)],
-        [[name, *(m.get(k) for k, _ in TRAJECTORY_COLUMNS)] for name, m in named.items()],
-    )
-
-
-def _rank(row: str) -> tuple[int, int]:
-    """Rows in the order of ``ROWS``, each protocol-masked row after all the rows with no label."""
-    masked = row.endswith(MASKED_SUFFIX)
-    base = row[: -len(MASKED_SUFFIX)] if masked else row
-    return int(masked), ROWS.index(base) if base in ROWS else len(ROWS)
-
-
-def _ordered(trajectory: Mapping[str, Any]) -> list[tuple[str, Any]]:
-    """Rows in the order model, future model, blind, expert, then the paper's masked protocol's
-    (the summary's keys are sorted)."""
-    return sorted(trajectory.items(), key=lambda item: _rank(item[0]))
-
-
-def _label(row: str, meta: Mapping[str, Any]) -> str:
-    if row.endswith(MASKED_SUFFIX):
-        return f"{_label(row[: -len(MASKED_SUFFIX)], meta)}, the paper's masked protocol (told the expert's length)"
-    return {
-        MODEL: f"ours: model (lidar {meta.get('model_lidar_context', '?')})",
-        FUTURE_MODEL: "ours: model (lidar future, the paper's protocol)",
-        EXPERT: "expert (evaluator check)",
-        BLIND: "blind baseline (category + params mean)",
-        MODEL_SAFETY: "ours: model + LiDAR safety filter",
-        MODEL_ORACLE: "model + filter on the true scene (privileged)",
-    }.get(row, row)
-
-
 def _headline(summary: Mapping[str, Any]) -> list[str]:
     meta, trajectory = summary["meta"], summary["trajectory"]
     rows = [["paper (ZSTL)", PAPER["fpe_cm"], PAPER["collision_free_pct"], PAPER["success_pct"], None, None]]
-    for name, sets in _ordered(trajectory):
+    for name, sets in ordered_rows(trajectory):
         o = sets[TEST][OVERALL]
         rows.append(
-            [_label(name, meta), o["fpe_cm"], o["collision_free_pct"], o["success_pct"], o.get("pose_success_pct"), o.get("heading_error_deg")]
+            [row_label(name, meta), o["fpe_cm"], o["collision_free_pct"], o["success_pct"], o.get("pose_success_pct"), o.get("heading_error_deg")]
         )
     model = trajectory[MODEL][TEST][OVERALL]
     checks = [
@@ -139,7 +71,7 @@ def _headline(summary: Mapping[str, Any]) -> list[str]:
         "ground-truth length. The rows marked *the paper's masked protocol* execute the same plans for the "
         "expert's number of valid steps (the dataset's mask), as the paper evaluates; no robot has that length.",
         "",
-        _table(["", "mean FPE (cm)", "collision-free (%)", "success (%)", "pose success (%)", "heading error (deg)"], rows),
+        table(["", "mean FPE (cm)", "collision-free (%)", "success (%)", "pose success (%)", "heading error (deg)"], rows),
         "",
         f"Targets (at least the paper's numbers, with the history protocol): {verdict}.",
         "",
@@ -176,7 +108,7 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
         "it cannot see where the wall, the opening or the obstacle is. Where the instruction alone fixes the "
         "motion (forward 2 m, turn left 90 degrees, ...) it is exact, so it is the reference to beat here.",
         "",
-        _table(
+        table(
             [
                 "category",
                 "model FPE cm",
@@ -196,15 +128,15 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
 def _sets_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) -> list[str]:
     out = ["## All open-loop trajectory metrics", ""]
     for split in (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS):
-        named = {_label(n, meta): s[split][OVERALL] for n, s in _ordered(trajectory) if split in s}
+        named = {row_label(n, meta): s[split][OVERALL] for n, s in ordered_rows(trajectory) if split in s}
         named.update(
             {
-                f"{_label(n, meta)}, perception categories": s[split][PERCEPTION]
-                for n, s in _ordered(trajectory)
+                f"{row_label(n, meta)}, perception categories": s[split][PERCEPTION]
+                for n, s in ordered_rows(trajectory)
                 if n in (MODEL, BLIND) and split in s
             }
         )
-        out += [f"### {split}", "", _metric_rows(named), ""]
+        out += [f"### {split}", "", metric_rows(named), ""]
     return out
 
 
@@ -225,7 +157,7 @@ def _protocol_section(trajectory: Mapping[str, Any]) -> list[str]:
         "",
         "The future protocol feeds the scans along the expert's own future path: it shows the model where it is going.",
         "",
-        _table(header, rows),
+        table(header, rows),
         "",
     ]
 
@@ -236,7 +168,7 @@ def _stopping_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) ->
     for row in (MODEL, BLIND):
         if TEST not in trajectory.get(row, {}):
             continue
-        named[f"{_label(row, meta)}, all"] = trajectory[row][TEST][OVERALL]
+        named[f"{row_label(row, meta)}, all"] = trajectory[row][TEST][OVERALL]
         named.update({f"{row}, {c}": m for c, m in trajectory[row][TEST][PER_CATEGORY].items()})
     rows = [[name, *(m.get(k) for k, _ in STOP_COLUMNS)] for name, m in named.items()]
     return [
@@ -248,7 +180,7 @@ def _stopping_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) ->
         f"expert's last step. *Stopped*: the last {meta.get('stopped_steps', '?')} executed steps stand still "
         "wherever the expert's do.",
         "",
-        _table(["", *(c[1] for c in STOP_COLUMNS)], rows),
+        table(["", *(c[1] for c in STOP_COLUMNS)], rows),
         "",
     ]
 
@@ -267,7 +199,7 @@ def _calibration_section(trajectory: Mapping[str, Any]) -> list[str]:
     return [
         "## Calibration of the predicted sigma (v and omega)",
         "",
-        _table(["", "within 1 sigma %", "within 2 sigma %"], rows),
+        table(["", "within 1 sigma %", "within 2 sigma %"], rows),
         "",
     ]
 
@@ -300,96 +232,9 @@ def _closed_loop_section(summary: Mapping[str, Any]) -> list[str]:
         "multi-part open-loop instructions (e.g. forward_then_turn) can restart; perception-dependent ones benefit "
         "from fresh observations.",
         "",
-        _metric_rows(named),
+        metric_rows(named),
         "",
     ]
-
-
-def _safety_rows(results: Mapping[str, Any], subset: str) -> list[Any]:
-    """Collision-free, pose success and success without the filter, with it and with the oracle; fallback rate."""
-    get = lambda row, key: results[row][subset].get(key) if row in results else None  # noqa: E731
-    cells = [get(r, k) for k in ("collision_free_pct", "pose_success_pct", "success_pct") for r in (MODEL, MODEL_SAFETY, MODEL_ORACLE)]
-    return [*cells, get(MODEL_SAFETY, "fallback_pct")]
-
-
-SAFETY_HEADER = [
-    "CF % (none)", "CF % (LiDAR filter)", "CF % (oracle)",
-    "pose % (none)", "pose % (LiDAR filter)", "pose % (oracle)",
-    "success % (none)", "success % (LiDAR filter)", "success % (oracle)",
-    "fallback % (LiDAR filter)",
-]  # fmt: skip
-
-
-def _safety_section(summary: Mapping[str, Any]) -> list[str]:
-    trajectory, closed, meta = summary["trajectory"], summary.get("closed_loop") or {}, summary["meta"]
-    if MODEL_SAFETY not in trajectory:
-        return []
-    safety, rows = meta.get("safety", {}), []
-    for split in (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS):
-        results = {row: sets[split] for row, sets in trajectory.items() if split in sets}
-        rows.append([f"{split}, open loop", *_safety_rows(results, OVERALL)])
-        if split == TEST:
-            rows.append([f"{split}, open loop, perception categories", *_safety_rows(results, PERCEPTION)])
-    for split, results in {TEST: closed, **(summary.get("closed_loop_zero_shot") or {})}.items():
-        if MODEL_SAFETY in results:
-            rows.append([f"{split}, closed loop", *_safety_rows(results, OVERALL)])
-    per_category = [
-        [c, *_safety_rows({r: trajectory[r][TEST][PER_CATEGORY] for r in (MODEL, MODEL_SAFETY, MODEL_ORACLE)}, c)]
-        for c in trajectory[MODEL][TEST][PER_CATEGORY]
-    ]
-    return [
-        "## Safety filter",
-        "",
-        f"Before a plan is executed, {safety.get('samples', '?')} candidates (mu and smooth draws from the plan's "
-        f"Gaussian) are rolled out and screened against the returns of the robot's latest {safety.get('scans', '?')} "
-        f"LiDAR scans, keeping {safety.get('margin_m', '?')} m beyond the robot radius; the most likely clear one is "
-        f"executed (mu whenever it is clear), and when none is clear the `{safety.get('fallback', '?')}` fallback "
-        "runs. The oracle screens against the true scene instead: privileged, it shows what better perception could "
-        "reach. Closed loop screens every replan against the scans held at that moment. CF: collision-free.",
-        "",
-        _table(["", *SAFETY_HEADER], rows),
-        "",
-        "Per category (test, open loop):",
-        "",
-        _table(["category", *SAFETY_HEADER], per_category),
-        "",
-    ]
-
-
-def _embedding_section(embedding: Mapping[str, Any]) -> list[str]:
-    out = ["## Embedding mode", ""]
-    for split, results in embedding.items():
-        rows = []
-        for direction, sample in results["sample"].items():
-            category = results["category"][direction]
-            rows.append(
-                [
-                    direction.replace("_to_", " -> "),
-                    sample["recall_at_1_pct"],
-                    sample["recall_at_5_pct"],
-                    sample["recall_at_10_pct"],
-                    sample["median_rank"],
-                    category["recall_at_1_pct"],
-                    category["median_rank"],
-                ]
-            )
-        out += [
-            f"### {split} ({results['n']} samples)",
-            "",
-            _table(
-                ["direction", "R@1 %", "R@5 %", "R@10 %", "median rank", "category R@1 %", "category median rank"], rows
-            ),
-            "",
-        ]
-        cosine = [[pair.replace("_", "-"), v["positive"], v["negative"]] for pair, v in results["cosine"].items()]
-        out += [_table(["pair", "mean cosine, positives", "mean cosine, negatives"], cosine), ""]
-        zero_shot = results["zero_shot_accuracy_pct"]
-        out += [
-            "Zero-shot 11-way category classification, nearest averaged text embedding of each category's seen phrasings "
-            "(chance 9.1%): " + ", ".join(f"{m} {v:.1f}%" for m, v in zero_shot.items()) + ".",
-            "",
-        ]
-    return out
 
 
 def _data_section(data: Mapping[str, Any]) -> list[str]:
@@ -420,10 +265,10 @@ def report_markdown(summary: Mapping[str, Any], figures: Mapping[str, str]) -> s
     parts += _protocol_section(trajectory)
     parts += _sets_section(trajectory, meta)
     parts += _closed_loop_section(summary)
-    parts += _safety_section(summary)
+    parts += safety_section(summary)
     parts += _calibration_section(trajectory)
     if summary.get("embedding"):
-        parts += _embedding_section(summary["embedding"])
+        parts += embedding_section(summary["embedding"])
     parts += ["## Figures", ""]
     parts += [f"### {caption}\n\n![{caption}]({path})\n" for caption, path in figures.items()]
     return "\n".join(parts) + "\n"

@@ -7,14 +7,34 @@ Commands are normalised ``[v, 0, omega]`` in [-1, 1]^3; the physical speeds are
 
 so within a step the robot moves on a straight segment at the step's start heading.
 The rollout is written with cumulative sums: batched, loop-free and differentiable.
+Headings are not wrapped by the rollout; ``wrap_angle`` wraps a heading difference.
 """
 
 from __future__ import annotations
 
+import math
+from typing import TypeVar
+
+import numpy as np
 import torch
 from torch import Tensor
 
 from zstl.config import WorldConfig
+
+Angle = TypeVar("Angle", float, np.ndarray, Tensor)
+
+
+def wrap_angle(angle: Angle) -> Angle:
+    """``angle`` (radians) wrapped to [-pi, pi] as ``atan2(sin a, cos a)``, in the input's own library.
+
+    A tensor is wrapped with torch, an array with NumPy and a float with ``math``, so the
+    result has the input's type and the bits that library gives.
+    """
+    if isinstance(angle, Tensor):
+        return torch.atan2(torch.sin(angle), torch.cos(angle))
+    if isinstance(angle, np.ndarray):
+        return np.arctan2(np.sin(angle), np.cos(angle))
+    return math.atan2(math.sin(angle), math.cos(angle))
 
 
 def rollout(

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from zstl.config import WorldConfig
-from zstl.sim.kinematics import rollout
+from zstl.sim.kinematics import rollout, wrap_angle
 from zstl.sim.geometry import collision_free, path_clearance, raycast, sdf
 from zstl.sim.scene import Scene
 
@@ -132,7 +132,7 @@ def track_path(path: np.ndarray, start: np.ndarray, cfg: WorldConfig, speed: flo
             break
         target = _point_at(path, arc, s + LOOKAHEAD)
         alpha = math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2]
-        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+        alpha = wrap_angle(alpha)
         v = speed * max(math.cos(alpha), 0.0) ** 2
         v = min(v, remaining / step)  # do not overshoot the end of the path
         dist = max(np.hypot(*(target - pose[:2])), 1e-6)
