@@ -1,8 +1,11 @@
+import dataclasses
+from typing import Any
+
 import pytest
 import yaml
 
 from zstl.schema import keys
-from zstl.config import ConfigError, load_params, params_from_checkpoint, params_from_dict
+from zstl.config import ConfigError, Params, load_params, params_from_checkpoint, params_from_dict
 from conftest import REPO
 
 
@@ -16,6 +19,19 @@ def test_committed_params_load_with_the_paper_values_and_the_measured_departures
     assert (p.trajectory.text_pathway, p.trajectory.text_tokens, p.trajectory.film) == ("adapter", 4, True)
     assert (p.trajectory.nll_beta, p.w_pose) == (0.5, 1.0)
     assert p.lidar.context == "history"
+
+
+def _differences(default: Any, loaded: Any, name: str = "") -> list[str]:
+    """The fields where two configs differ, in declaration order; ``repr`` tells 1 from 1.0."""
+    if dataclasses.is_dataclass(default):
+        pairs = [(getattr(default, f.name), getattr(loaded, f.name), f"{name}{f.name}") for f in dataclasses.fields(default)]
+        return [d for a, b, n in pairs for d in _differences(a, b, f"{n}.")]
+    return [] if repr(default) == repr(loaded) else [f"{name[:-1]}: default {default!r}, params.yaml {loaded!r}"]
+
+
+def test_every_default_is_the_committed_params_yaml_value():
+    differences = _differences(Params(), load_params(REPO / "params.yaml"))
+    assert not differences, f"first field that differs: {differences[0]}"
 
 
 @pytest.mark.parametrize(
@@ -129,7 +145,7 @@ def test_exponents_without_a_dot_are_numbers(tmp_path, params_dict):
 def test_params_are_frozen(params_dict):
     p = params_from_dict(params_dict)
     with pytest.raises(Exception):
-        p.data.num_samples = 3  # type: ignore[misc]
+        p.world.num_samples = 3  # type: ignore[misc]
     assert yaml.safe_dump(params_dict)
 
 

@@ -235,7 +235,7 @@ def _turn_left_batch(sample: dict, fmap: torch.Tensor, b: int) -> dict:
     }
 
 
-@pytest.mark.parametrize("stopping", [{"supervise_padding": True}, {"stop_head": True}])
+@pytest.mark.parametrize("stopping", [{"supervise_padding": True, "stop_head": False}, {"stop_head": True}])
 def test_a_tiny_model_trained_to_turn_left_90_degrees_stops_on_time_in_predict(
     capsys: pytest.CaptureFixture, tmp_path: Path, stopping: dict
 ) -> None:
@@ -244,6 +244,7 @@ def test_a_tiny_model_trained_to_turn_left_90_degrees_stops_on_time_in_predict(
     torch.manual_seed(0)
     params = Params(
         w_coll=0.0,
+        w_pose=0.0,
         text=TextConfig(model="tiny-random-bert"),
         lidar=LidarConfig(channels=4),
         trajectory=TrajectoryConfig(

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from zstl.config import LidarConfig, Params, TextConfig
+from zstl.config import LidarConfig, Params, TextConfig, TrajectoryConfig
 from zstl.models.param_counts import format_info, model_counts, parameter_counts
 from zstl.models.embedding import build_embedding_model
 from zstl.models.trajectory import build_trajectory_model
 
-TINY = Params(text=TextConfig(model="tiny-random-bert"), lidar=LidarConfig(channels=8))
+# the paper's trajectory model: one [CLS] text token, no FiLM, a trainable ResNet-18, no stop head
+PAPER_MODEL = TrajectoryConfig(text_pathway="cls", text_tokens=1, film=False, freeze_vision=False, stop_head=False)
+TINY = Params(text=TextConfig(model="tiny-random-bert"), lidar=LidarConfig(channels=8), trajectory=PAPER_MODEL)
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,8 @@ from zstl.models.embedding import build_embedding_model
 from zstl.models.trajectory import LOG_VAR_MAX, build_trajectory_model, load_encoders_from_embedding
 
 B = 2
+# the paper's model: one [CLS] text token, no FiLM, a trainable ResNet-18, no stop head
+PAPER_MODEL = {"text_pathway": "cls", "text_tokens": 1, "film": False, "freeze_vision": False, "stop_head": False}
 
 
 def _params(encoder: str = "conv", **trajectory) -> Params:
@@ -22,7 +24,7 @@ def _params(encoder: str = "conv", **trajectory) -> Params:
         text=TextConfig(model="tiny-random-bert"),
         lidar=LidarConfig(channels=4, encoder=encoder),
         embedding=EmbeddingConfig(dim=16, action_hidden=8),
-        trajectory=TrajectoryConfig(dim=16, heads=2, layers=2, **trajectory),
+        trajectory=TrajectoryConfig(dim=16, heads=2, layers=2, **(PAPER_MODEL | trajectory)),
     )
 
 
@@ -230,7 +232,7 @@ def test_a_tiny_trained_model_turns_the_way_the_words_say():
         lidar=LidarConfig(channels=4),
         trajectory=TrajectoryConfig(
             dim=32, heads=2, layers=2, ffn_dim=64, dropout=0.0, text_pathway="adapter", text_tokens=2, film=True,
-            contrastive_pairs={},
+            contrastive_pairs={}, freeze_vision=False, stop_head=False,
         ),
     )  # fmt: skip
     model = build_trajectory_model(params)

@@ -227,7 +227,9 @@ def test_supervised_padding_trains_the_steps_after_the_experts_end(stop_head):
     outputs = {"mu": driving, "log_var": torch.zeros(2, 50, 3), "embeddings": {}, "running_logit": torch.zeros(2, 50)}
     terms = {}
     for padded in (False, True):
-        trajectory = dataclasses.replace(Params().trajectory, supervise_padding=padded, stop_head=stop_head, contrastive_pairs={})
+        trajectory = dataclasses.replace(
+            Params().trajectory, supervise_padding=padded, stop_head=stop_head, contrastive_pairs={}, nll_beta=0.0
+        )
         params = dataclasses.replace(Params(), w_pose=1.0, trajectory=trajectory)
         objective = train.build_trajectory_objective(params)
         terms[padded] = objective(outputs, batch, torch.tensor(1.0))[1]

@@ -1,0 +1,119 @@
+"""The sections of the two training stages: ``embedding`` and ``trajectory``, on a shared optimiser."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Annotated, Literal
+
+from zstl.config.fields import (
+    Bound,
+    Count,
+    Dropout,
+    Fraction,
+    NonEmpty,
+    NonNegative,
+    NonNegativeInt,
+    PairWeights,
+    Positive,
+    Upto,
+    require,
+)
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Optimiser, schedule and loop settings shared by both training stages.
+
+    The defaults are the ``embedding`` section's; ``TrajectoryConfig`` declares its own
+    where the ``trajectory`` section differs.
+    """
+
+    epochs: Upto(100_000) = 6
+    batch_size: Upto(4_096) = 32
+    lr: Positive = 1e-3
+    weight_decay: NonNegative = 1e-4
+    warmup_epochs: NonNegativeInt = 5
+    grad_clip: Positive | None = 1.0
+    early_stopping_patience: Count | None = None
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    num_threads: Count | None = None
+
+
+@dataclass(frozen=True)
+class EmbeddingConfig(OptimConfig):
+    """Embedding mode: four encoders trained with symmetric InfoNCE.
+
+    Args:
+        dim: shared embedding dimension (512).
+        pairs: weight of each modality pair's InfoNCE term, keyed ``a-b``.
+        learnable_temperature: learn the logit scale (init 1/tau, clamped at 100).
+    """
+
+    dim: Count = 512
+    action_hidden: Count = 256
+    dropout: Dropout = 0.1
+    pairs: Annotated[PairWeights, NonEmpty()] = field(
+        default_factory=lambda: {"text-depth": 1.0, "text-lidar": 1.0, "text-action": 1.0, "depth-lidar": 1.0}
+    )
+    learnable_temperature: bool = False
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig(OptimConfig):
+    """Trajectory mode: 101-token context, decoder with 50 learnable queries.
+
+    Args:
+        batch_size / weight_decay: the paper's trajectory-mode optimiser (16, 1e-5).
+        lr: 5e-4; the paper's 1e-4 underfits in 40 epochs.
+        dim: model width (256). layers / heads: decoder depth and heads.
+        decoder: ``transformer`` or ``lstm``.
+        freeze_vision: freeze ResNet-18 and cache its feature maps once.
+        init_from_embedding: start the encoders from the embedding checkpoint.
+        amp: mixed precision, used on CUDA only.
+        collision_margin / collision_epsilon: soft collision loss shape, m.
+        contrastive_pairs: InfoNCE pairs of the contrastive regulariser.
+        text_pathway: ``cls`` (the paper: one token, the frozen backbone's [CLS]
+            state) or ``adapter`` (``text_tokens`` tokens pooled by a trainable
+            adapter of ``text_layers`` layers over the backbone's token states).
+        film: the instruction modulates the decoder queries after every layer.
+        nll_beta: beta of the beta-NLL (0: the paper's plain NLL); each step's NLL is
+            weighted by its detached predicted variance to the power beta, so a large
+            learned variance does not stall the mean.
+        supervise_padding: the steps after the expert's end are trained as standing still
+            (zero commands; the NLL, pose and collision losses cover all T steps), so the
+            plan itself stops. False: the paper's masked losses.
+        stop_head: a per-step "still running" Bernoulli head, trained on the mask with
+            weight ``w_stop``; the plan ends at its first step under 0.5.
+    """
+
+    epochs: Upto(100_000) = 40
+    batch_size: Upto(4_096) = 16
+    lr: Positive = 5e-4
+    weight_decay: NonNegative = 1e-5
+    warmup_epochs: NonNegativeInt = 2
+    dim: Annotated[int, Bound(ge=8)] = 256
+    layers: Count = 2
+    heads: Count = 8
+    ffn_dim: Count = 2048
+    dropout: Dropout = 0.1
+    decoder: Literal["transformer", "lstm"] = "transformer"
+    freeze_vision: bool = True
+    init_from_embedding: bool = True
+    amp: bool = True
+    collision_margin: NonNegative = 0.05
+    collision_epsilon: Positive = 0.05
+    contrastive_pairs: PairWeights = field(default_factory=lambda: {"text-action": 1.0})
+    text_pathway: Literal["cls", "adapter"] = "adapter"
+    text_tokens: Count = 4
+    text_layers: NonNegativeInt = 1
+    film: bool = True
+    nll_beta: Fraction = 0.5
+    supervise_padding: bool = False
+    stop_head: bool = True
+
+    def __post_init__(self) -> None:
+        require(
+            self.text_pathway == "adapter" or self.text_tokens == 1,
+            f"trajectory.text_tokens must be 1 with text_pathway 'cls', got {self.text_tokens}",
+        )
+        require(self.dim % self.heads == 0, f"trajectory.dim ({self.dim}) must be divisible by trajectory.heads ({self.heads})")
