@@ -51,7 +51,7 @@ def test_the_card_has_its_sections_and_the_summary_figures_with_intervals() -> N
         assert f"| {name} | `{digest}` |" in card
     for key, value in PROVENANCE.items():
         assert f"* {key}: `{value}`" in card
-    assert f"{Params().data.num_samples} samples" in card and f"`{Params().text.model}`" in card
+    assert f"{Params().world.num_samples} samples" in card and f"`{Params().text.model}`" in card
 
 
 def test_rows_of_what_was_not_evaluated_are_left_out() -> None:
