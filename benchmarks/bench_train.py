@@ -30,8 +30,8 @@ from zstl.config import Params, load_params
 from zstl.training.distributed import Context
 from zstl.data.generation import write_dataset
 from zstl.models import build_embedding_model, build_trajectory_model
-from zstl.training.train import build_embedding_objective, build_trajectory_objective, build_trainer, prepare, train_epoch
-from zstl.training.train import validate, warm_text_cache
+from zstl.training.job import build_embedding_objective, build_trajectory_objective, build_trainer, prepare, train_epoch
+from zstl.training.job import validate, warm_text_cache
 
 
 def _load() -> str:

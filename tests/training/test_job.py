@@ -17,7 +17,7 @@ from mlflow.tracking import MlflowClient
 from train_fixtures import stage_args, tiny_train_params, trained, write_params  # noqa: F401
 from zstl import tracking
 from zstl.models import checkpoint
-from zstl.training import train
+from zstl.training import job as train
 from zstl.config import Params, params_from_dict
 from zstl.training.distributed import resolve_device, setup
 from zstl.core.errors import UserError
