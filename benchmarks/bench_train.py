@@ -30,8 +30,9 @@ from zstl.config import Params, load_params
 from zstl.training.distributed import Context
 from zstl.data.generation import write_dataset
 from zstl.models import build_embedding_model, build_trajectory_model
-from zstl.training.job import build_embedding_objective, build_trajectory_objective, build_trainer, prepare, train_epoch
-from zstl.training.job import validate, warm_text_cache
+from zstl.training.job import prepare
+from zstl.training.loop import build_trainer, train_epoch, validate, warm_text_cache
+from zstl.training.objectives import build_embedding_objective, build_trajectory_objective
 
 
 def _load() -> str:

@@ -27,7 +27,7 @@ from zstl.models import build_trajectory_model
 from zstl.inference.policy import Observation, sense
 from zstl.inference.predict import read_scene_file, scene_sample
 from zstl.sim.geometry import SceneBatch
-from zstl.training.job import build_trajectory_objective
+from zstl.training.objectives import build_trajectory_objective
 from zstl.sim.scene_json import scene_from_dict, scene_to_dict
 
 

@@ -1,5 +1,4 @@
 import csv
-import dataclasses
 import hashlib
 import math
 import os
@@ -9,7 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from mlflow.tracking import MlflowClient
@@ -17,11 +15,10 @@ from mlflow.tracking import MlflowClient
 from train_fixtures import stage_args, tiny_train_params, trained, write_params  # noqa: F401
 from zstl import tracking
 from zstl.models import checkpoint
-from zstl.training import job as train
-from zstl.config import Params, params_from_dict
-from zstl.training.distributed import resolve_device, setup
+from zstl.training.job import Job, TrainState, _check_finite, _resume
+from zstl.config import params_from_dict
+from zstl.training.distributed import setup
 from zstl.core.errors import UserError
-from zstl.training.losses import info_nce
 from zstl.models import build_trajectory_model
 from zstl.stages import train_trajectory
 from zstl.stages.train_trajectory import init_from_embedding
@@ -36,16 +33,8 @@ def model_state(path: Path) -> dict[str, torch.Tensor]:
     return checkpoint.load(path)["model"]
 
 
-def test_warmup_cosine_ramps_up_then_decays_to_zero():
-    factors = [train.warmup_cosine(s, warmup_steps=4, total_steps=20) for s in range(20)]
-    assert factors[:4] == [0.25, 0.5, 0.75, 1.0]
-    assert factors[4] == 1.0 and all(a >= b for a, b in zip(factors[4:], factors[5:]))
-    assert factors[-1] == pytest.approx(0.5 * (1 + math.cos(math.pi * 15 / 16)))
-    assert train.warmup_cosine(0, warmup_steps=0, total_steps=10) == 1.0
-
-
 def test_train_state_keeps_best_and_stops_after_patience():
-    state = train.TrainState()
+    state = TrainState()
     flags = [state.record({"val_total": v}, patience=2) for v in (3.0, 2.0, 2.5, 2.1)]
     assert flags == [True, True, False, False]
     assert (state.epoch, state.best_epoch, state.best_score, state.since_best, state.stopped) == (4, 2, 2.0, 2, True)
@@ -53,29 +42,10 @@ def test_train_state_keeps_best_and_stops_after_patience():
 
 def test_a_non_finite_loss_stops_training_with_a_user_error():
     params = params_from_dict(tiny_train_params())
-    job = train.Job("train-embedding", "embedding", params.embedding, params, "f", Path("out"), Path("x.csv"))
-    train._check_finite(job, {"epoch": 1, "train_total": 1.0, "val_total": 2.0})
+    job = Job("train-embedding", "embedding", params.embedding, params, "f", Path("out"), Path("x.csv"))
+    _check_finite(job, {"epoch": 1, "train_total": 1.0, "val_total": 2.0})
     with pytest.raises(UserError, match="not finite at epoch 2"):
-        train._check_finite(job, {"epoch": 2, "train_total": float("nan"), "val_total": 2.0})
-
-
-def test_embedding_objective_is_the_weighted_sum_of_pair_losses():
-    objective = train.EmbeddingObjective({"text-depth": 1.0, "lidar-action": 0.5})
-    g = torch.Generator().manual_seed(0)
-    outputs = {m: torch.randn(6, 8, generator=g) for m in ("text", "depth", "lidar", "action")}
-    groups = torch.tensor([0, 0, 1, 2, 3, 4])
-    total, terms = objective(outputs, {"group": groups}, torch.tensor(10.0))
-    td = info_nce(outputs["text"], outputs["depth"], 10.0, groups)
-    la = info_nce(outputs["lidar"], outputs["action"], 10.0, groups)
-    assert objective.terms == ("infonce_text_depth", "infonce_lidar_action", "total")
-    assert torch.allclose(total, td + 0.5 * la) and torch.allclose(terms["infonce_lidar_action"], la)
-
-
-def test_device_auto_is_cpu_without_cuda(monkeypatch):
-    monkeypatch.delenv("WORLD_SIZE", raising=False)
-    assert resolve_device("cpu") == torch.device("cpu")
-    if not torch.cuda.is_available():
-        assert setup("auto").device == torch.device("cpu") and not setup("auto").distributed
+        _check_finite(job, {"epoch": 2, "train_total": float("nan"), "val_total": 2.0})
 
 
 def test_both_stages_train_log_and_load(trained):
@@ -145,9 +115,9 @@ def test_rerun_with_other_params_is_not_resumed(trained):
     state = checkpoint.load(trained["embedding"] / checkpoint.LAST)
     assert state["epoch"] == 3 and len(state["rng"]) == 1
     params = params_from_dict(tiny_train_params())
-    job = train.Job("train-embedding", "embedding", params.embedding, params, "other", trained["embedding"], Path("x.csv"))
+    job = Job("train-embedding", "embedding", params.embedding, params, "other", trained["embedding"], Path("x.csv"))
     ctx = setup("cpu")
-    assert train._resume(job, None, ctx) is None  # stale fingerprint: not even the trainer is touched
+    assert _resume(job, None, ctx) is None  # stale fingerprint: not even the trainer is touched
 
 
 def test_freeze_vision_trains_on_cached_feature_maps(trained, tmp_path, monkeypatch):
@@ -195,45 +165,3 @@ def test_killed_run_resumes_to_the_uninterrupted_result(trained, tmp_path):
     # No timing is stored: the same bytes (last.pt's tensors match above; its pickled RNG and
     # optimizer state are not promised byte for byte across a resume).
     assert (out / checkpoint.BEST).read_bytes() == (trained["embedding"] / checkpoint.BEST).read_bytes()
-
-
-def _stop_batch() -> dict:
-    """Two forward experts that end after 10 steps, in an empty arena."""
-    from zstl.sim.kinematics import rollout
-    from zstl.sim.geometry import SceneBatch
-
-    actions, mask = torch.zeros(2, 50, 3), torch.zeros(2, 50)
-    actions[:, :10, 0], mask[:, :10] = 1.0, 1.0
-    start = torch.zeros(2, 3)
-    empty = [np.zeros((0, 4))] * 2
-    return {
-        "actions": actions,
-        "mask": mask,
-        "start": start,
-        "expert_poses": rollout(actions, start, dt=0.1, v_max=1.0, w_max=math.pi / 2, mask=mask),
-        "scene": SceneBatch.from_arrays(empty, [np.zeros((0, 5))] * 2, [np.zeros((0, 3))] * 2),
-        "group": torch.tensor([0, 0]),
-    }
-
-
-@pytest.mark.parametrize("stop_head", [False, True])
-def test_supervised_padding_trains_the_steps_after_the_experts_end(stop_head):
-    """A plan that matches the expert and then keeps driving costs nothing under the paper's masked
-    losses and costs NLL and pose error once the padded steps are supervised as standing still; the
-    stop head's term is the BCE against the mask."""
-    batch = _stop_batch()
-    driving = torch.zeros(2, 50, 3)
-    driving[..., 0] = 1.0  # the expert's command, never ending
-    outputs = {"mu": driving, "log_var": torch.zeros(2, 50, 3), "embeddings": {}, "running_logit": torch.zeros(2, 50)}
-    terms = {}
-    for padded in (False, True):
-        trajectory = dataclasses.replace(
-            Params().trajectory, supervise_padding=padded, stop_head=stop_head, contrastive_pairs={}, nll_beta=0.0
-        )
-        params = dataclasses.replace(Params(), w_pose=1.0, trajectory=trajectory)
-        objective = train.build_trajectory_objective(params)
-        terms[padded] = objective(outputs, batch, torch.tensor(1.0))[1]
-        assert ("stop" in objective.terms) == stop_head == ("stop" in terms[padded])
-    assert terms[True]["pose"] > terms[False]["pose"] + 0.5 and terms[True]["nll"] > terms[False]["nll"]
-    if stop_head:
-        assert terms[True]["stop"].item() == pytest.approx(math.log(2.0))

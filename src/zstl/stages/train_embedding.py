@@ -13,7 +13,8 @@ from zstl import tracking
 from zstl.config import load_params
 from zstl.schema.modalities import MODALITIES, pair_modalities
 from zstl.models import build_embedding_model
-from zstl.training.job import Job, TrainState, build_embedding_objective, fingerprint, load_splits, prepare, run_job
+from zstl.training.job import Job, TrainState, fingerprint, load_splits, prepare, run_job
+from zstl.training.objectives import build_embedding_objective
 
 STAGE = "train-embedding"
 

@@ -23,7 +23,8 @@ from zstl.models import checkpoint
 from zstl.training.batches import with_depth_features
 from zstl.config import load_params
 from zstl.models import TrajectoryModel, build_trajectory_model, load_encoders_from_embedding
-from zstl.training.job import Job, TrainState, build_trajectory_objective, fingerprint, load_splits, prepare, run_job
+from zstl.training.job import Job, TrainState, fingerprint, load_splits, prepare, run_job
+from zstl.training.objectives import build_trajectory_objective
 
 STAGE = "train-trajectory"
 

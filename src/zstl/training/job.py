@@ -1,12 +1,5 @@
-"""The training loop shared by ``train-embedding`` and ``train-trajectory``.
+"""A training stage's run: process set-up, the epochs, their checkpoints and CSV, resuming, the MLflow run.
 
-* **Objectives.** Embedding: the weighted sum of symmetric InfoNCE over
-  ``embedding.pairs``. Trajectory: ``w_t * NLL + w_coll * collision + w_c * contrastive +
-  w_pose * pose``, plus ``w_stop * stop`` with a stop head (``losses.total_loss``). Contrastive features are gathered across ranks.
-* **Optimisation.** AdamW over the trainable parameters; the schedule is stepped per
-  batch: linear warm-up over ``warmup_epochs`` epochs' worth of steps, then cosine
-  decay towards 0 at the last step. Optional L2 gradient clipping. AMP (float16
-  autocast and a GradScaler) on CUDA only; the losses are computed in float32.
 * **Epochs.** Validation after every epoch; ``best.pt`` keeps the lowest validation
   total and ``last.pt`` the resume state; optional early stopping after
   ``early_stopping_patience`` epochs without improvement. One CSV row and one set
@@ -19,9 +12,6 @@
   ``seed + epoch``, so on the CPU the result is bitwise that of an uninterrupted run.
   ``dvc repro`` deletes a stage's outs before running it, so resuming applies to
   rerunning the stage's command directly.
-* **Speed.** ``torch.set_num_threads``: ``num_threads`` or the cores this process may
-  use divided among the local ranks; frozen text features are cached once per
-  instruction before the first epoch.
 """
 
 from __future__ import annotations
@@ -33,185 +23,29 @@ import hashlib
 import io
 import json
 import math
-import os
-import random
 import sys
 import time
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Protocol, Sequence, TypeVar
+from typing import Mapping, Sequence
 
-import numpy as np
 import torch
-from torch import Tensor, nn
+from torch import nn
 from tqdm import tqdm
 
 from zstl import tracking
-
-from zstl.models import checkpoint
-
-from zstl.training import distributed
-from zstl.training.batches import Batch, BatchLoader, SplitData, load_split, unique_instructions
 from zstl.config import OptimConfig, Params, to_dict
 from zstl.core.atomic import output_lock
 from zstl.core.atomic import write_bytes as atomic_write_bytes
-from zstl.training.distributed import Context
 from zstl.core.errors import UserError
+from zstl.models import checkpoint
 from zstl.models.param_counts import parameter_counts
-from zstl.training.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, stop_loss, total_loss
-from zstl.schema.modalities import split_pair
-from zstl.models.text import TextEncoder
-from zstl.core.progress import is_terminal, progress
-
-T = TypeVar("T")
-
-
-class Objective(Protocol):
-    """Loss of one batch: (outputs, batch, logit scale) -> (loss, detached terms)."""
-
-    terms: tuple[str, ...]
-
-    def __call__(self, outputs: Any, batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]: ...
-
-
-def _pair_term(pair: str) -> str:
-    return "infonce_" + pair.replace("-", "_")
-
-
-@dataclass(frozen=True)
-class EmbeddingObjective:
-    """Weighted sum of symmetric InfoNCE over modality pairs; same-group samples are positives."""
-
-    pairs: Mapping[str, float]
-
-    @property
-    def terms(self) -> tuple[str, ...]:
-        return (*(_pair_term(p) for p in self.pairs), "total")
-
-    def __call__(self, outputs: Mapping[str, Tensor], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs.items()}  # (world*B, dim)
-        groups = distributed.gather(batch["group"])
-        losses = {}
-        for pair in self.pairs:
-            first, second = split_pair(pair)
-            losses[pair] = info_nce(embeddings[first], embeddings[second], logit_scale, groups)
-        total = sum(weight * losses[pair] for pair, weight in self.pairs.items())
-        terms = {_pair_term(p): v.detach() for p, v in losses.items()}
-        return total, {**terms, "total": total.detach()}
-
-
-@dataclass(frozen=True)
-class TrajectoryObjective:
-    """``w_t * NLL + w_coll * collision + w_c * contrastive + w_pose * pose (+ w_stop * stop)``.
-
-    With ``supervise_padding`` the NLL, collision and pose terms cover every step, the
-    expert's padded steps (zero commands, its final pose held) included, so the plan
-    learns to stand still once the task is done; otherwise they cover the mask's steps,
-    as in the paper. With a stop head, ``stop`` is the BCE of its logits against the mask.
-    """
-
-    w_t: float
-    w_coll: float
-    w_c: float
-    w_pose: float
-    w_stop: float
-    nll_beta: float
-    supervise_padding: bool
-    stop_head: bool
-    pairs: Mapping[str, float]
-    collision: Mapping[str, float]  # keyword arguments of ``losses.collision_loss``
-
-    @property
-    def terms(self) -> tuple[str, ...]:
-        return ("nll", "collision", "contrastive", "pose", *(("stop",) if self.stop_head else ()), "total")
-
-    def __call__(self, outputs: Mapping[str, Any], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        mu, log_var = outputs["mu"].float(), outputs["log_var"].float()  # (B, T, 3)
-        steps = torch.ones_like(batch["mask"]) if self.supervise_padding else batch["mask"]  # (B, T)
-        nll = gaussian_nll(mu, log_var, batch["actions"], steps, beta=self.nll_beta)
-        collision = collision_loss(mu, batch["start"], batch["scene"], steps, **self.collision)
-        embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs["embeddings"].items()}
-        contrastive = contrastive_loss(embeddings, self.pairs, logit_scale, distributed.gather(batch["group"]))
-        kinematic = {k: self.collision[k] for k in ("dt", "v_max", "w_max")}
-        pose = pose_loss(mu, batch["start"], batch["expert_poses"], steps, **kinematic) if self.w_pose else mu.new_zeros(())
-        stop = stop_loss(outputs["running_logit"], batch["mask"]) if self.stop_head else None
-        weights = {"w_t": self.w_t, "w_coll": self.w_coll, "w_c": self.w_c, "w_pose": self.w_pose, "w_stop": self.w_stop}
-        return total_loss(nll, collision, contrastive, pose, stop, **weights)
-
-
-def build_embedding_objective(params: Params) -> EmbeddingObjective:
-    return EmbeddingObjective(pairs=dict(params.embedding.pairs))
-
-
-def build_trajectory_objective(params: Params) -> TrajectoryObjective:
-    world, cfg = params.world, params.trajectory
-    collision = {
-        "dt": world.dt,
-        "v_max": world.v_max,
-        "w_max": world.w_max,
-        "robot_radius": world.robot_radius,
-        "margin": cfg.collision_margin,
-        "epsilon": cfg.collision_epsilon,
-    }
-    return TrajectoryObjective(
-        w_t=params.w_t,
-        w_coll=params.w_coll,
-        w_c=params.w_c,
-        w_pose=params.w_pose,
-        w_stop=params.w_stop,
-        nll_beta=cfg.nll_beta,
-        supervise_padding=cfg.supervise_padding,
-        stop_head=cfg.stop_head,
-        pairs=dict(cfg.contrastive_pairs),
-        collision=collision,
-    )
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def configure_threads(num_threads: int | None, local_world_size: int = 1) -> int:
-    """``torch.set_num_threads``: ``num_threads``, or this process's cores shared among local ranks.
-
-    More threads than free cores is much slower than fewer (intra-op threads wait on
-    each other), so under torchrun the cores are divided among the local ranks.
-    """
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    threads = num_threads or max(1, cores // local_world_size)
-    torch.set_num_threads(threads)
-    return threads
-
-
-def warm_text_cache(text: TextEncoder, instructions: Sequence[str], batch_size: int = 64) -> None:
-    """Fill a frozen text encoder's pooled and per-token caches, in a fixed order (no-op when trained)."""
-    if not text.freeze:
-        return
-    with torch.no_grad():
-        for start in range(0, len(instructions), batch_size):
-            text.features(instructions[start : start + batch_size])
-            text.token_states(instructions[start : start + batch_size])
-
-
-def warmup_cosine(step: int, *, warmup_steps: int, total_steps: int) -> float:
-    """LR factor at ``step`` (from 0): linear warm-up to 1, then cosine towards 0."""
-    if step < warmup_steps:
-        return (step + 1) / warmup_steps
-    progress_ = (step - warmup_steps) / max(1, total_steps - warmup_steps)
-    return 0.5 * (1.0 + math.cos(math.pi * min(progress_, 1.0)))
-
-
-def build_optimizer(model: nn.Module, cfg: OptimConfig) -> torch.optim.AdamW:
-    trainable = [p for p in model.parameters() if p.requires_grad]
-    return torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
-
-
-def build_scheduler(optimizer: torch.optim.Optimizer, cfg: OptimConfig, steps_per_epoch: int) -> torch.optim.lr_scheduler.LambdaLR:
-    factor = partial(warmup_cosine, warmup_steps=cfg.warmup_epochs * steps_per_epoch, total_steps=cfg.epochs * steps_per_epoch)
-    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+from zstl.training import distributed
+from zstl.training.batches import BatchLoader, SplitData, load_split, unique_instructions
+from zstl.training.distributed import Context
+from zstl.training.loop import Trainer, build_trainer, configure_threads, progress_bar, seed_everything, train_epoch, validate
+from zstl.training.loop import warm_text_cache
+from zstl.training.objectives import Objective
 
 
 @dataclass
@@ -250,85 +84,6 @@ class Job:
     out: Path
     log_csv: Path
     amp: bool = False
-
-
-@dataclass
-class Trainer:
-    """The model (DDP-wrapped under torchrun) and its optimiser, schedule and scaler."""
-
-    model: nn.Module
-    optimizer: torch.optim.Optimizer
-    scheduler: torch.optim.lr_scheduler.LambdaLR
-    scaler: torch.amp.GradScaler
-    amp: bool
-
-    @property
-    def module(self) -> nn.Module:
-        return distributed.unwrap(self.model)
-
-    def autocast(self) -> torch.autocast:
-        device = next(self.module.parameters()).device
-        return torch.autocast(device.type, dtype=torch.float16, enabled=self.amp)
-
-
-def _bar(iterable: Iterable[T], total: int, desc: str, unit: str, show: bool) -> Iterable[T]:
-    """A tqdm bar with ETA on a terminal (rank 0); the bare iterable otherwise."""
-    return progress(iterable, total, desc, unit) if show and is_terminal() else iterable
-
-
-def _float(outputs: Any) -> Any:
-    if isinstance(outputs, Tensor):
-        return outputs.float()
-    if isinstance(outputs, Mapping):
-        return {k: _float(v) for k, v in outputs.items()}
-    return outputs
-
-
-def _mean_terms(sums: Tensor, count: Tensor, terms: Sequence[str], prefix: str) -> dict[str, float]:
-    totals = distributed.all_reduce_sum(torch.cat([sums, count.reshape(1)]))
-    means = (totals[:-1] / totals[-1].clamp_min(1.0)).tolist()
-    return {f"{prefix}{t}": m for t, m in zip(terms, means)}
-
-
-def train_epoch(trainer: Trainer, objective: Objective, loader: BatchLoader, cfg: OptimConfig, show: bool) -> tuple[dict[str, float], float, float]:
-    """One pass over ``loader``: per-term means (``train_*``), the last step's lr, and samples/s."""
-    trainer.model.train()
-    device = loader.data.lidar.device
-    sums, count, lr = torch.zeros(len(objective.terms), device=device), torch.zeros((), device=device), cfg.lr
-    start = time.perf_counter()
-    for batch in _bar(loader, len(loader), "  batches", "batch", show):
-        with trainer.autocast():
-            outputs = trainer.model(batch)
-        loss, terms = objective(_float(outputs), batch, trainer.module.logit_scale())
-        trainer.optimizer.zero_grad(set_to_none=True)
-        trainer.scaler.scale(loss).backward()
-        if cfg.grad_clip is not None:
-            trainer.scaler.unscale_(trainer.optimizer)
-            nn.utils.clip_grad_norm_([p for g in trainer.optimizer.param_groups for p in g["params"]], cfg.grad_clip)
-        trainer.scaler.step(trainer.optimizer)
-        trainer.scaler.update()
-        lr = trainer.optimizer.param_groups[0]["lr"]
-        trainer.scheduler.step()
-        sums += torch.stack([terms[t] for t in objective.terms]) * len(batch["index"])
-        count += len(batch["index"])
-    means = _mean_terms(sums, count, objective.terms, "train_")
-    samples = distributed.all_reduce_sum(count).item()
-    return means, lr, samples / max(time.perf_counter() - start, 1e-9)
-
-
-@torch.no_grad()
-def validate(trainer: Trainer, objective: Objective, loader: BatchLoader) -> dict[str, float]:
-    """Per-term means over ``loader`` in eval mode (``val_*``)."""
-    model = trainer.module.eval()
-    device = loader.data.lidar.device
-    sums, count = torch.zeros(len(objective.terms), device=device), torch.zeros((), device=device)
-    for batch in loader:
-        with trainer.autocast():
-            outputs = model(batch)
-        _, terms = objective(_float(outputs), batch, model.logit_scale())
-        sums += torch.stack([terms[t] for t in objective.terms]) * len(batch["index"])
-        count += len(batch["index"])
-    return _mean_terms(sums, count, objective.terms, "val_")
 
 
 def fingerprint(kind: str, params: Params, train: SplitData, val: SplitData, extra: str = "") -> str:
@@ -428,7 +183,7 @@ def fit(job: Job, trainer: Trainer, objective: Objective, train: BatchLoader, va
     for row in state.history:
         run.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
     epochs = range(state.epoch, job.cfg.epochs) if not state.stopped else range(0)
-    for epoch in _bar(epochs, len(epochs), job.stage, "epoch", ctx.is_main):
+    for epoch in progress_bar(epochs, len(epochs), job.stage, "epoch", ctx.is_main):
         start = time.perf_counter()
         train.set_epoch(epoch)
         means, lr, samples_per_s = train_epoch(trainer, objective, train, job.cfg, ctx.is_main)
@@ -446,19 +201,6 @@ def fit(job: Job, trainer: Trainer, objective: Objective, train: BatchLoader, va
     if ctx.is_main:
         write_csv(job.log_csv, state.history)
     return state
-
-
-def build_trainer(model: nn.Module, cfg: OptimConfig, steps_per_epoch: int, ctx: Context, *, amp: bool, find_unused: bool = False) -> Trainer:
-    """DDP wrapping (under torchrun), AdamW, the warm-up cosine schedule and the AMP scaler."""
-    optimizer = build_optimizer(model, cfg)
-    amp = amp and ctx.device.type == "cuda"
-    return Trainer(
-        model=distributed.wrap(model, ctx, find_unused_parameters=find_unused),
-        optimizer=optimizer,
-        scheduler=build_scheduler(optimizer, cfg, steps_per_epoch),
-        scaler=torch.amp.GradScaler(ctx.device.type, enabled=amp),
-        amp=amp,
-    )
 
 
 def prepare(cfg: OptimConfig, seed: int) -> Context:

@@ -1,0 +1,123 @@
+"""The training objectives: the loss of one batch and its detached terms.
+
+* **Embedding.** The weighted sum of symmetric InfoNCE over ``embedding.pairs``.
+* **Trajectory.** ``w_t * NLL + w_coll * collision + w_c * contrastive + w_pose * pose``,
+  plus ``w_stop * stop`` with a stop head (``losses.total_loss``).
+
+Contrastive features are gathered across ranks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Protocol
+
+import torch
+from torch import Tensor
+
+from zstl.config import Params
+from zstl.schema.modalities import split_pair
+from zstl.training import distributed
+from zstl.training.batches import Batch
+from zstl.training.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, stop_loss, total_loss
+
+
+class Objective(Protocol):
+    """Loss of one batch: (outputs, batch, logit scale) -> (loss, detached terms)."""
+
+    terms: tuple[str, ...]
+
+    def __call__(self, outputs: Any, batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]: ...
+
+
+def _pair_term(pair: str) -> str:
+    return "infonce_" + pair.replace("-", "_")
+
+
+@dataclass(frozen=True)
+class EmbeddingObjective:
+    """Weighted sum of symmetric InfoNCE over modality pairs; same-group samples are positives."""
+
+    pairs: Mapping[str, float]
+
+    @property
+    def terms(self) -> tuple[str, ...]:
+        return (*(_pair_term(p) for p in self.pairs), "total")
+
+    def __call__(self, outputs: Mapping[str, Tensor], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs.items()}  # (world*B, dim)
+        groups = distributed.gather(batch["group"])
+        losses = {}
+        for pair in self.pairs:
+            first, second = split_pair(pair)
+            losses[pair] = info_nce(embeddings[first], embeddings[second], logit_scale, groups)
+        total = sum(weight * losses[pair] for pair, weight in self.pairs.items())
+        terms = {_pair_term(p): v.detach() for p, v in losses.items()}
+        return total, {**terms, "total": total.detach()}
+
+
+@dataclass(frozen=True)
+class TrajectoryObjective:
+    """``w_t * NLL + w_coll * collision + w_c * contrastive + w_pose * pose (+ w_stop * stop)``.
+
+    With ``supervise_padding`` the NLL, collision and pose terms cover every step, the
+    expert's padded steps (zero commands, its final pose held) included, so the plan
+    learns to stand still once the task is done; otherwise they cover the mask's steps,
+    as in the paper. With a stop head, ``stop`` is the BCE of its logits against the mask.
+    """
+
+    w_t: float
+    w_coll: float
+    w_c: float
+    w_pose: float
+    w_stop: float
+    nll_beta: float
+    supervise_padding: bool
+    stop_head: bool
+    pairs: Mapping[str, float]
+    collision: Mapping[str, float]  # keyword arguments of ``losses.collision_loss``
+
+    @property
+    def terms(self) -> tuple[str, ...]:
+        return ("nll", "collision", "contrastive", "pose", *(("stop",) if self.stop_head else ()), "total")
+
+    def __call__(self, outputs: Mapping[str, Any], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        mu, log_var = outputs["mu"].float(), outputs["log_var"].float()  # (B, T, 3)
+        steps = torch.ones_like(batch["mask"]) if self.supervise_padding else batch["mask"]  # (B, T)
+        nll = gaussian_nll(mu, log_var, batch["actions"], steps, beta=self.nll_beta)
+        collision = collision_loss(mu, batch["start"], batch["scene"], steps, **self.collision)
+        embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs["embeddings"].items()}
+        contrastive = contrastive_loss(embeddings, self.pairs, logit_scale, distributed.gather(batch["group"]))
+        kinematic = {k: self.collision[k] for k in ("dt", "v_max", "w_max")}
+        pose = pose_loss(mu, batch["start"], batch["expert_poses"], steps, **kinematic) if self.w_pose else mu.new_zeros(())
+        stop = stop_loss(outputs["running_logit"], batch["mask"]) if self.stop_head else None
+        weights = {"w_t": self.w_t, "w_coll": self.w_coll, "w_c": self.w_c, "w_pose": self.w_pose, "w_stop": self.w_stop}
+        return total_loss(nll, collision, contrastive, pose, stop, **weights)
+
+
+def build_embedding_objective(params: Params) -> EmbeddingObjective:
+    return EmbeddingObjective(pairs=dict(params.embedding.pairs))
+
+
+def build_trajectory_objective(params: Params) -> TrajectoryObjective:
+    world, cfg = params.world, params.trajectory
+    collision = {
+        "dt": world.dt,
+        "v_max": world.v_max,
+        "w_max": world.w_max,
+        "robot_radius": world.robot_radius,
+        "margin": cfg.collision_margin,
+        "epsilon": cfg.collision_epsilon,
+    }
+    return TrajectoryObjective(
+        w_t=params.w_t,
+        w_coll=params.w_coll,
+        w_c=params.w_c,
+        w_pose=params.w_pose,
+        w_stop=params.w_stop,
+        nll_beta=cfg.nll_beta,
+        supervise_padding=cfg.supervise_padding,
+        stop_head=cfg.stop_head,
+        pairs=dict(cfg.contrastive_pairs),
+        collision=collision,
+    )

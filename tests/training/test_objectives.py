@@ -1,0 +1,64 @@
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from zstl.config import Params
+from zstl.training import objectives
+from zstl.training.losses import info_nce
+
+
+def test_embedding_objective_is_the_weighted_sum_of_pair_losses():
+    objective = objectives.EmbeddingObjective({"text-depth": 1.0, "lidar-action": 0.5})
+    g = torch.Generator().manual_seed(0)
+    outputs = {m: torch.randn(6, 8, generator=g) for m in ("text", "depth", "lidar", "action")}
+    groups = torch.tensor([0, 0, 1, 2, 3, 4])
+    total, terms = objective(outputs, {"group": groups}, torch.tensor(10.0))
+    td = info_nce(outputs["text"], outputs["depth"], 10.0, groups)
+    la = info_nce(outputs["lidar"], outputs["action"], 10.0, groups)
+    assert objective.terms == ("infonce_text_depth", "infonce_lidar_action", "total")
+    assert torch.allclose(total, td + 0.5 * la) and torch.allclose(terms["infonce_lidar_action"], la)
+
+
+def _stop_batch() -> dict:
+    """Two forward experts that end after 10 steps, in an empty arena."""
+    from zstl.sim.kinematics import rollout
+    from zstl.sim.geometry import SceneBatch
+
+    actions, mask = torch.zeros(2, 50, 3), torch.zeros(2, 50)
+    actions[:, :10, 0], mask[:, :10] = 1.0, 1.0
+    start = torch.zeros(2, 3)
+    empty = [np.zeros((0, 4))] * 2
+    return {
+        "actions": actions,
+        "mask": mask,
+        "start": start,
+        "expert_poses": rollout(actions, start, dt=0.1, v_max=1.0, w_max=math.pi / 2, mask=mask),
+        "scene": SceneBatch.from_arrays(empty, [np.zeros((0, 5))] * 2, [np.zeros((0, 3))] * 2),
+        "group": torch.tensor([0, 0]),
+    }
+
+
+@pytest.mark.parametrize("stop_head", [False, True])
+def test_supervised_padding_trains_the_steps_after_the_experts_end(stop_head):
+    """A plan that matches the expert and then keeps driving costs nothing under the paper's masked
+    losses and costs NLL and pose error once the padded steps are supervised as standing still; the
+    stop head's term is the BCE against the mask."""
+    batch = _stop_batch()
+    driving = torch.zeros(2, 50, 3)
+    driving[..., 0] = 1.0  # the expert's command, never ending
+    outputs = {"mu": driving, "log_var": torch.zeros(2, 50, 3), "embeddings": {}, "running_logit": torch.zeros(2, 50)}
+    terms = {}
+    for padded in (False, True):
+        trajectory = dataclasses.replace(
+            Params().trajectory, supervise_padding=padded, stop_head=stop_head, contrastive_pairs={}, nll_beta=0.0
+        )
+        params = dataclasses.replace(Params(), w_pose=1.0, trajectory=trajectory)
+        objective = objectives.build_trajectory_objective(params)
+        terms[padded] = objective(outputs, batch, torch.tensor(1.0))[1]
+        assert ("stop" in objective.terms) == stop_head == ("stop" in terms[padded])
+    assert terms[True]["pose"] > terms[False]["pose"] + 0.5 and terms[True]["nll"] > terms[False]["nll"]
+    if stop_head:
+        assert terms[True]["stop"].item() == pytest.approx(math.log(2.0))
