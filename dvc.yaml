@@ -160,8 +160,10 @@ stages:
   evaluate:
     cmd: >-
       zstl evaluate --params params.yaml --splits data/split --generated data/generated
-      --trajectory models/trajectory --embedding models/embedding --metrics-dir metrics --out eval
-      --timings logs/timings/evaluate.json
+      --trajectory models/trajectory --embedding models/embedding
+      --trajectory-metrics metrics/trajectory.json --safety-metrics metrics/safety.json
+      --reference-metrics metrics/reference.json --embedding-metrics metrics/embedding.json
+      --out eval --timings logs/timings/evaluate.json
     deps:
       - data/split/val
       - data/split/test

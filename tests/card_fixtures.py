@@ -47,13 +47,13 @@ def example_summary() -> dict[str, Any]:
 
 
 def example_headline() -> dict[str, Any]:
-    """``metrics/*.json`` by file name, as ``summary.metrics_files`` makes them from the same figures."""
+    """The headline files' contents by name, as ``summary.metrics_files`` makes them from the same figures."""
     return {
-        "trajectory.json": {
+        "trajectory": {
             names.TEST: {"pose_success": 65.45454545454545, "success": 67.27272727272727, "fpe_cm": 15.199809456297682},
             names.VAL: {"pose_success": 66.66666666666666},
         },
-        "safety.json": {"safety": {"collision_free": 100.0}},
-        "reference.json": {names.BLIND: {"pose_success": 62.42424242424243}, names.EXPERT: {"pose_success": 100.0}},
-        "embedding.json": {"embedding": {"zero_shot_acc": 91.51515151515152}},
+        "safety": {"safety": {"collision_free": 100.0}},
+        "reference": {names.BLIND: {"pose_success": 62.42424242424243}, names.EXPERT: {"pose_success": 100.0}},
+        "embedding": {"embedding": {"zero_shot_acc": 91.51515151515152}},
     }

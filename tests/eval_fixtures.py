@@ -3,6 +3,7 @@
 ``tiny_models``: untrained tiny checkpoints of both kinds (and a future-protocol one), saved with ``checkpoint.save``
 as the training stages save them, so that these tests do not depend on training.
 ``evaluated``: one run of the evaluate stage on the tiny dataset with those models.
+``headline_files``: the evaluate stage's headline file arguments, in one directory, named as dvc.yaml names them.
 ``params`` and ``zs``: the tiny dataset's params and its zs_instructions set (one sample per category).
 """
 
@@ -51,6 +52,14 @@ def tiny_models(tiny_dataset: dict[str, Path]) -> dict[str, Path]:
     return models
 
 
+HEADLINE = ("trajectory", "safety", "reference", "embedding")
+
+
+def headline_files(directory: Path) -> dict[str, Path]:
+    """``evaluate_stage.run``'s keyword arguments for the headline files, as ``<name>.json`` in ``directory``."""
+    return {f"{name}_metrics": directory / f"{name}.json" for name in HEADLINE}
+
+
 @pytest.fixture(scope="session")
 def evaluated(tiny_dataset: dict[str, Path], tiny_models: dict[str, Path]) -> dict[str, Any]:
     """Paths of the evaluate stage's outputs: ``metrics`` (dir), ``eval`` (dir) and the summary it returned."""
@@ -62,9 +71,9 @@ def evaluated(tiny_dataset: dict[str, Path], tiny_models: dict[str, Path]) -> di
         tiny_models["trajectory"],
         tiny_models["embedding"],
         None,
-        root / "metrics",
-        root / "eval",
-        root / "timings.json",
+        **headline_files(root / "metrics"),
+        out=root / "eval",
+        timings=root / "timings.json",
     )
     return {"metrics": root / "metrics", "eval": root / "eval", "timings": root / "timings.json", "summary": summary}
 

@@ -27,7 +27,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from conftest import tiny_params_dict
-from eval_fixtures import tiny_models  # noqa: F401  (fixture)
+from eval_fixtures import headline_files, tiny_models  # noqa: F401  (fixture)
 from fault_fixtures import copy_generated, damage, flip_bit, rewrite_shard, shard_table
 from train_fixtures import stage_args, tiny_train_params, write_params
 from zstl.core import atomic
@@ -172,6 +172,13 @@ def test_one_flipped_bit_in_a_shard_is_refused(previous, capsys):
     refused(capsys, split_args(previous["params"], previous["main"], previous["root"]), r"shard-00001\.parquet: SHA-256 .* differs from the manifest", keep=outputs(previous))
 
 
+def evaluate_args(previous: dict, tiny_models: dict, metrics: Path, out: Path) -> list:
+    """``zstl evaluate`` on the previous stages' outputs, its headline files in ``metrics`` and its predictions in ``out``."""
+    args = ["evaluate", "--params", previous["params"], "--splits", previous["root"] / "split", "--generated", previous["generated"]]
+    args += ["--trajectory", tiny_models["trajectory"], "--embedding", tiny_models["embedding"], "--out", out]
+    return args + [arg for name, path in headline_files(metrics).items() for arg in (f"--{name.replace('_', '-')}", path)]
+
+
 def test_nan_in_a_test_sample_is_refused_by_evaluate_and_metrics_stay(previous, tiny_models, capsys):
     root = previous["root"]
     sample = shard_table(root / "split" / "test").column(keys.SAMPLE_ID)[1].as_py()
@@ -179,8 +186,7 @@ def test_nan_in_a_test_sample_is_refused_by_evaluate_and_metrics_stay(previous, 
     metrics, out = root / "metrics", root / "eval"
     metrics.mkdir()
     (metrics / "trajectory.json").write_text('{"good": true}\n')
-    args = ["evaluate", "--params", previous["params"], "--splits", root / "split", "--generated", previous["generated"]]
-    args += ["--trajectory", tiny_models["trajectory"], "--embedding", tiny_models["embedding"], "--metrics-dir", metrics, "--out", out]
+    args = evaluate_args(previous, tiny_models, metrics, out)
     refused(capsys, args, f"sample {sample}: start is not finite", keep=(metrics,))
     assert not out.exists()
 
@@ -188,12 +194,11 @@ def test_nan_in_a_test_sample_is_refused_by_evaluate_and_metrics_stay(previous, 
 def test_a_failing_registration_changes_neither_metrics_nor_eval(previous, tiny_models, capsys, monkeypatch):
     from mlflow.exceptions import MlflowException
 
-    from zstl.inference import serving
+    from zstl.inference import registry
 
     root = previous["root"]
     metrics, out = root / "metrics", root / "eval"
-    args = ["evaluate", "--params", previous["params"], "--splits", root / "split", "--generated", previous["generated"]]
-    args += ["--trajectory", tiny_models["trajectory"], "--embedding", tiny_models["embedding"], "--metrics-dir", metrics, "--out", out]
+    args = evaluate_args(previous, tiny_models, metrics, out)
     monkeypatch.setenv("DVC_EXP_NAME", "v1")  # MLflow reserves the alias v1: it is registered as exp-v1
     assert run_cli(capsys, args)[0] == 0
     assert (out / "summary.json").is_file() and (metrics / "trajectory.json").is_file()
@@ -201,7 +206,7 @@ def test_a_failing_registration_changes_neither_metrics_nor_eval(previous, tiny_
     def refuse(*args, **kwargs):
         raise MlflowException("the registry is read-only")
 
-    monkeypatch.setattr(serving, "register_planner", refuse)
+    monkeypatch.setattr(registry, "register_planner", refuse)
     refused(capsys, args, r"registering the planner as zstl-planner@exp-v1 failed: the registry is read-only", keep=(metrics, out))
 
 

@@ -100,12 +100,16 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trajectory", type=Path, required=True, help="trajectory model directory")
     p.add_argument("--embedding", type=Path, required=True, help="embedding model directory")
     p.add_argument("--future-trajectory", type=Path, default=None, help="optional model trained on lidar.context=future")
-    p.add_argument("--metrics-dir", type=Path, required=True, help="directory for the headline metrics/*.json")
+    p.add_argument("--trajectory-metrics", type=Path, required=True, help="headline JSON: the model's open-loop metrics")
+    p.add_argument("--safety-metrics", type=Path, required=True, help="headline JSON: closed loop with the safety filter")
+    p.add_argument("--reference-metrics", type=Path, required=True, help="headline JSON: the expert and blind rows")
+    p.add_argument("--embedding-metrics", type=Path, required=True, help="headline JSON: the embedding's zero-shot accuracy")
     p.add_argument("--out", type=Path, required=True, help="directory for per-sample predictions")
     p.add_argument("--timings", type=Path, default=None, help="optional JSON of latency and phase seconds (not for DVC)")
     p.set_defaults(
         func=_stage("stages.evaluate"),
-        passed=("params", "splits", "generated", "trajectory", "embedding", "future_trajectory", "metrics_dir", "out", "timings"),
+        passed=("params", "splits", "generated", "trajectory", "embedding", "future_trajectory")
+        + ("trajectory_metrics", "safety_metrics", "reference_metrics", "embedding_metrics", "out", "timings"),
     )
 
     p = sub.add_parser("plot", help="stage plot")

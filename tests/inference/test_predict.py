@@ -16,7 +16,7 @@ from scene_fixtures import SCENE
 from test_faults import refused
 from zstl.models import checkpoint
 from zstl.schema import keys
-from zstl.inference import predict
+from zstl.inference import predict, scene_input
 from zstl.cli import main
 from zstl.config import LidarConfig, Params, TextConfig, TrajectoryConfig, load_params
 from zstl.data.reader import load
@@ -25,7 +25,8 @@ from zstl.sim.execution import Plan
 from zstl.sim.kinematics import rollout
 from zstl.models import build_trajectory_model
 from zstl.inference.policy import Observation, sense
-from zstl.inference.predict import read_scene_file, scene_sample
+from zstl.inference.predict import scene_sample
+from zstl.inference.scene_input import read_scene_file
 from zstl.sim.geometry import SceneBatch
 from zstl.training.objectives import build_trajectory_objective
 from zstl.sim.scene_json import scene_from_dict, scene_to_dict
@@ -312,7 +313,7 @@ def test_a_scene_file_is_read_up_to_its_cap(capsys: pytest.CaptureFixture, tiny_
     """``/dev/zero`` is refused after ``MAX_SCENE_BYTES + 1`` bytes, never read to its end."""
     args = ["predict", "--checkpoint", tiny_models["trajectory"], "--instruction", "go", "--scene"]
     refused(capsys, [*args, "/dev/zero"], r"scene file /dev/zero is larger than 1 MiB")
-    big = _scene_file(tmp_path, json.dumps(SCENE) + " " * predict.MAX_SCENE_BYTES)
+    big = _scene_file(tmp_path, json.dumps(SCENE) + " " * scene_input.MAX_SCENE_BYTES)
     refused(capsys, [*args, big], r"scene file .*scene\.json is larger than 1 MiB")
     refused(capsys, [*args, tmp_path], r"is a directory")
 

@@ -1,5 +1,6 @@
-"""``zstl.serving``: the planner logged and registered in MLflow plans as ``zstl predict`` does, in
-process and through ``mlflow models serve``; its checkpoint is stored once; bad input gets a clear error."""
+"""``zstl.serving`` and ``zstl.registry``: the planner logged and registered in MLflow plans as
+``zstl predict`` does, in process and through ``mlflow models serve``; its checkpoint is stored
+once; bad input gets a clear error."""
 
 from __future__ import annotations
 
@@ -35,8 +36,8 @@ from zstl import tracking
 from zstl.schema import keys
 from zstl.inference import model_card
 from zstl.inference import predict
-from zstl.inference import serving
-from zstl.models.checkpoint import BEST
+from zstl.inference import registry, serving
+from zstl.models.checkpoint import BEST, params_json, read_checkpoint
 from zstl.cli import main
 from zstl.core.errors import UserError
 from zstl.sim.execution import Plan
@@ -74,7 +75,7 @@ def store(tiny_models: dict, tiny_dataset: dict, tmp_path_factory: pytest.TempPa
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(mlflow.tracking._tracking_service.utils, "_tracking_uri", None)
         patch.setattr(mlflow.tracking._model_registry.utils, "_registry_uri", None)
-        version = serving.publish(
+        version = registry.publish(
             client, run.info.run_id, tiny_models["trajectory"], uri,
             summary=example_summary(), headline=example_headline(), training_data=tiny_dataset["split"] / "train",
         )  # fmt: skip
@@ -96,7 +97,7 @@ def _check_shapes(plan: dict) -> None:
 def test_the_registered_planner_plans_as_zstl_predict(
     store: dict, tiny_models: dict, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    version = store["client"].get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS)
+    version = store["client"].get_model_version_by_alias(registry.MODEL_NAME, registry.ALIAS)
     assert version.version == store["version"].version
     model = mlflow.pyfunc.load_model(URI)
     plans = model.predict(_frame((README_SCENE, INSTRUCTION), (README_SCENE, "turn around")))
@@ -132,7 +133,7 @@ def test_the_signature_names_the_plan_fields_and_the_safety_param(store: dict) -
 def test_the_logged_checkpoint_is_a_hard_link_to_the_source(store: dict, tiny_models: dict) -> None:
     source = tiny_models["trajectory"] / BEST
     logged = store["client"].get_logged_model(store["version"].source.removeprefix("models:/"))
-    copy = serving.local_directory(logged.artifact_location) / "artifacts" / BEST
+    copy = registry.local_directory(logged.artifact_location) / "artifacts" / BEST
     assert copy.stat().st_ino == source.stat().st_ino and source.stat().st_nlink >= 2
     plan = mlflow.pyfunc.load_model(URI).predict(serving.example_input())[0]
     _check_shapes(plan)
@@ -143,11 +144,11 @@ def test_the_link_goes_to_the_dvc_cache_where_dvc_stores_the_checkpoint(tmp_path
     subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=tmp_path, check=True, env=env)
     (tmp_path / "model").mkdir()
     (tmp_path / "model" / BEST).write_bytes(b"weights" * 100)
-    assert serving.dvc_cache_object(tmp_path / "model" / BEST) == tmp_path / "model" / BEST  # not in the cache yet
+    assert registry.dvc_cache_object(tmp_path / "model" / BEST) == tmp_path / "model" / BEST  # not in the cache yet
     subprocess.run([sys.executable, "-m", "dvc", "add", "-q", "model"], cwd=tmp_path, check=True, env=env)
-    stored = serving.dvc_cache_object(tmp_path / "model" / BEST)
+    stored = registry.dvc_cache_object(tmp_path / "model" / BEST)
     assert stored.is_relative_to(tmp_path / ".dvc" / "cache") and stored.read_bytes() == b"weights" * 100
-    assert serving.dvc_cache_object(tmp_path.parent / "elsewhere.pt") == tmp_path.parent / "elsewhere.pt"
+    assert registry.dvc_cache_object(tmp_path.parent / "elsewhere.pt") == tmp_path.parent / "elsewhere.pt"
 
 
 def test_link_copy_leaves_the_copy_where_it_cannot_link(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -155,18 +156,18 @@ def test_link_copy_leaves_the_copy_where_it_cannot_link(tmp_path: Path, monkeypa
     source.write_bytes(b"weights")
     copy.write_bytes(b"weights")
     other.write_bytes(b"changed")
-    assert not serving.link_copy(other, source) and other.read_bytes() == b"changed"
+    assert not registry.link_copy(other, source) and other.read_bytes() == b"changed"
 
     def no_link(*args: object) -> None:
         raise OSError(18, "Invalid cross-device link")
 
     monkeypatch.setattr(os, "link", no_link)
-    assert not serving.link_copy(copy, source)
+    assert not registry.link_copy(copy, source)
     assert copy.stat().st_ino != source.stat().st_ino and copy.read_bytes() == b"weights"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["copy.pt", "other.pt", "source.pt"]
     monkeypatch.undo()
-    assert serving.link_copy(copy, source) and copy.stat().st_ino == source.stat().st_ino
-    assert serving.local_directory("s3://bucket/models") is None
+    assert registry.link_copy(copy, source) and copy.stat().st_ino == source.stat().st_ino
+    assert registry.local_directory("s3://bucket/models") is None
 
 
 @pytest.mark.parametrize(
@@ -190,7 +191,7 @@ def test_a_model_that_cannot_plan_for_scenes_is_not_logged(store: dict, tiny_mod
     client = store["client"]
     before = client.search_logged_models([client.get_run(store["run"]).info.experiment_id])
     with pytest.raises(UserError, match="lidar.context=future"):
-        serving.log_planner(client, store["run"], tiny_models["future"])
+        registry.log_planner(client, store["run"], tiny_models["future"])
     assert len(client.search_logged_models([client.get_run(store["run"]).info.experiment_id])) == len(before)
 
 
@@ -201,7 +202,7 @@ NOT_FOR_PLANNING = ("dvc", "matplotlib", "vl-convert-python", "zstl")
 
 def _logged_dir(store: dict) -> Path:
     logged = store["client"].get_logged_model(store["version"].source.removeprefix("models:/"))
-    return serving.local_directory(logged.artifact_location)
+    return registry.local_directory(logged.artifact_location)
 
 
 def test_the_logged_model_carries_its_code_and_pins_its_requirements(store: dict) -> None:
@@ -211,8 +212,8 @@ def test_the_logged_model_carries_its_code_and_pins_its_requirements(store: dict
     assert not set(pins) & set(NOT_FOR_PLANNING) and "mlflow" not in pins  # mlflow-skinny: no server, no matplotlib
     flavor = yaml.safe_load((directory / "MLmodel").read_text())["flavors"]["python_function"]
     code = directory / flavor["code"] / "zstl"
-    assert (code / "serving.py").read_text() == Path(serving.__file__).read_text()
-    assert (code / "model_card.py").is_file() and not list(code.rglob("__pycache__"))
+    assert (code / "inference" / "serving.py").read_text() == Path(serving.__file__).read_text()
+    assert (code / "inference" / "model_card.py").is_file() and not list(code.rglob("__pycache__"))
 
 
 def _module_imports(path: Path) -> set[str]:
@@ -262,20 +263,20 @@ def test_planning_imports_its_requirements_and_no_dvc_plotting_or_vega(store: di
 
 def test_the_version_is_described_by_its_model_card_and_tagged(store: dict, tiny_models: dict) -> None:
     client, version = store["client"], store["version"]
-    registered = client.get_registered_model(serving.MODEL_NAME)
-    assert registered.description == serving.MODEL_DESCRIPTION
+    registered = client.get_registered_model(registry.MODEL_NAME)
+    assert registered.description == registry.MODEL_DESCRIPTION
     card = (_logged_dir(store) / model_card.CARD_FILE).read_text()
     assert version.description.startswith(card) and f"{model_card.CARD_FILE}`." in version.description
     assert "| test, open loop | pose success (%) | 65.5 | 57.9–72.3 | 165 |" in card
-    tags = client.get_model_version(serving.MODEL_NAME, version.version).tags
+    tags = client.get_model_version(registry.MODEL_NAME, version.version).tags
     assert tags["eval/test.pose_success"] == "65.45" and tags["eval/embedding.zero_shot_acc"] == "91.52"
     assert tags["eval/safety.collision_free"] == "100"
     data = store["data"]
     assert tags["zstl.data.train"] == tracking.dvc_hash(data["split"] / "train") != tags["zstl.data.test"]
     assert tags["zstl.data.test"] == tracking.dvc_hash(data["split"] / "test")
     assert tags["zstl.git_commit"] == "c0ffee" * 6 + "0000"
-    state, params = serving.read_checkpoint(tiny_models["trajectory"], "trajectory")
-    assert tags["zstl.params_sha256"] == hashlib.sha256(serving.params_json(params).encode()).hexdigest()
+    state, params = read_checkpoint(tiny_models["trajectory"], "trajectory")
+    assert tags["zstl.params_sha256"] == hashlib.sha256(params_json(params).encode()).hexdigest()
     assert tags["zstl.checkpoint_sha256"] == (tiny_models["trajectory"] / f"{BEST}.sha256").read_text().split()[0]
     for key in ("zstl.git_commit", "zstl.params_sha256", "zstl.checkpoint_sha256"):
         assert f"* {key}: `{tags[key]}`" in card
@@ -287,16 +288,16 @@ def test_the_report_is_linked_from_the_version_its_alias_points_at(store: dict, 
     run = client.create_run(client.get_run(store["run"]).info.experiment_id)
     (tmp_path / "report.md").write_text("# report\n")
     client.log_artifact(run.info.run_id, str(tmp_path / "report.md"))
-    linked = serving.link_report(client, run.info.run_id, "report.md", serving.ALIAS)
-    assert linked.version == client.get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS).version
-    uri = linked.tags[serving.REPORT_TAG]
+    linked = registry.link_report(client, run.info.run_id, "report.md", registry.ALIAS)
+    assert linked.version == client.get_model_version_by_alias(registry.MODEL_NAME, registry.ALIAS).version
+    uri = linked.tags[registry.REPORT_TAG]
     assert uri == f"{run.info.artifact_uri}/report.md"
-    assert Path(serving.local_directory(uri)).read_text() == "# report\n"
-    assert serving.link_report(client, run.info.run_id, "report.md", "no-such-alias") is None
+    assert Path(registry.local_directory(uri)).read_text() == "# report\n"
+    assert registry.link_report(client, run.info.run_id, "report.md", "no-such-alias") is None
     empty = f"sqlite:///{tmp_path / 'empty.db'}"
     elsewhere = MlflowClient(tracking_uri=empty, registry_uri=empty)  # no zstl-planner registered there
     experiment = elsewhere.create_experiment("zstl", artifact_location=(tmp_path / "artifacts").as_uri())
-    assert serving.link_report(elsewhere, elsewhere.create_run(experiment).info.run_id, "report.md") is None
+    assert registry.link_report(elsewhere, elsewhere.create_run(experiment).info.run_id, "report.md") is None
 
 
 def _free_port() -> int:
@@ -393,12 +394,12 @@ def _check_sigterm_stops(server: subprocess.Popen) -> None:
 
 
 def test_an_experiment_gets_its_own_alias_and_leaves_candidate(store: dict, tiny_models: dict) -> None:
-    assert serving.alias_for(None) == serving.ALIAS and serving.alias_for("paler-axon") == "paler-axon"
+    assert registry.alias_for(None) == registry.ALIAS and registry.alias_for("paler-axon") == "paler-axon"
     client = store["client"]
-    before = client.get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS).version
-    version = serving.publish(client, store["run"], tiny_models["trajectory"], store["uri"], alias="paler-axon")
-    assert client.get_model_version_by_alias(serving.MODEL_NAME, "paler-axon").version == version.version
-    assert client.get_model_version_by_alias(serving.MODEL_NAME, serving.ALIAS).version == before != version.version
+    before = client.get_model_version_by_alias(registry.MODEL_NAME, registry.ALIAS).version
+    version = registry.publish(client, store["run"], tiny_models["trajectory"], store["uri"], alias="paler-axon")
+    assert client.get_model_version_by_alias(registry.MODEL_NAME, "paler-axon").version == version.version
+    assert client.get_model_version_by_alias(registry.MODEL_NAME, registry.ALIAS).version == before != version.version
 
 
 # ----- bounds and errors, through the scoring server's own request handling ------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -11,13 +12,12 @@ from zstl.schema import keys
 
 from zstl.schema import names
 from zstl.config import Params
-from zstl.evaluation import closed_loop, embedding, latency, trajectory
+from zstl.evaluation import closed_loop, embedding, latency, summary, trajectory
 from zstl.evaluation.guards import Guard, lidar_guard, oracle_guard
-from zstl.evaluation.summary import meta
+from zstl.evaluation.loading import SETS, Inputs
 from zstl.inference.policy import subset
 from zstl.core.progress import Phases
 
-SETS = (names.VAL, names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # val: for choosing configurations
 EMBEDDING_SETS = (names.TEST, names.ZS_INSTRUCTIONS)
 ZERO_SHOT_SETS = (names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # closed loop runs on test and on these
 
@@ -84,7 +84,7 @@ def evaluate(
             *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, world.held_out_phrasings, params.seed, cfg.batch_size
         )
     result = {
-        "meta": meta(params, {k: c for k, (_, c) in models.items()}, note),
+        "meta": summary.meta(params, {k: c for k, (_, c) in models.items()}, note),
         "trajectory": results,
         "closed_loop": closed,
         "closed_loop_zero_shot": zero_shot,
@@ -101,3 +101,25 @@ def measure_latency(params: Params, test: dict[str, Any], model: torch.nn.Module
         model, test, params.world, params.lidar, params.safety, params.world.collision_substeps, params.evaluate.latency_runs
     )
     return timings
+
+
+@dataclass(frozen=True)
+class Evaluated:
+    """Everything the evaluate stage reports: the same for the same params, data and models, but ``latency``."""
+
+    summary: dict[str, Any]  # every section (summary.json)
+    arrays: dict[str, dict[str, np.ndarray]]  # set name -> the per-sample arrays of the figures (<set>.npz)
+    tables: dict[str, Any]  # every aggregate table, short names (summary.tables)
+    headline: dict[str, Any]  # the headline metrics files' contents by name (summary.metrics_files)
+    latency: dict[str, Any]  # planning and filter latency (summary.latency_table): timing
+
+
+def evaluate_inputs(params: Params, inputs: Inputs, phases: Phases) -> Evaluated:
+    """``evaluate`` on the loaded ``inputs``, every metric checked finite (``summary.check_finite``),
+    then the latency measured and the tables made."""
+    result, arrays = evaluate(params, inputs.sets, inputs.train, inputs.models, inputs.embedding_model, phases)
+    summary.check_finite(result)
+    with phases("latency"):
+        timing = summary.latency_table(measure_latency(params, inputs.sets[names.TEST], *inputs.models[names.MODEL]))
+    tables = summary.tables(result)
+    return Evaluated(result, arrays, tables, summary.metrics_files(tables), timing)

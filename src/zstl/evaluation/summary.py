@@ -1,5 +1,6 @@
-"""The headline tables of ``metrics/*.json`` (what ``dvc metrics show`` and ``dvc exp show`` list),
-from evaluate's summary, with short namespaced names (``test.pose_success``, percentages).
+"""The headline metrics files (what ``dvc metrics show`` and ``dvc exp show`` list) and the
+aggregate tables, from evaluate's summary, with short namespaced names (``test.pose_success``,
+percentages).
 
 Everything else, per category, detailed metrics and timing included, stays in ``eval/``.
 """
@@ -13,7 +14,7 @@ from zstl.schema import names
 from zstl.config import Params
 from zstl.core.errors import UserError
 
-# Summary metric -> its short name in metrics/*.json (rates are percentages).
+# Summary metric -> its short name in the tables and headline files (rates are percentages).
 SHORT = {
     "pose_success_pct": "pose_success",
     "success_pct": "success",
@@ -127,23 +128,24 @@ def tables(summary: dict[str, Any]) -> dict[str, Any]:
 
 
 def metrics_files(table: dict[str, Any]) -> dict[str, Any]:
-    """The headline of ``metrics/`` (``dvc metrics show``, ``dvc exp show``), picked from
-    ``tables``: few enough columns that ``dvc exp show`` fits them beside the changed params on
-    160 columns. The model's open-loop test metrics and its val pose success (what runs are
+    """The headline files' contents by name (``trajectory``, ``safety``, ``reference``,
+    ``embedding``; the evaluate stage writes each to the path dvc.yaml gives it, for ``dvc
+    metrics show`` and ``dvc exp show``), picked from ``tables``: few enough columns that
+    ``dvc exp show`` fits them beside the changed params on 160 columns. The model's open-loop test metrics and its val pose success (what runs are
     selected on), all with no ground-truth length, with the stop on time and the test pose
     success under the paper's masked protocol; closed-loop collision-free with the safety
     filter, the blind and expert pose success, and the embedding's zero-shot category accuracy
     from text."""
     open_loop, closed_test = table["open_loop"], table["safety"]["closed_loop"].get(names.TEST, {})
     return {
-        "trajectory.json": {
+        "trajectory": {
             names.TEST: {SHORT[k]: open_loop[names.TEST][SHORT[k]] for k in (*OPEN_LOOP, "stop_on_time_pct")},
             names.VAL: {"pose_success": open_loop[names.VAL]["pose_success"]},
             f"{names.TEST}_{MASKED}": {"pose_success": open_loop[f"{names.TEST}_{MASKED}"]["pose_success"]},
         },
-        "safety.json": {"safety": {k: closed_test[k] for k in ("collision_free",) if k in closed_test}},
-        "reference.json": {row: {"pose_success": table["reference"][row][names.TEST]["pose_success"]} for row in REFERENCE_ROWS},
-        "embedding.json": {"embedding": {"zero_shot_acc": table["embedding"][names.TEST]["zero_shot_acc"]["text"]}},
+        "safety": {"safety": {k: closed_test[k] for k in ("collision_free",) if k in closed_test}},
+        "reference": {row: {"pose_success": table["reference"][row][names.TEST]["pose_success"]} for row in REFERENCE_ROWS},
+        "embedding": {"embedding": {"zero_shot_acc": table["embedding"][names.TEST]["zero_shot_acc"]["text"]}},
     }
 
 

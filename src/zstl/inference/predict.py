@@ -1,48 +1,24 @@
 """``zstl predict``: plan a trajectory for one scene and one instruction with a trained model.
 
-The scene is a JSON file (the ``sim.scene_json`` format, plus the robot's poses) or a
-sample of a dataset (``--data DIR --sample-id ID``). The robot's depth image and LiDAR
-history are rendered from the scene with ``sim.sensors``, exactly as the generator
-renders them; for a dataset sample the stored sensors are used. The plan is screened
-by the LiDAR-only safety filter (``zstl.safety``, on by default from ``safety.enabled``)
-and printed as JSON, and optionally drawn. ``scene_sample``, ``plan`` and ``summary`` are
-the steps for one sample; ``zstl.serving`` serves the same steps as an MLflow model.
+The scene is a JSON file (``inference.scene_input``: the ``sim.scene_json`` format, plus the
+robot's poses) or a sample of a dataset (``--data DIR --sample-id ID``). The robot's depth
+image and LiDAR history are rendered from the scene with ``sim.sensors``, exactly as the
+generator renders them; for a dataset sample the stored sensors are used. The plan is
+screened by the LiDAR-only safety filter (``zstl.safety``, on by default from
+``safety.enabled``), executed and printed as JSON (``inference.plan_result``), and optionally
+drawn. ``scene_sample``, ``plan`` and ``summary`` are the steps for one sample;
+``zstl.serving`` serves the same steps as an MLflow model.
 
 ``Planner`` is the command without its I/O: a checkpoint loaded once, ``Planner.predict``
 the checks and steps of one run, ``Planner.plan`` the printed dict for a scene given as a
 file or as a dict (checked as a file's contents are, by ``check_scene_object``).
 ``zstl.plan`` plans with a ``cached_planner``: one load per checkpoint file and content.
 
-Scene file: the scene fields of ``sim.scene_json`` and::
-
-      "start":    [x, y, theta],                  required: the robot's pose
-      "approach": [[x, y, theta], ...]            optional: up to 50 poses driven through before
-                                                  "start", oldest first; default: it stood still
-
-The plan is executed as the evaluator executes it (``zstl.execution``): its own steps,
-all 50 or up to the stop head's step, never a given length.
-
-Output (stdout)::
-
-    {"instruction": str, "source": str, "start": [x, y, theta],
-     "mu": [[v, 0, omega]] * 50, "sigma": [[.., .., ..]] * 50,   the full plan, normalised commands
-     "plan_steps": int,                                         the steps the plan runs (its stop head's, else 50)
-     "commands": [[v, 0, omega]] * 50,                          what is executed: mu clamped, or the filter's
-                                                                choice, zero from the plan's end on
-     "poses": [[x, y, theta]] * 51,                             execute(commands) from start
-     "stop_step": int, "final_pose": [x, y, theta],             the robot stands still from this step on
-     "stopped": bool,                                           its last evaluate.stopped_steps steps stand still
-     "min_clearance_m": float, "collision_free": bool,          against the scene's true geometry
-     "filtered": bool, "candidates_clear": int, "fallback": bool}   the filter's decision (false, 0, false when off)
-
 Everything the input can get wrong is checked before the model is built, and raises
-a ``UserError`` naming the problem: a scene of more than ``MAX_SCENE_BYTES`` (a file is
-read up to one byte more, never further), invalid or unbounded JSON (``zstl.inputs``:
-no NaN, bounded nesting and integer digits), unknown fields, wrong shapes, more
-primitives than ``predict.max_primitives``, poses outside the arena, a start pose inside
-or within the robot radius of an obstacle, an empty, over-long or all-unknown instruction.
-A plan holding NaN or inf (a broken checkpoint) is refused (``NonFinitePlan``) before it
-is screened or executed, and the output is strict JSON: it can never print ``NaN``.
+a ``UserError`` naming the problem: the scene (``scene_input``), an empty, over-long or
+all-unknown instruction. A plan holding NaN or inf (a broken checkpoint) is refused
+(``NonFinitePlan``) before it is screened or executed, and the output is strict JSON: it
+can never print ``NaN``.
 """
 
 from __future__ import annotations
@@ -58,116 +34,24 @@ from typing import Any
 import numpy as np
 import torch
 
-from zstl.inference import DEFAULT_CHECKPOINT
-
-from zstl.schema import keys
-
-from zstl.models.checkpoint import checkpoint_path, digest_path, model_from, read_checkpoint
 from zstl.config import Params, PredictConfig
-from zstl.data.reader import load as load_data
-from zstl.sim.stored import scene_at
 from zstl.core.errors import UserError
-from zstl.sim.execution import Plan, execute_plan, position_spread, steps_mask, stop_steps, stopped
-from zstl.core.inputs import MIB, parse_json, read_bytes, read_text
-from zstl.sim.kinematics import execute
-from zstl.models.text import load_tokenizer
+from zstl.core.inputs import read_bytes
+from zstl.data.reader import load as load_data
+from zstl.inference import DEFAULT_CHECKPOINT
+from zstl.inference.plan_result import Planned, summary
 from zstl.inference.policy import Observation, Policy, history_poses, model_policy, sense
 from zstl.inference.safety import Screened, filter_plan
-from zstl.sim.geometry import collision_free, path_clearance, sdf
-from zstl.sim.scene import Scene
-from zstl.sim.scene_json import SCENE_FIELDS, number_rows, scene_from_dict
+from zstl.inference.scene_input import check_scene_object, read_scene_json, scene_from_json
+from zstl.models.checkpoint import checkpoint_path, digest_path, model_from, read_checkpoint
+from zstl.models.text import load_tokenizer
+from zstl.schema import keys
+from zstl.sim.execution import Plan, execute_plan, position_spread, steps_mask
+from zstl.sim.kinematics import execute
+from zstl.sim.stored import scene_at
 
-INPUT_FIELDS = (*SCENE_FIELDS, "start", "approach")
-PRIMITIVE_FIELDS = ("segments", "walls", "boxes", "circles")
 MAX_WORDS = 30
-MAX_SCENE_BYTES = MIB  # a scene of predict.max_primitives (500) primitives is some tens of KB
 CACHED_PLANNERS = 4  # each holds a model (~100 MB with MiniLM)
-
-
-# ----- the scene ----------------------------------------------------------------------
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    return parse_scene_json(read_text(path, "scene file", MAX_SCENE_BYTES), str(path))
-
-
-def parse_scene_json(text: str, where: str) -> dict[str, Any]:
-    """The scene object of a scene JSON text (at most ``MAX_SCENE_BYTES``), its fields checked;
-    ``where`` names it in errors."""
-    size = len(text.encode("utf-8", "surrogatepass"))
-    if size > MAX_SCENE_BYTES:
-        raise UserError(f"{where} is {size} bytes long; a scene may have at most {MAX_SCENE_BYTES}")
-    return check_scene_object(parse_json(text, where), where)
-
-
-def check_scene_object(obj: Any, where: str) -> dict[str, Any]:
-    """``obj`` if it is a scene object of known fields with a start; ``where`` names it in errors.
-    A parsed JSON text, or a dict of the same lists and numbers (``zstl.plan``)."""
-    if not isinstance(obj, dict):
-        raise UserError(f"{where}: the scene must be a JSON object with the fields {list(INPUT_FIELDS)}")
-    unknown = sorted(map(str, set(obj) - set(INPUT_FIELDS)))  # str: a dict's keys need not be
-    if unknown:
-        raise UserError(f"{where}: unknown field(s) {', '.join(unknown)}; allowed: {', '.join(INPUT_FIELDS)}")
-    if "start" not in obj:
-        raise UserError(f"{where}: the field 'start' ([x, y, theta]) is required")
-    return obj
-
-
-def _check_primitive_count(obj: dict[str, Any], limit: int, where: str) -> None:
-    count = sum(len(obj[f]) for f in PRIMITIVE_FIELDS if isinstance(obj.get(f), list))
-    if count > limit:
-        raise UserError(f"{where}: the scene has {count} primitives; predict.max_primitives allows {limit}")
-
-
-def read_scene_file(
-    path: Path, default_arena: float, robot_radius: float, max_primitives: int
-) -> tuple[Scene, np.ndarray, np.ndarray]:
-    """Parse and check a scene JSON file (``scene_from_json`` on its contents)."""
-    return scene_from_json(_read_json(path), default_arena, robot_radius, max_primitives, str(path))
-
-
-def scene_from_json(
-    obj: dict[str, Any], default_arena: float, robot_radius: float, max_primitives: int, where: str
-) -> tuple[Scene, np.ndarray, np.ndarray]:
-    """Check a parsed scene object (``parse_scene_json``); ``where`` names it in errors.
-
-    Returns:
-        the scene, the start pose (3,) and the approach poses (P, 3) ending at the start.
-    """
-    _check_primitive_count(obj, max_primitives, where)
-    scene = scene_from_dict(obj, default_arena, where=where)
-    start = number_rows([obj["start"]], f"{where}: start", 3, "x, y, theta")[0]
-    approach = number_rows(obj.get("approach", []), f"{where}: approach", 3, "x, y, theta")
-    if len(approach) > keys.NUM_SCANS - 1:
-        raise UserError(
-            f"{where}: approach has {len(approach)} poses; at most {keys.NUM_SCANS - 1} are used, give the latest ones"
-        )
-    check_inside(scene, approach, f"{where}: approach")
-    check_start(scene, start, robot_radius, where)
-    return scene, start, np.concatenate([approach, start[None]])
-
-
-def check_inside(scene: Scene, poses: np.ndarray, where: str) -> None:
-    """Every pose (P, 3) must lie inside the arena."""
-    outside = np.flatnonzero(np.any(np.abs(poses[:, :2]) > scene.arena_size / 2, axis=1))
-    if len(outside):
-        x, y = poses[outside[0], :2]
-        raise UserError(f"{where}[{outside[0]}] ({x:.3f}, {y:.3f}) lies outside the {scene.arena_size:g} m arena")
-
-
-def check_start(scene: Scene, start: np.ndarray, robot_radius: float, where: str) -> None:
-    """The robot disc at ``start`` must lie inside the arena and clear of every obstacle."""
-    half = scene.arena_size / 2
-    if np.any(np.abs(start[:2]) > half - robot_radius):
-        raise UserError(
-            f"{where}: start ({start[0]:.3f}, {start[1]:.3f}) puts the robot outside the {scene.arena_size:g} m arena"
-        )
-    clearance = float(sdf(scene.batch, torch.as_tensor(start[None, None, :2], dtype=torch.float32)))
-    if clearance < robot_radius:
-        raise UserError(
-            f"{where}: start ({start[0]:.3f}, {start[1]:.3f}) is inside an obstacle or closer to one than the "
-            f"robot radius ({robot_radius} m): clearance {clearance:.3f} m"
-        )
 
 
 # ----- the instruction ----------------------------------------------------------------
@@ -239,7 +123,7 @@ def check_scene_context(params: Params, checkpoint: Path | str) -> None:
 
 
 def scene_sample(obj: dict[str, Any], params: Params, where: str) -> dict[str, Any]:
-    """A parsed scene object (``parse_scene_json``), checked, with its depth and LiDAR history rendered:
+    """A parsed scene object (``scene_input.parse_scene_json``), checked, with its depth and LiDAR history rendered:
     the sample ``plan`` takes. ``where`` names the scene in errors and in the plan's ``source``."""
     world = params.world
     scene, start, approach = scene_from_json(obj, world.arena_size, world.robot_radius, params.predict.max_primitives, where)
@@ -303,21 +187,6 @@ def inference_policy(model: torch.nn.Module) -> Policy:
     return model_policy(model)
 
 
-@dataclass(frozen=True)
-class Planned:
-    """One sample's plan and what was executed from its start (a batch of one)."""
-
-    plan: Plan  # mu, log_var (1, T, 3) normalised commands; stop (1,): the steps the plan runs
-    start: torch.Tensor  # (1, 3) float64
-    commands: torch.Tensor  # (1, T, 3): mu clamped, or the filter's choice, zero from the plan's stop
-    poses: torch.Tensor  # (1, T + 1, 3): execute(commands) from start
-    screened: Screened | None  # None when the filter is off
-
-    def stop_step(self, stop_speed: float) -> int:
-        """The step from which the executed commands stand still (``execution.stop_steps``)."""
-        return int(stop_steps(self.commands, stop_speed)[0])
-
-
 def plan(
     policy: Policy, params: Params, sample: dict[str, Any], text: str, use_safety: bool, checkpoint: str
 ) -> Planned:
@@ -334,31 +203,6 @@ def plan(
     else:
         screened, (commands, poses) = None, execute_plan(planned, start, params.world)
     return Planned(planned, start, commands, poses, screened)
-
-
-def summary(text: str, sample: dict[str, Any], planned: Planned, params: Params) -> dict[str, Any]:
-    """The plan as ``zstl predict`` prints it (see the module docstring), rounded to 5 decimals."""
-    clearance = path_clearance(planned.poses, sample["scene"].batch, params.world.collision_substeps)
-    screened, cfg = planned.screened, params.evaluate
-    stop = planned.stop_step(cfg.stop_speed)
-    return {
-        "instruction": text,
-        "source": sample["source"],
-        "start": np.round(sample["start"], 5).tolist(),
-        "mu": np.round(planned.plan.mu[0].numpy(), 5).tolist(),
-        "sigma": np.round(torch.exp(0.5 * planned.plan.log_var[0]).numpy(), 5).tolist(),
-        "plan_steps": int(planned.plan.stop[0]),
-        "commands": np.round(planned.commands[0].numpy(), 5).tolist(),
-        "poses": np.round(planned.poses[0].numpy(), 5).tolist(),
-        "stop_step": stop,
-        "final_pose": np.round(planned.poses[0, -1].numpy(), 5).tolist(),
-        "stopped": bool(stopped(planned.commands, cfg.stop_speed, cfg.stopped_steps)[0]),
-        "min_clearance_m": round(float(clearance[0]), 5),
-        "collision_free": bool(collision_free(clearance, params.world.robot_radius)[0]),
-        "filtered": bool(screened.filtered[0]) if screened is not None else False,
-        "candidates_clear": int(screened.clear[0].sum()) if screened is not None else 0,
-        "fallback": bool(screened.fallback[0]) if screened is not None else False,
-    }
 
 
 @dataclass(frozen=True)
@@ -432,7 +276,7 @@ def _scene_sample(scene: Path | str | dict[str, Any], params: Params) -> dict[st
     """``scene_sample`` of a scene dict (named "scene" in errors, as served) or of a scene file."""
     if isinstance(scene, dict):
         return scene_sample(check_scene_object(scene, "scene"), params, "scene")
-    return scene_sample(_read_json(Path(scene)), params, str(Path(scene)))
+    return scene_sample(read_scene_json(Path(scene)), params, str(Path(scene)))
 
 
 def cached_planner(checkpoint: Path | str = DEFAULT_CHECKPOINT) -> Planner:

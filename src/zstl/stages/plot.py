@@ -8,7 +8,7 @@ charting libraries inlined, so that the charts draw offline (``reporting.plot_fi
 a failure leaves the outputs as they were). One MLflow stage run (``zstl.tracking``) keeps
 the report and the figures as artifacts; the registered planner version that this
 workspace's or DVC experiment's alias points at gets the report's artifact URI as its
-tag ``zstl.report`` (``serving.link_report``).
+tag ``zstl.report`` (``registry.link_report``).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 from zstl import tracking
 from zstl.config import load_params, to_dict
-from zstl.inference import serving
+from zstl.inference import registry
 from zstl.reporting.plot_files import PlotInputs, PlotOutputs, draw
 
 
@@ -46,7 +46,7 @@ def run(
         drawn = draw(inputs, outputs, dpi=params.plot.dpi, gallery_per_category=params.plot.gallery_per_category)
         run.log_artifact(report)
         if run.active:
-            serving.link_report(run.client, run.run_id, report.name, serving.alias_for(os.environ.get("DVC_EXP_NAME")))
+            registry.link_report(run.client, run.run_id, report.name, registry.alias_for(os.environ.get("DVC_EXP_NAME")))
         for path in drawn.values():
             run.log_artifact(Path(path), "figures")
     return drawn

@@ -1,0 +1,66 @@
+"""What the evaluate stage reads: the evaluated sets, the training set's columns and the models."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from zstl.core.errors import UserError
+from zstl.data.reader import load
+from zstl.models.checkpoint import load_model
+from zstl.schema import keys, names
+
+SETS = (names.VAL, names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # val: for choosing configurations
+CONTEXTS = {names.VAL: "validation", names.TEST: "testing", names.ZS_INSTRUCTIONS: "zero-shot", names.ZS_LAYOUTS: "zero-shot"}
+TRAIN_COLUMNS = (keys.CATEGORY, keys.TASK_PARAMS, keys.ACTIONS)  # the blind baseline's and the zero-shot prompts'
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """Everything evaluate evaluates, loaded."""
+
+    paths: dict[str, Path]  # set name -> its directory
+    sets: dict[str, dict[str, Any]]  # set name -> its columns
+    training_data: Path  # the training split
+    train: dict[str, Any]  # its TRAIN_COLUMNS
+    models: dict[str, tuple[torch.nn.Module, str]]  # row name -> (trajectory model, its lidar.context)
+    embedding_model: tuple[torch.nn.Module, str]  # (embedding model, its lidar.context)
+
+    @property
+    def datasets(self) -> dict[str, tuple[Path, str]]:
+        """The sets as the stage's MLflow run logs them: set name -> (directory, context)."""
+        return {s: (path, CONTEXTS[s]) for s, path in self.paths.items()}
+
+
+def set_paths(splits: Path, generated: Path) -> dict[str, Path]:
+    """Each evaluated set's directory: val and test among the splits, the zero-shot sets among the generated."""
+    return {s: splits / s if s in (names.VAL, names.TEST) else generated / s for s in SETS}
+
+
+def trajectory_models(trajectory_dir: Path, future_trajectory: Path | None) -> dict[str, tuple[Any, str]]:
+    """The model's row and, given ``future_trajectory`` (which must be trained on ``lidar.context:
+    future``), the future-LiDAR model's."""
+    model, model_params = load_model(trajectory_dir, "trajectory")
+    models = {names.MODEL: (model, model_params.lidar.context)}
+    if future_trajectory is not None:
+        future, future_params = load_model(future_trajectory, "trajectory")
+        if future_params.lidar.context != "future":
+            raise UserError(
+                f"--future-trajectory {future_trajectory} was trained with lidar.context={future_params.lidar.context}, expected future"
+            )
+        models[names.FUTURE_MODEL] = (future, "future")
+    return models
+
+
+def load_inputs(splits: Path, generated: Path, trajectory: Path, embedding: Path, future_trajectory: Path | None) -> Inputs:
+    """The sets of ``splits`` and ``generated`` (``set_paths``), the training split's columns, the
+    embedding model and the trajectory models (``trajectory_models``)."""
+    paths = set_paths(splits, generated)
+    sets = {s: load(path) for s, path in paths.items()}
+    train = load(splits / "train", columns=list(TRAIN_COLUMNS))
+    embedding_model, embedding_params = load_model(embedding, "embedding")
+    models = trajectory_models(trajectory, future_trajectory)
+    return Inputs(paths, sets, splits / "train", train, models, (embedding_model, embedding_params.lidar.context))
