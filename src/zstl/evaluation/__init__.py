@@ -8,6 +8,8 @@
 - ``closed_loop``: receding-horizon execution with fresh observations.
 - ``embedding``: retrieval, cosine similarity and zero-shot classification.
 - ``latency``: batch-1 CPU timings of planning and of the safety filter.
+- ``loading``: the sets and models that evaluate reads; ``pipeline``: the whole evaluation;
+  ``outputs``: its files, its MLflow logging and the planner's registration.
 - ``summary``: the compact tables of ``metrics/*.json``.
 - ``metrics``: the per-sample errors, rates, recall@K and calibration.
 

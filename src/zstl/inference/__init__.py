@@ -1,8 +1,11 @@
 """Inference: from what the robot senses and an instruction to an executed plan.
 
-``policy`` turns observations into plans, ``safety`` screens them against the LiDAR,
-``predict`` is ``zstl predict`` and ``zstl.plan``, ``serving`` the MLflow model and its
-registration, ``model_card`` the card that documents it.
+- ``policy``: observations to plans (the model, the blind baseline, the expert replayed);
+- ``safety``: the LiDAR safety filter that screens a plan's candidates;
+- ``scene_input``: reading and checking a scene file; ``plan_result``: the printed plan;
+- ``predict``: ``zstl predict``, ``zstl.plan`` and the ``Planner`` they share;
+- ``serving``: the MLflow model that serves the planner; ``registry``: logging and
+  registering it (``zstl-planner``), with its ``model_card``.
 
 May import ``core``, ``schema``, ``config``, ``tracking``, ``sim``, ``data``, ``models``,
 ``training`` and ``reporting``; never ``evaluation`` or ``stages``.

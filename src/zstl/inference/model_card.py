@@ -3,7 +3,7 @@
 What the planner plans, its inputs and outputs, the evaluation protocol, the results
 (each rate with its 95% Wilson score interval, from the rate and its sample count),
 the limits the results show, and the training data with its DVC hashes.
-``zstl.serving.publish`` logs it as ``model_card.md`` of the logged model and makes it
+``zstl.inference.registry.publish`` logs it as ``model_card.md`` of the logged model and makes it
 the version's description.
 """
 
