@@ -5,9 +5,15 @@ stages:
     deps:
       - src/zstl/__init__.py
       - src/zstl/cli.py
-      - src/zstl/config.py
+      - src/zstl/config
       - src/zstl/core
-      - src/zstl/data
+      - src/zstl/data/__init__.py
+      - src/zstl/data/checks.py
+      - src/zstl/data/errors.py
+      - src/zstl/data/generation.py
+      - src/zstl/data/manifest.py
+      - src/zstl/data/reader.py
+      - src/zstl/data/shards.py
       - src/zstl/inference/__init__.py
       - src/zstl/schema/__init__.py
       - src/zstl/schema/families.py
@@ -39,22 +45,23 @@ stages:
       - data/generated/main
       - src/zstl/__init__.py
       - src/zstl/cli.py
-      - src/zstl/config.py
+      - src/zstl/config
       - src/zstl/core/__init__.py
       - src/zstl/core/atomic.py
       - src/zstl/core/errors.py
       - src/zstl/core/inputs.py
       - src/zstl/data/__init__.py
-      - src/zstl/data/dataset.py
+      - src/zstl/data/checks.py
+      - src/zstl/data/errors.py
+      - src/zstl/data/manifest.py
+      - src/zstl/data/reader.py
+      - src/zstl/data/shards.py
+      - src/zstl/data/splits.py
       - src/zstl/inference/__init__.py
       - src/zstl/schema/__init__.py
       - src/zstl/schema/families.py
       - src/zstl/schema/keys.py
       - src/zstl/schema/modalities.py
-      - src/zstl/sim/__init__.py
-      - src/zstl/sim/geometry.py
-      - src/zstl/sim/kinematics.py
-      - src/zstl/sim/scene.py
       - src/zstl/stages/__init__.py
       - src/zstl/stages/split.py
     params:
@@ -75,10 +82,14 @@ stages:
       - data/split/val
       - src/zstl/__init__.py
       - src/zstl/cli.py
-      - src/zstl/config.py
+      - src/zstl/config
       - src/zstl/core
       - src/zstl/data/__init__.py
-      - src/zstl/data/dataset.py
+      - src/zstl/data/checks.py
+      - src/zstl/data/errors.py
+      - src/zstl/data/manifest.py
+      - src/zstl/data/reader.py
+      - src/zstl/data/shards.py
       - src/zstl/inference/__init__.py
       - src/zstl/models
       - src/zstl/schema/__init__.py
@@ -90,9 +101,10 @@ stages:
       - src/zstl/sim/geometry.py
       - src/zstl/sim/kinematics.py
       - src/zstl/sim/scene.py
+      - src/zstl/sim/stored.py
       - src/zstl/stages/__init__.py
       - src/zstl/stages/train_embedding.py
-      - src/zstl/tracking.py
+      - src/zstl/tracking
       - src/zstl/training
     params:
       - seed
@@ -116,10 +128,14 @@ stages:
       - models/embedding
       - src/zstl/__init__.py
       - src/zstl/cli.py
-      - src/zstl/config.py
+      - src/zstl/config
       - src/zstl/core
       - src/zstl/data/__init__.py
-      - src/zstl/data/dataset.py
+      - src/zstl/data/checks.py
+      - src/zstl/data/errors.py
+      - src/zstl/data/manifest.py
+      - src/zstl/data/reader.py
+      - src/zstl/data/shards.py
       - src/zstl/inference/__init__.py
       - src/zstl/models
       - src/zstl/schema/__init__.py
@@ -131,9 +147,10 @@ stages:
       - src/zstl/sim/geometry.py
       - src/zstl/sim/kinematics.py
       - src/zstl/sim/scene.py
+      - src/zstl/sim/stored.py
       - src/zstl/stages/__init__.py
       - src/zstl/stages/train_trajectory.py
-      - src/zstl/tracking.py
+      - src/zstl/tracking
       - src/zstl/training
     params:
       - seed
@@ -174,10 +191,14 @@ stages:
       - models/embedding
       - src/zstl/__init__.py
       - src/zstl/cli.py
-      - src/zstl/config.py
+      - src/zstl/config
       - src/zstl/core
       - src/zstl/data/__init__.py
-      - src/zstl/data/dataset.py
+      - src/zstl/data/checks.py
+      - src/zstl/data/errors.py
+      - src/zstl/data/manifest.py
+      - src/zstl/data/reader.py
+      - src/zstl/data/shards.py
       - src/zstl/evaluation
       - src/zstl/inference
       - src/zstl/models/__init__.py
@@ -187,7 +208,7 @@ stages:
       - src/zstl/models/text.py
       - src/zstl/models/trajectory.py
       - src/zstl/reporting/__init__.py
-      - src/zstl/reporting/plots.py
+      - src/zstl/reporting/plan_figure.py
       - src/zstl/reporting/render.py
       - src/zstl/schema
       - src/zstl/sim/__init__.py
@@ -198,9 +219,10 @@ stages:
       - src/zstl/sim/scene.py
       - src/zstl/sim/scene_json.py
       - src/zstl/sim/sensors.py
+      - src/zstl/sim/stored.py
       - src/zstl/stages/__init__.py
       - src/zstl/stages/evaluate.py
-      - src/zstl/tracking.py
+      - src/zstl/tracking
       - src/zstl/training/__init__.py
       - src/zstl/training/losses.py
     params:
@@ -247,13 +269,17 @@ stages:
       - logs/train_embedding.csv
       - src/zstl/__init__.py
       - src/zstl/cli.py
-      - src/zstl/config.py
+      - src/zstl/config
       - src/zstl/core/__init__.py
       - src/zstl/core/atomic.py
       - src/zstl/core/errors.py
       - src/zstl/core/inputs.py
       - src/zstl/data/__init__.py
-      - src/zstl/data/dataset.py
+      - src/zstl/data/checks.py
+      - src/zstl/data/errors.py
+      - src/zstl/data/manifest.py
+      - src/zstl/data/reader.py
+      - src/zstl/data/shards.py
       - src/zstl/inference
       - src/zstl/models/__init__.py
       - src/zstl/models/checkpoint.py
@@ -271,9 +297,10 @@ stages:
       - src/zstl/sim/scene.py
       - src/zstl/sim/scene_json.py
       - src/zstl/sim/sensors.py
+      - src/zstl/sim/stored.py
       - src/zstl/stages/__init__.py
       - src/zstl/stages/plot.py
-      - src/zstl/tracking.py
+      - src/zstl/tracking
     params:
       - plot
     outs:
