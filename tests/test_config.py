@@ -161,3 +161,13 @@ def test_a_checkpoint_written_before_the_stop_settings_loads_without_stopping(pa
     del old["trajectory"]["lr"]
     with pytest.raises(ConfigError, match="missing key.*trajectory.lr"):
         params_from_checkpoint(old)
+
+
+def test_a_checkpoint_written_with_the_data_section_loads_as_the_world(params_dict):
+    """The world section was once named ``data``: a checkpoint's params under that name load; params.yaml
+    must use the current name."""
+    old = yaml.safe_load(yaml.safe_dump(params_dict))
+    old["data"] = old.pop("world")
+    assert params_from_checkpoint(old) == params_from_dict(params_dict)
+    with pytest.raises(ConfigError, match="data"):
+        params_from_dict(old)

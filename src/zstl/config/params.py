@@ -79,11 +79,18 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
 }
 
 
+RENAMED_SECTIONS = {"data": "world"}  # older name -> name; a checkpoint may predate the rename
+
+
 def params_from_checkpoint(raw: dict[str, Any]) -> Params:
-    """``params_from_dict`` of a checkpoint's params, the ``ADDED_SETTINGS`` it predates filled in;
-    anything else missing or unknown is refused as in params.yaml."""
+    """``params_from_dict`` of a checkpoint's params, its sections under their current names
+    (``RENAMED_SECTIONS``) and the ``ADDED_SETTINGS`` it predates filled in; anything else
+    missing or unknown is refused as in params.yaml."""
     require(isinstance(raw, dict), "params must be a mapping at the top level")
     filled = json.loads(json.dumps(raw))  # a deep copy
+    for old, new in RENAMED_SECTIONS.items():
+        if old in filled and new not in filled:
+            filled[new] = filled.pop(old)
     for path, value in ADDED_SETTINGS.items():
         section = filled
         for key in path[:-1]:
