@@ -176,7 +176,8 @@ stages:
 
   evaluate:
     cmd: >-
-      zstl evaluate --params params.yaml --splits data/split --generated data/generated
+      zstl evaluate --params params.yaml --train data/split/train --val data/split/val --test data/split/test
+      --zs-instructions data/generated/zs_instructions --zs-layouts data/generated/zs_layouts
       --trajectory models/trajectory --embedding models/embedding
       --trajectory-metrics metrics/trajectory.json --safety-metrics metrics/safety.json
       --reference-metrics metrics/reference.json --embedding-metrics metrics/embedding.json

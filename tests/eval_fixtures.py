@@ -55,6 +55,18 @@ def tiny_models(tiny_dataset: dict[str, Path]) -> dict[str, Path]:
 HEADLINE = ("trajectory", "safety", "reference", "embedding")
 
 
+def set_paths(tiny_dataset: dict[str, Path]) -> dict[str, Path]:
+    """``evaluate_stage.run``'s keyword arguments for the datasets, in the tiny dataset."""
+    split, generated = tiny_dataset["split"], tiny_dataset["generated"]
+    return {
+        "train": split / "train",
+        "val": split / "val",
+        "test": split / "test",
+        "zs_instructions": generated / "zs_instructions",
+        "zs_layouts": generated / "zs_layouts",
+    }
+
+
 def headline_files(directory: Path) -> dict[str, Path]:
     """``evaluate_stage.run``'s keyword arguments for the headline files, as ``<name>.json`` in ``directory``."""
     return {f"{name}_metrics": directory / f"{name}.json" for name in HEADLINE}
@@ -66,11 +78,10 @@ def evaluated(tiny_dataset: dict[str, Path], tiny_models: dict[str, Path]) -> di
     root = tiny_dataset["root"] / "evaluated"
     summary = evaluate_stage.run(
         tiny_dataset["params"],
-        tiny_dataset["split"],
-        tiny_dataset["generated"],
-        tiny_models["trajectory"],
-        tiny_models["embedding"],
-        None,
+        **set_paths(tiny_dataset),
+        trajectory=tiny_models["trajectory"],
+        embedding=tiny_models["embedding"],
+        future_trajectory=None,
         **headline_files(root / "metrics"),
         out=root / "eval",
         timings=root / "timings.json",

@@ -174,7 +174,9 @@ def test_one_flipped_bit_in_a_shard_is_refused(previous, capsys):
 
 def evaluate_args(previous: dict, tiny_models: dict, metrics: Path, out: Path) -> list:
     """``zstl evaluate`` on the previous stages' outputs, its headline files in ``metrics`` and its predictions in ``out``."""
-    args = ["evaluate", "--params", previous["params"], "--splits", previous["root"] / "split", "--generated", previous["generated"]]
+    split, generated = previous["root"] / "split", previous["generated"]
+    args = ["evaluate", "--params", previous["params"], "--train", split / "train", "--val", split / "val", "--test", split / "test"]
+    args += ["--zs-instructions", generated / "zs_instructions", "--zs-layouts", generated / "zs_layouts"]
     args += ["--trajectory", tiny_models["trajectory"], "--embedding", tiny_models["embedding"], "--out", out]
     return args + [arg for name, path in headline_files(metrics).items() for arg in (f"--{name.replace('_', '-')}", path)]
 

@@ -21,6 +21,15 @@ os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 
 
+SET_ARGS = {  # evaluate's datasets
+    "train": "train split (the blind baseline's table)",
+    "val": "val split",
+    "test": "test split",
+    "zs_instructions": "zero-shot set of held-out phrasings",
+    "zs_layouts": "zero-shot set of the held-out layout family",
+}
+
+
 def _params(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file (default: params.yaml)")
 
@@ -95,8 +104,8 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("evaluate", help="stage evaluate")
     _params(p)
-    p.add_argument("--splits", type=Path, required=True, help="directory with test/")
-    p.add_argument("--generated", type=Path, required=True, help="directory with the zero-shot sets")
+    for name, what in SET_ARGS.items():
+        p.add_argument(f"--{name.replace('_', '-')}", type=Path, required=True, help=what)
     p.add_argument("--trajectory", type=Path, required=True, help="trajectory model directory")
     p.add_argument("--embedding", type=Path, required=True, help="embedding model directory")
     p.add_argument("--future-trajectory", type=Path, default=None, help="optional model trained on lidar.context=future")
@@ -108,7 +117,7 @@ def _add_later_stages(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timings", type=Path, default=None, help="optional JSON of latency and phase seconds (not for DVC)")
     p.set_defaults(
         func=_stage("stages.evaluate"),
-        passed=("params", "splits", "generated", "trajectory", "embedding", "future_trajectory")
+        passed=("params", *SET_ARGS, "trajectory", "embedding", "future_trajectory")
         + ("trajectory_metrics", "safety_metrics", "reference_metrics", "embedding_metrics", "out", "timings"),
     )
 

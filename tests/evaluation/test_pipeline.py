@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
-from eval_fixtures import evaluated, headline_files, tiny_models  # noqa: F401  (fixtures)
+from eval_fixtures import evaluated, headline_files, set_paths, tiny_models  # noqa: F401  (fixtures)
 from zstl import tracking
 from zstl.schema import keys
 from zstl.evaluation.embedding import PAIRS
@@ -83,22 +83,16 @@ def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
 def test_evaluate_reports_the_future_protocol_side_by_side(
     tiny_dataset: dict[str, Path], tiny_models: dict, tmp_path: Path
 ) -> None:
-    args = (
-        tiny_dataset["params"],
-        tiny_dataset["split"],
-        tiny_dataset["generated"],
-        tiny_models["trajectory"],
-        tiny_models["embedding"],
-    )
+    inputs = {"params_path": tiny_dataset["params"], **set_paths(tiny_dataset), "embedding": tiny_models["embedding"]}
     outputs = {**headline_files(tmp_path / "metrics"), "out": tmp_path / "eval"}
-    summary = evaluate_stage.run(*args, tiny_models["future"], **outputs)
+    summary = evaluate_stage.run(**inputs, trajectory=tiny_models["trajectory"], future_trajectory=tiny_models["future"], **outputs)
     rows = {"model", "future_model", "expert", "blind"}
     assert set(summary["trajectory"]) == {*rows, *(f"{r}_masked" for r in rows), "model_safety", "model_oracle"}
     future = json.loads((tmp_path / "eval" / "tables.json").read_text())["reference"]["future_model"]
     assert {"pose_success", "success", "fpe_cm", "collision_free", "stop_on_time"} <= future["test"].keys()
     assert future["test_masked"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
     with pytest.raises(UserError, match="expected future"):
-        evaluate_stage.run(*args, tiny_models["trajectory"], **outputs)
+        evaluate_stage.run(**inputs, trajectory=tiny_models["trajectory"], future_trajectory=tiny_models["trajectory"], **outputs)
 
 
 def test_evaluate_logs_its_headline_datasets_and_summary_to_mlflow(evaluated: dict, mlflow_store: str) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from eval_fixtures import evaluated, headline_files, tiny_models  # noqa: F401  (fixtures)
+from eval_fixtures import evaluated, headline_files, set_paths, tiny_models  # noqa: F401  (fixtures)
 from zstl.core.errors import UserError
 from zstl.evaluation import pipeline, summary
 from zstl.stages import evaluate as evaluate_stage
@@ -35,8 +35,8 @@ def test_evaluate_refuses_a_nan_metric_and_keeps_its_previous_outputs(
     monkeypatch.setattr(pipeline, "evaluate", poisoned)
     with pytest.raises(UserError, match=r"non-finite metric summary\.trajectory\.model\.test\.overall\.fpe_cm"):
         evaluate_stage.run(
-            tiny_dataset["params"], tiny_dataset["split"], tiny_dataset["generated"], tiny_models["trajectory"],
-            tiny_models["embedding"], None, **headline_files(evaluated["metrics"]), out=evaluated["eval"],
+            tiny_dataset["params"], **set_paths(tiny_dataset), trajectory=tiny_models["trajectory"],
+            embedding=tiny_models["embedding"], future_trajectory=None, **headline_files(evaluated["metrics"]), out=evaluated["eval"],
         )  # fmt: skip
     after = {p: p.read_bytes() for d in (evaluated["metrics"], evaluated["eval"]) for p in sorted(Path(d).iterdir())}
     assert after == before

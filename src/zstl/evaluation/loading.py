@@ -35,11 +35,6 @@ class Inputs:
         return {s: (path, CONTEXTS[s]) for s, path in self.paths.items()}
 
 
-def set_paths(splits: Path, generated: Path) -> dict[str, Path]:
-    """Each evaluated set's directory: val and test among the splits, the zero-shot sets among the generated."""
-    return {s: splits / s if s in (names.VAL, names.TEST) else generated / s for s in SETS}
-
-
 def trajectory_models(trajectory_dir: Path, future_trajectory: Path | None) -> dict[str, tuple[Any, str]]:
     """The model's row and, given ``future_trajectory`` (which must be trained on ``lidar.context:
     future``), the future-LiDAR model's."""
@@ -55,12 +50,15 @@ def trajectory_models(trajectory_dir: Path, future_trajectory: Path | None) -> d
     return models
 
 
-def load_inputs(splits: Path, generated: Path, trajectory: Path, embedding: Path, future_trajectory: Path | None) -> Inputs:
-    """The sets of ``splits`` and ``generated`` (``set_paths``), the training split's columns, the
-    embedding model and the trajectory models (``trajectory_models``)."""
-    paths = set_paths(splits, generated)
-    sets = {s: load(path) for s, path in paths.items()}
-    train = load(splits / "train", columns=list(TRAIN_COLUMNS))
+def load_inputs(
+    paths: dict[str, Path], training_data: Path, trajectory: Path, embedding: Path, future_trajectory: Path | None
+) -> Inputs:
+    """The evaluated sets (``paths``: each of ``SETS`` to its directory), the training split's columns,
+    the embedding model and the trajectory models (``trajectory_models``)."""
+    if set(paths) != set(SETS):
+        raise ValueError(f"evaluate reads the sets {list(SETS)}, got {sorted(paths)}")
+    sets = {s: load(paths[s]) for s in SETS}
+    train = load(training_data, columns=list(TRAIN_COLUMNS))
     embedding_model, embedding_params = load_model(embedding, "embedding")
     models = trajectory_models(trajectory, future_trajectory)
-    return Inputs(paths, sets, splits / "train", train, models, (embedding_model, embedding_params.lidar.context))
+    return Inputs({s: paths[s] for s in SETS}, sets, training_data, train, models, (embedding_model, embedding_params.lidar.context))

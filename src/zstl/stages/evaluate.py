@@ -23,14 +23,16 @@ from zstl.inference import registry
 
 
 def run(
-    params_path: Path, splits: Path, generated: Path, trajectory: Path, embedding: Path, future_trajectory: Path | None,
+    params_path: Path, train: Path, val: Path, test: Path, zs_instructions: Path, zs_layouts: Path,
+    trajectory: Path, embedding: Path, future_trajectory: Path | None,
     trajectory_metrics: Path, safety_metrics: Path, reference_metrics: Path, embedding_metrics: Path,
     out: Path, timings: Path | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Evaluate and register the planner, then write ``out`` and each headline file, its content
     (``summary.metrics_files``) named by its argument."""
     params = load_params(params_path)
-    inputs = loading.load_inputs(splits, generated, trajectory, embedding, future_trajectory)
+    sets = dict(zip(loading.SETS, (val, test, zs_instructions, zs_layouts)))
+    inputs = loading.load_inputs(sets, train, trajectory, embedding, future_trajectory)
     every = tracking.flatten(to_dict(params))
     tracked = tracking.select(every, tracking.stage_params("evaluate"))
     with tracking.start_run("evaluate", tracked, pipeline_params=every, datasets=inputs.datasets) as run:
