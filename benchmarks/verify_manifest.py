@@ -3,8 +3,8 @@
     python benchmarks/verify_manifest.py                       # generates 1,500 samples first
     python benchmarks/verify_manifest.py --data data/generated/main
 
-Prints the size, the seconds to verify the hashes (``zstl.data.verify``) and the seconds
-of ``zstl.data.read_table`` (hashes, Parquet page checksums, schema and content checks).
+Prints the size, the seconds to verify the hashes (``zstl.data.reader.verify``) and the seconds
+of ``zstl.data.reader.read_table`` (hashes, Parquet page checksums, schema and content checks).
 """
 
 from __future__ import annotations
