@@ -22,7 +22,7 @@ world:
   arena_size: 8.0            # m
   robot_radius: 0.2          # m
   dt: 0.1                    # s
-  horizon: 50                # steps; fixed by the dataset schema (zstl.keys)
+  horizon: 50                # steps; fixed by the dataset schema (zstl.schema.keys)
   v_max: 1.0                 # m/s at v = 1
   w_max: 1.5707963267948966  # rad/s at omega = 1 (pi/2)
   zs_layout_family: cross    # held out of the main set
@@ -31,7 +31,7 @@ world:
   max_obstacles: 6
   collision_substeps: 5       # points per step where every collision check samples the swept path
   camera:
-    image_size: 224          # fixed by the dataset schema (zstl.keys)
+    image_size: 224          # fixed by the dataset schema (zstl.schema.keys)
     fov_deg: 90.0
     height: 0.3              # m
     max_depth: 8.0           # m, maps to 1.0
@@ -56,7 +56,7 @@ vision:
 lidar:
   context: history           # history | future (the paper's protocol)
   encoder: conv              # conv | bilstm
-  num_rays: 360              # fixed by the dataset schema (zstl.keys)
+  num_rays: 360              # fixed by the dataset schema (zstl.schema.keys)
   max_range: 8.0             # m
   channels: 32
   sectors: 8                 # angular sectors each scan is pooled into

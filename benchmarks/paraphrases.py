@@ -18,12 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zstl.evaluation import metrics
-
 from zstl.inference import policy
 from zstl.models.checkpoint import load_model
 from zstl.data.reader import load
-from zstl.sim.execution import execute_plan
+from zstl.sim.execution import execute_plan, stop_steps
 
 # instruction, heading change (deg), forward displacement (m; None: not fixed)
 CASES = (
@@ -55,7 +53,7 @@ def main() -> None:
         obs = policy.Observation(stored.rows, stored.steps, [text] * len(rows), stored.depth, stored.lidar)
         plan = planner(obs)
         commands, poses = execute_plan(plan, torch.zeros(len(rows), 3, dtype=plan.mu.dtype), world)
-        end, stops = poses[:, -1], metrics.stop_steps(commands, params.evaluate.stop_speed)
+        end, stops = poses[:, -1], stop_steps(commands, params.evaluate.stop_speed)
         got_heading = ", ".join(f"{math.degrees(h):+.0f}" for h in end[:, 2].tolist())
         got_forward = ", ".join(f"{x:+.2f}" for x in end[:, 0].tolist())
         got_stop = ", ".join(str(int(s)) for s in stops)

@@ -40,7 +40,7 @@ request = json.loads(open(sys.argv[2]).read())
 plan = mlflow.pyfunc.load_model(sys.argv[1]).predict(pd.DataFrame(request))[0]
 import zstl.inference.serving
 top = sorted({name.split(".")[0] for name in sys.modules} - set(sys.stdlib_module_names))
-print(json.dumps({"zstl": zstl.serving.__file__, "modules": [m for m in top if not m.startswith("_")], "plan": plan}))
+print(json.dumps({"zstl": zstl.inference.serving.__file__, "modules": [m for m in top if not m.startswith("_")], "plan": plan}))
 """
 NOT_FOR_PLANNING = ("dvc", "matplotlib", "vl_convert")
 SHOWN = ("instruction", "plan_steps", "stop_step", "final_pose", "stopped", "collision_free", "filtered", "min_clearance_m")

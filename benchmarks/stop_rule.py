@@ -1,4 +1,4 @@
-"""Where a stop-head plan ends: the first step under 0.5 (``zstl.execution``) against the rounded
+"""Where a stop-head plan ends: the first step under 0.5 (``zstl.sim.execution``) against the rounded
 expected number of running steps, scored on a split with no length given.
 
     python benchmarks/stop_rule.py [--checkpoint models/trajectory] [--data data/split/val]

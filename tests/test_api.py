@@ -35,7 +35,7 @@ def _scene_file(tmp_path: Path, scene: dict[str, Any]) -> Path:
 
 @pytest.fixture
 def model_builds(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Counts the models built (``checkpoint.model_from`` calls in ``zstl.predict``), from an empty cache."""
+    """Counts the models built (``checkpoint.model_from`` calls in ``zstl.inference.predict``), from an empty cache."""
     builds: list[int] = []
     real = predict.model_from
 

@@ -34,7 +34,7 @@ def plan(
     """Plan for ``scene`` and ``instruction`` with a trained model: what ``zstl predict`` prints.
 
     The same checks and steps as ``zstl predict --scene`` and the served model
-    (``zstl.predict.Planner``). The checkpoint is loaded on the first call and kept:
+    (``zstl.inference.predict.Planner``, also ``zstl.Planner``). The checkpoint is loaded on the first call and kept:
     later calls with the same checkpoint file reuse it, until the file is retrained.
 
     Args:
@@ -52,7 +52,7 @@ def plan(
         ``collision_free``, and the filter's ``filtered``, ``candidates_clear`` and ``fallback``.
 
     Raises:
-        zstl.errors.UserError: bad input (the scene, the instruction, the checkpoint), with the
+        zstl.UserError: bad input (the scene, the instruction, the checkpoint), with the
             message ``zstl predict`` prints after ``error:``.
     """
     from zstl.inference.predict import cached_planner  # torch loads here, not on `import zstl`

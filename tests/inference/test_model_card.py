@@ -1,4 +1,4 @@
-"""``zstl.model_card``: Wilson intervals, and the card's sections and figures from a summary."""
+"""``zstl.inference.model_card``: Wilson intervals, and the card's sections and figures from a summary."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``zstl.serving`` and ``zstl.registry``: the planner logged and registered in MLflow plans as
+"""``zstl.inference.serving`` and ``zstl.inference.registry``: the planner logged and registered in MLflow plans as
 ``zstl predict`` does, in process and through ``mlflow models serve``; its checkpoint is stored
 once; bad input gets a clear error."""
 

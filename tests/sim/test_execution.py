@@ -1,4 +1,4 @@
-"""Executing a plan: the stop rule of the running logits, the executed steps, and the rollout of what is executed."""
+"""Executing a plan: the stop rule of the running logits, the executed steps, the rollout of what is executed, where executed commands stand still, and the spread of the positions they reach."""
 
 from __future__ import annotations
 

@@ -53,7 +53,7 @@ class PlotConfig:
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """The LiDAR-only safety filter over the planner's Gaussian plans (``zstl.safety``).
+    """The LiDAR-only safety filter over the planner's Gaussian plans (``zstl.inference.safety``).
 
     Args:
         enabled: ``zstl predict`` screens its plan by default (``--safety`` overrides);

@@ -70,12 +70,12 @@ class Bound:
 
 @dataclass(frozen=True)
 class Fixed:
-    """A value the dataset schema fixes (a shape in ``zstl.keys``): params may only repeat it."""
+    """A value the dataset schema fixes (a shape in ``zstl.schema.keys``): params may only repeat it."""
 
     value: int
 
     def check(self, name: str, value: int) -> None:
-        require(value == self.value, f"{name} is fixed by the dataset schema (zstl.keys) at {self.value}, got {value}")
+        require(value == self.value, f"{name} is fixed by the dataset schema (zstl.schema.keys) at {self.value}, got {value}")
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ class NonEmpty:
 
 @dataclass(frozen=True)
 class ModalityPair:
-    """A pair key ``a-b`` of two different modalities (``zstl.modalities``)."""
+    """A pair key ``a-b`` of two different modalities (``zstl.schema.modalities``)."""
 
     def check(self, name: str, value: str) -> None:
         try:

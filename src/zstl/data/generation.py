@@ -5,7 +5,7 @@ and shard ``k`` always holds samples ``k*shard_size ..``, so the shards are
 byte-identical whatever ``world.workers`` is. ``generate`` builds everything in a
 temporary sibling of its output directory and swaps it in, so the directory holds
 either the previous datasets or the complete new ones, with a manifest that lists
-each shard's rows and SHA-256 (``zstl.data``).
+each shard's rows and SHA-256 (``zstl.data.manifest``).
 """
 
 from __future__ import annotations

@@ -13,10 +13,9 @@ Trajectory metrics are per sample, so that they can be grouped by category:
   (no point with ``sdf < robot radius``) and success (final error under a threshold);
 * the NLL of ``losses.gaussian_nll`` and the calibration of the predicted sigma: the
   fraction of true velocities inside the 1-sigma and 2-sigma intervals;
-* stopping: the *stop step* of executed commands (the step after their last moving
-  one), its error against the expert's, the distance and turn executed after the
-  expert's last step (*overshoot*), and whether the last steps stand still where the
-  expert's do (*stopped*).
+* stopping: the distance and turn executed after the expert's last step (*overshoot*);
+  the stop step and whether the last steps stand still are ``sim.execution.stop_steps``
+  and ``sim.execution.stopped``, the rule a robot executes by.
 
 Retrieval metrics take a similarity matrix and a boolean matrix of positives, so
 the same code serves sample-level and category-level retrieval in both directions.

@@ -1,7 +1,7 @@
 """Open-loop evaluation of planning policies: plans, per-sample metrics, summaries, figure arrays.
 
 The plan made at the start pose from the stored sensors is executed as a robot
-executes it (``zstl.execution``): its own steps, all T or up to its predicted stop,
+executes it (``zstl.sim.execution``): its own steps, all T or up to its predicted stop,
 never the dataset's mask. The executed poses are compared with the expert's, whose
 poses after its last step stand still; the final pose is the pose after the last
 executed step. ``score_masked`` keeps the paper's protocol beside it, labelled as

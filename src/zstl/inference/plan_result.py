@@ -1,6 +1,6 @@
 """One sample's executed plan (``Planned``) and the dict that ``zstl predict`` prints of it (``summary``).
 
-The plan is executed as the evaluator executes it (``zstl.execution``): its own steps,
+The plan is executed as the evaluator executes it (``zstl.sim.execution``): its own steps,
 all 50 or up to the stop head's step, never a given length.
 
 Output (stdout)::

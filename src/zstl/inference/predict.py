@@ -4,10 +4,10 @@ The scene is a JSON file (``inference.scene_input``: the ``sim.scene_json`` form
 robot's poses) or a sample of a dataset (``--data DIR --sample-id ID``). The robot's depth
 image and LiDAR history are rendered from the scene with ``sim.sensors``, exactly as the
 generator renders them; for a dataset sample the stored sensors are used. The plan is
-screened by the LiDAR-only safety filter (``zstl.safety``, on by default from
+screened by the LiDAR-only safety filter (``zstl.inference.safety``, on by default from
 ``safety.enabled``), executed and printed as JSON (``inference.plan_result``), and optionally
 drawn. ``scene_sample``, ``plan`` and ``summary`` are the steps for one sample;
-``zstl.serving`` serves the same steps as an MLflow model.
+``zstl.inference.serving`` serves the same steps as an MLflow model.
 
 ``Planner`` is the command without its I/O: a checkpoint loaded once, ``Planner.predict``
 the checks and steps of one run, ``Planner.plan`` the printed dict for a scene given as a

@@ -2,7 +2,7 @@
 
 ``publish`` logs the planner (``serving.PlannerModel``) to a run and registers a version of
 ``zstl-planner`` with the alias ``candidate`` (``alias_for``: a DVC experiment's name under
-``dvc exp run``), documented: its model card (``zstl.model_card``) is the logged model's
+``dvc exp run``), documented: its model card (``zstl.inference.model_card``) is the logged model's
 ``model_card.md`` and the version's description, and its tags hold the headline metrics,
 the DVC hash of each dataset, the git commit and the hashes of the params and the checkpoint
 (``documentation``). ``link_report`` tags it with the plot stage's report. Where the

@@ -8,7 +8,7 @@ Scene file: the scene fields of ``sim.scene_json`` and::
 
 Everything a scene can get wrong raises a ``UserError`` naming the problem: more than
 ``MAX_SCENE_BYTES`` (a file is read up to one byte more, never further), invalid or
-unbounded JSON (``zstl.inputs``: no NaN, bounded nesting and integer digits), unknown
+unbounded JSON (``zstl.core.inputs``: no NaN, bounded nesting and integer digits), unknown
 fields, wrong shapes, more primitives than ``predict.max_primitives``, poses outside the
 arena, a start pose inside or within the robot radius of an obstacle.
 """

@@ -3,7 +3,7 @@
 ``PlannerModel`` loads a trajectory checkpoint (``best.pt`` and ``best.pt.sha256``, the
 model's artifacts) once and plans for each row of a DataFrame with the string columns
 ``scene`` (a scene JSON text, the ``zstl predict --scene`` format) and ``instruction``,
-through the steps of ``zstl predict`` (``zstl.predict``). It returns one plan per row: a
+through the steps of ``zstl predict`` (``zstl.inference.predict``). It returns one plan per row: a
 dict with the fields ``zstl predict`` prints. The optional param ``safety`` (bool,
 default ``safety.enabled`` of the checkpoint's params) turns the safety filter on or off.
 
@@ -71,7 +71,7 @@ CHECKPOINT, CHECKPOINT_SHA256 = "checkpoint", "checkpoint_sha256"
 SAFETY = "safety"
 MAX_ROWS, MAX_REQUEST_BYTES, TORCH_THREADS = "ZSTL_SERVE_MAX_ROWS", "ZSTL_SERVE_MAX_REQUEST_BYTES", "ZSTL_SERVE_TORCH_THREADS"
 
-# What planning imports (a model loaded and planning: tests/test_serving.py checks it), pinned at
+# What planning imports (a model loaded and planning: tests/inference/test_serving.py checks it), pinned at
 # the installed versions as the model's requirements. mlflow-skinny is MLflow without its tracking
 # server and UI, so no matplotlib or SQLAlchemy; zstl itself travels as the model's code.
 PLANNING_DISTRIBUTIONS = (

@@ -18,7 +18,7 @@ instruction (the mean of its tokens) also modulates the queries after every laye
 (``FiLM``). The alternative is an autoregressive LSTM. Both end in ``GaussianHead``: linear mean
 and log-variance, the log-variance clamped to [-10, 2]. With ``stop_head``, a linear
 ``running`` logit per step says whether the task is still running there (trained on the
-dataset's mask); the plan ends at its first step under 0.5 (``zstl.execution``).
+dataset's mask); the plan ends at its first step under 0.5 (``zstl.sim.execution``).
 
 The mean is not squashed with tanh: expert commands sit exactly at the bounds +-1
 (full speed), which a tanh only reaches at infinite pre-activation, and the NLL stays

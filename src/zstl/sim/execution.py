@@ -8,7 +8,9 @@ stand still. No ground-truth length enters here: the evaluator, the closed loop,
 safety filter, ``zstl predict`` and serving all execute plans through these functions.
 
 Executing means: the commands clamped to [-1, 1] (what the robot can do), zero from
-the stop step on, rolled out with ``kinematics.execute``.
+the stop step on, rolled out with ``kinematics.execute``. ``stop_steps`` and ``stopped``
+say where executed commands stand still; ``position_spread`` is the covariance of the
+positions that commands sampled from the plan's Gaussian reach.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Stage ``train-embedding``: the four encoders trained with symmetric InfoNCE (embedding mode).
 
-Writes ``best.pt`` and ``last.pt`` to ``--out`` (see ``zstl.checkpoint``), the
+Writes ``best.pt`` and ``last.pt`` to ``--out`` (see ``zstl.models.checkpoint``), the
 per-epoch CSV to ``--log-csv``, and one MLflow run (see ``zstl.tracking``).
 Rerunning the command over the same ``--out`` resumes an interrupted run.
 """

@@ -224,13 +224,14 @@ def run_job(
     val: SplitData,
     ctx: Context,
     *,
-    tracked: Sequence[str],
+    tracked: Sequence[str] | None,
     datasets: Mapping[str, tuple[Path, str]],
     find_unused: bool = False,
 ) -> TrainState:
     """Cache text features, build loaders and trainer, train under an MLflow run, log the CSV.
 
-    ``tracked`` names the params sections logged to the stage's MLflow run (flattened; the
+    ``tracked`` names the params keys or sections logged to the stage's MLflow run (its
+    ``params:`` in dvc.yaml, ``tracking.stage_params``; None: every param; flattened, and the
     pipeline run gets them all); ``datasets`` (split -> path, context) are its inputs. The
     checkpoint is not copied into MLflow: DVC stores it, and the run's tags name it and its
     SHA-256.
