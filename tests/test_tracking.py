@@ -64,7 +64,7 @@ def test_stage_params_are_the_params_listed_in_the_projects_dvc_yaml(repo, monke
     assert tracking.stage_params("train") == ("seed", "world.dt")
 
 
-@pytest.mark.parametrize("stage", ["train-embedding", "train-trajectory", "evaluate"])
+@pytest.mark.parametrize("stage", ["train-embedding", "train-trajectory", "evaluate", "plot"])
 def test_each_tracked_stage_logs_exactly_its_params_in_the_repos_dvc_yaml(stage, monkeypatch):
     root = Path(__file__).resolve().parents[1]
     monkeypatch.delenv("DVC_ROOT", raising=False)

@@ -42,7 +42,7 @@ def run(
         {"split": split_metrics, "generate": generate_metrics},
     )
     outputs = PlotOutputs(report, per_category, template, figures)
-    with tracking.start_run("plot", tracking.select(every, ("plot",)), pipeline_params=every) as run:
+    with tracking.start_run("plot", tracking.select(every, tracking.stage_params("plot")), pipeline_params=every) as run:
         drawn = draw(inputs, outputs, dpi=params.plot.dpi, gallery_per_category=params.plot.gallery_per_category)
         run.log_artifact(report)
         if run.active:
