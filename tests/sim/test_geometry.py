@@ -97,3 +97,26 @@ def test_sdf_is_differentiable():
     p = torch.tensor([[[2.0, 0.0]]], dtype=torch.float64, requires_grad=True)
     sdf(scene, p).sum().backward()
     torch.testing.assert_close(p.grad, torch.tensor([[[1.0, 0.0]]], dtype=torch.float64))
+
+
+def test_fans_cast_the_bits_of_single_rays():
+    """A fan's rays skip the primitives outside their angular windows; each single ray is
+    tested against every primitive. Both give the same bits, the same primitive and ties."""
+    from zstl.config import WorldConfig
+    from zstl.sim.scene import make_scene
+
+    rng = np.random.default_rng(2)
+    for family in ("open_room", "t_junction", "s_turn"):
+        scene = make_scene(family, WorldConfig(), rng, obstacles=6)
+        poses = rng.uniform(-3.9, 3.9, size=(40, 3))
+        poses[:3, :2] = scene.boxes[-1, :2]  # inside a box and on its edge
+        poses[3, :2] = scene.boxes[-1, :2] + [scene.boxes[-1, 2], 0.0]
+        angles = torch.tensor(poses[:, 2:3] + np.linspace(0, 2 * np.pi, 97, endpoint=False)[None], dtype=torch.float32)
+        angles[1::2] = angles[1::2].flip(-1)  # fans whose angles are not in ascending order
+        origins = torch.tensor(poses[:, :2], dtype=torch.float32)
+        for max_range in (2.0, 8.0):
+            t, index = raycast(scene.batch, origins[None], angles[None], max_range)
+            singles = origins[:, None].expand(-1, angles.shape[1], -1).reshape(1, -1, 2)
+            t1, index1 = raycast(scene.batch, singles, angles.reshape(1, -1), max_range)
+            assert torch.equal(t.reshape(1, -1), t1) and torch.equal(index.reshape(1, -1), index1)
+            assert (index1 >= 0).any() and ((index1 == -1).any() or max_range == 8.0)

@@ -1,7 +1,7 @@
 """The procedural 2-D world: scenes, geometry, sensors, tasks and their experts, the robot.
 
 - ``scene``: layouts and obstacles as primitives; ``scene_json`` their file format;
-- ``geometry``: THE ray cast and signed distance (batched torch), clearance along a path;
+- ``geometry``: THE ray cast and signed distance (batched), clearance along a path;
 - ``sensors``: LiDAR scans and depth rendering;
 - ``kinematics``: THE unicycle rollout (batched, differentiable) and angle arithmetic;
 - ``execution``: THE rule for which steps of a plan a robot executes, and where it stops;

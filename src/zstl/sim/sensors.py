@@ -67,14 +67,13 @@ def lidar_scans(scene: Scene, poses: np.ndarray, num_rays: int, max_range: float
     """
     poses, inverse = np.unique(np.asarray(poses, dtype=np.float64), axis=0, return_inverse=True)
     angles = poses[:, 2:3] + lidar_angles(num_rays)[None, :]  # (U, R), U unique poses
-    origins = np.ascontiguousarray(np.broadcast_to(poses[:, None, :2], angles.shape + (2,)))
     ranges, _ = raycast(
         scene.batch,
-        torch.as_tensor(origins.reshape(1, -1, 2), dtype=torch.float32),
-        torch.as_tensor(angles.reshape(1, -1), dtype=torch.float32),
+        torch.as_tensor(poses[None, :, :2], dtype=torch.float32),
+        torch.as_tensor(angles[None], dtype=torch.float32),
         max_range,
-    )
-    scans = normalize_ranges(ranges.reshape(angles.shape).numpy(), max_range).astype(np.float32)
+    )  # one fan of R rays from each pose
+    scans = normalize_ranges(ranges[0].numpy(), max_range).astype(np.float32)
     return scans[inverse.reshape(-1)]
 
 
@@ -85,15 +84,14 @@ def depth_image(scene: Scene, pose: np.ndarray, cam: CameraConfig) -> np.ndarray
     offsets = (size / 2 - np.arange(size) - 0.5) / focal  # (W,) tan of the column angle, left positive
     alpha = np.arctan(offsets)
     angles = pose[2] + alpha
-    origins = np.tile(np.asarray(pose[:2], dtype=np.float64), (size, 1))
     far = cam.max_depth / np.cos(alpha).min()  # slant range that reaches max_depth at the image edge
     t, index = raycast(
         scene.batch,
-        torch.as_tensor(origins[None], dtype=torch.float32),
-        torch.as_tensor(angles[None], dtype=torch.float32),
+        torch.as_tensor(np.asarray(pose[:2], dtype=np.float64)[None, None], dtype=torch.float32),
+        torch.as_tensor(angles[None, None], dtype=torch.float32),
         float(far),
-    )
-    t, index = t[0].numpy().astype(np.float64), index[0].numpy()
+    )  # one fan of W rays from the camera
+    t, index = t[0, 0].numpy().astype(np.float64), index[0, 0].numpy()
     z_hit = t * np.cos(alpha)  # (W,) forward depth of the hit face
     heights = scene.heights(cam.wall_height, cam.box_height, cam.cylinder_height)
     top = np.where(index >= 0, heights[np.clip(index, 0, None)], 0.0)  # (W,)
