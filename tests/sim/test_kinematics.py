@@ -67,3 +67,13 @@ def test_wrap_angle_agrees_across_libraries_and_keeps_the_type():
     np.testing.assert_allclose(tensor.numpy(), expected, rtol=0, atol=1e-12)
     assert all(wrap_angle(float(a)) == e for a, e in zip(angles, expected))  # floats: math's own bits
     assert math.isclose(wrap_angle(2 * math.pi + 0.5), 0.5) and math.isclose(wrap_angle(0.5 - 2 * math.pi), 0.5)
+
+
+def test_step_is_the_one_step_rollout_bit_for_bit():
+    from zstl.sim.kinematics import step
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        pose, action = rng.uniform(-4, 4, 3), rng.uniform(-1, 1, 3)
+        expected = rollout(torch.tensor(action[None]), torch.tensor(pose), dt=0.1, v_max=1.0, w_max=math.pi / 2)[-1].numpy()
+        assert np.array_equal(step(pose, action, dt=0.1, v_max=1.0, w_max=math.pi / 2), expected)

@@ -70,6 +70,21 @@ def rollout(
     return torch.stack([x, y, theta], dim=-1)
 
 
+def step(pose: np.ndarray, action: np.ndarray, *, dt: float, v_max: float, w_max: float) -> np.ndarray:
+    """The pose (3,) float64 one command ``action`` (3,) takes ``pose`` (3,) to: ``rollout`` of one step.
+
+    For controllers that choose each command from the pose the last one reached. With one
+    step, each cumulative sum of ``rollout`` is its single term, so this is its arithmetic
+    in floats, with torch's cosine and sine, bit for bit, without the per-call cost of
+    a batched rollout.
+    """
+    heading = torch.tensor([pose[2]], dtype=torch.float64)
+    cos, sin = float(torch.cos(heading)), float(torch.sin(heading))
+    v = float(action[0]) * (v_max * dt)
+    w = float(action[2]) * (w_max * dt)
+    return np.array([float(pose[0]) + v * cos, float(pose[1]) + v * sin, float(pose[2]) + w])
+
+
 def execute(commands: Tensor, start: Tensor, world: WorldConfig, mask: Tensor | None = None) -> Tensor:
     """Execute a plan as the robot does: its commands clamped to [-1, 1], then ``rollout``.
 

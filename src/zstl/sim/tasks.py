@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from zstl.config import WorldConfig
-from zstl.sim.kinematics import rollout, wrap_angle
+from zstl.sim.kinematics import rollout, step, wrap_angle
 from zstl.sim.geometry import collision_free, path_clearance, raycast, sdf
 from zstl.sim.scene import Scene
 
@@ -56,7 +56,7 @@ def _t(x: np.ndarray) -> torch.Tensor:
 
 
 def expert_poses(actions: np.ndarray, start: np.ndarray, cfg: WorldConfig) -> np.ndarray:
-    """(T + 1, 3) poses of ``actions`` (T, 3) from ``start``, by the shared rollout."""
+    """(..., T + 1, 3) poses of ``actions`` (..., T, 3) from ``start`` (..., 3), by the shared rollout."""
     return rollout(_t(actions), _t(start), dt=cfg.dt, v_max=cfg.v_max, w_max=cfg.w_max).numpy()
 
 
@@ -65,10 +65,12 @@ def clearance(scene: Scene, poses: np.ndarray, substeps: int) -> float:
     return float(path_clearance(_t(poses)[None].float(), scene.batch, substeps)[0])
 
 
-def is_clear(scene: Scene, poses: np.ndarray, cfg: WorldConfig) -> bool:
-    """The path of ``poses`` (T + 1, 3) keeps ``CLEARANCE_SLACK`` beyond the robot radius."""
+def is_clear(scene: Scene, poses: np.ndarray, cfg: WorldConfig) -> bool | np.ndarray:
+    """Whether the path of ``poses`` (T + 1, 3) keeps ``CLEARANCE_SLACK`` beyond the robot radius;
+    for paths (N, T + 1, 3), an (N,) bool array."""
     distance = path_clearance(_t(poses)[None].float(), scene.batch, cfg.collision_substeps)
-    return bool(collision_free(distance, cfg.robot_radius + CLEARANCE_SLACK)[0])
+    clear = collision_free(distance, cfg.robot_radius + CLEARANCE_SLACK)[0]
+    return bool(clear) if poses.ndim == 2 else clear.numpy()
 
 
 def constant_steps(amount: float, per_step: float, sign: float, channel: int) -> np.ndarray:
@@ -118,13 +120,13 @@ def _closest_arc(path: np.ndarray, arc: np.ndarray, xy: np.ndarray) -> float:
 def track_path(path: np.ndarray, start: np.ndarray, cfg: WorldConfig, speed: float = PATH_SPEED) -> np.ndarray:
     """Pure-pursuit commands (T, 3) that follow ``path`` (M, 2) and stop at its end.
 
-    Each step is integrated with the shared ``rollout`` so the controller sees the
-    same poses that the dataset stores.
+    Each step is integrated by ``kinematics.step``, the shared rollout of one step, so the
+    controller sees the poses of the commands it gave.
     """
     arc = _arc_lengths(path)
     pose = np.asarray(start, dtype=np.float64)
     actions = []
-    step = cfg.v_max * cfg.dt
+    step_length = cfg.v_max * cfg.dt
     for _ in range(cfg.horizon):
         s = _closest_arc(path, arc, pose[:2])
         remaining = arc[-1] - s
@@ -134,26 +136,45 @@ def track_path(path: np.ndarray, start: np.ndarray, cfg: WorldConfig, speed: flo
         alpha = math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2]
         alpha = wrap_angle(alpha)
         v = speed * max(math.cos(alpha), 0.0) ** 2
-        v = min(v, remaining / step)  # do not overshoot the end of the path
+        v = min(v, remaining / step_length)  # do not overshoot the end of the path
         dist = max(np.hypot(*(target - pose[:2])), 1e-6)
         omega = 2.0 * math.sin(alpha) / dist * max(v * cfg.v_max, 0.15)  # curvature * speed, rad/s
         a = np.array([v, 0.0, float(np.clip(omega / cfg.w_max, -1.0, 1.0))])
         actions.append(a)
-        pose = expert_poses(a[None], pose, cfg)[-1]
+        pose = step(pose, a, dt=cfg.dt, v_max=cfg.v_max, w_max=cfg.w_max)
     return np.asarray(actions).reshape(-1, 3)
 
 
 # ----- start poses --------------------------------------------------------------------
 
 
+FREE_POSE_TRIES = 100
+FREE_POSE_BATCH = 8  # tries drawn, then measured in one ``sdf`` call
+
+
+def _draw_free_pose(scene: Scene, cells: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One try of ``random_free_pose``: a pose (3,) anywhere in a free cell."""
+    row, col = cells[rng.integers(len(cells))]
+    xy = scene.cell_center(row, col) + rng.uniform(-0.45, 0.45, size=2) * scene.cell_size
+    return np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
+
+
 def random_free_pose(scene: Scene, cfg: WorldConfig, rng: np.random.Generator, clearance: float = 0.1) -> np.ndarray:
-    """A pose with the robot disc clear of everything, anywhere in a free cell."""
+    """The first of up to ``FREE_POSE_TRIES`` poses anywhere in a free cell with the robot disc clear of everything.
+
+    Tries are drawn and measured a batch at a time; the generator is then left where
+    drawing the tries one by one, up to the accepted one, leaves it.
+    """
     cells = np.argwhere(scene.free)
-    for _ in range(100):
-        row, col = cells[rng.integers(len(cells))]
-        xy = scene.cell_center(row, col) + rng.uniform(-0.45, 0.45, size=2) * scene.cell_size
-        pose = np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
-        if float(sdf(scene.batch, _t(xy[None, None]).float())) >= cfg.robot_radius + clearance:
+    for first in range(0, FREE_POSE_TRIES, FREE_POSE_BATCH):
+        state = rng.bit_generator.state
+        poses = np.stack([_draw_free_pose(scene, cells, rng) for _ in range(min(FREE_POSE_BATCH, FREE_POSE_TRIES - first))])
+        distance = sdf(scene.batch, _t(poses[None, :, :2]).float())[0].double()  # (N,) compared in float64
+        accepted = torch.nonzero(distance >= cfg.robot_radius + clearance)
+        if len(accepted):
+            rng.bit_generator.state = state
+            for _ in range(int(accepted[0, 0]) + 1):
+                pose = _draw_free_pose(scene, cells, rng)
             return pose
     raise Infeasible("no free start pose")
 
@@ -340,9 +361,9 @@ def approach_path(scene: Scene, start: np.ndarray, cfg: WorldConfig, rng: np.ran
     """
     tries = [(rng.uniform(0.4, 0.9), rng.uniform(-0.5, 0.5)) for _ in range(3)]
     tries += [(rng.uniform(0.3, 0.8), 0.0), (0.3, 0.0), (0.1, 0.0)]
-    for speed, turn in tries:
-        back = np.tile([-speed, 0.0, turn], (cfg.horizon, 1))
-        poses = expert_poses(back, start, cfg)[::-1].copy()  # chronological, ending at start
-        if is_clear(scene, poses, cfg):
-            return poses
+    back = np.stack([np.tile([-speed, 0.0, turn], (cfg.horizon, 1)) for speed, turn in tries])  # (N, T, 3)
+    poses = np.ascontiguousarray(expert_poses(back, np.tile(start, (len(tries), 1)), cfg)[:, ::-1])  # chronological, ending at start
+    clear = np.flatnonzero(is_clear(scene, poses, cfg))
+    if len(clear):
+        return poses[clear[0]].copy()
     return np.tile(start, (cfg.horizon + 1, 1))
