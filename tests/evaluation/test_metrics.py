@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from zstl.evaluation import metrics
+from zstl.evaluation import metrics, stats
 from zstl.sim.kinematics import rollout
 from zstl.training.losses import gaussian_nll
 from zstl.sim.geometry import SceneBatch, path_clearance
@@ -187,5 +187,17 @@ def test_summarize_turns_rates_into_percentages() -> None:
     result = metrics.summarize(
         {"fpe_cm": np.array([1.0, 3.0, 20.0]), "success": np.array([1.0, 1.0, 0.0])}, rates=("success",)
     )
-    assert result == {"n": 3, "fpe_cm": 8.0, "success_pct": pytest.approx(200 / 3), "fpe_cm_median": 3.0}
+    assert result == {
+        "n": 3, "fpe_cm": 8.0, "success_pct": pytest.approx(200 / 3), "success_pct_ci95": list(stats.wilson_interval(2, 3)),
+        "fpe_cm_median": 3.0,
+    }  # fmt: skip
     assert metrics.summarize({"fpe_cm": np.zeros(0)}, rates=()) == {"n": 0}
+
+
+def test_summarize_gives_a_fractional_rate_a_bootstrap_interval_and_refuses_a_fraction_as_0_1() -> None:
+    coverage = np.array([0.25, 0.5, 1.0, 0.75, 0.0, 1.0])
+    result = metrics.summarize({"within_1sigma": coverage}, rates=("within_1sigma",), fractional=("within_1sigma",))
+    assert result["within_1sigma_pct"] == pytest.approx(100 * coverage.mean())
+    assert result["within_1sigma_pct_ci95"] == list(stats.bootstrap_interval(coverage))
+    with pytest.raises(ValueError, match="0/1"):
+        metrics.summarize({"within_1sigma": coverage}, rates=("within_1sigma",))

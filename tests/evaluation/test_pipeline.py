@@ -56,7 +56,14 @@ def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
     filtered = tables["safety"]
     assert set(filtered["open_loop"]) == {"test"} and set(filtered["closed_loop"]) == {"test", "zs_instructions", "zs_layouts"}
     for row in (filtered["open_loop"]["test"], *filtered["closed_loop"].values()):
-        assert row.keys() == {"pose_success", "collision_free", "fallback"}
+        assert row.keys() == {name + ci for name in ("pose_success", "collision_free", "fallback") for ci in ("", "_ci95")}
+    overall = summary["trajectory"]["model"]["test"]["overall"]
+    for name in ("pose_success", "success", "collision_free", "stop_on_time", "stopped"):  # each rate's interval beside it
+        low, high = tables["open_loop"]["test"][f"{name}_ci95"]
+        assert [low, high] == overall[f"{name}_pct_ci95"] and low <= tables["open_loop"]["test"][name] <= high
+    assert "fpe_cm_ci95" not in tables["open_loop"]["test"]
+    for results in summary["trajectory"]["model"]["test"]["per_category"].values():
+        assert results["pose_success_pct_ci95"][0] <= results["pose_success_pct"] <= results["pose_success_pct_ci95"][1]
     assert not (evaluated["eval"] / "latency.json").exists()  # timing: outside everything DVC hashes
     timings = json.loads(evaluated["timings"].read_text())
     latency = timings["latency"]
@@ -90,7 +97,9 @@ def test_evaluate_reports_the_future_protocol_side_by_side(
     assert set(summary["trajectory"]) == {*rows, *(f"{r}_masked" for r in rows), "model_safety", "model_oracle"}
     future = json.loads((tmp_path / "eval" / "tables.json").read_text())["reference"]["future_model"]
     assert {"pose_success", "success", "fpe_cm", "collision_free", "stop_on_time"} <= future["test"].keys()
-    assert future["test_masked"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"}
+    assert future["test_masked"].keys() == {"pose_success", "success", "fpe_cm", "collision_free"} | {
+        f"{name}_ci95" for name in ("pose_success", "success", "collision_free")
+    }
     with pytest.raises(UserError, match="expected future"):
         evaluate_stage.run(**inputs, trajectory=tiny_models["trajectory"], future_trajectory=tiny_models["trajectory"], **outputs)
 
@@ -103,6 +112,7 @@ def test_evaluate_logs_its_headline_datasets_and_summary_to_mlflow(evaluated: di
     assert run.data.metrics["eval/test.pose_success"] == trajectory["test"]["pose_success"]
     assert run.data.metrics["eval/safety.collision_free"] == _metrics(evaluated, "safety.json")["safety"]["collision_free"]
     assert "eval/open_loop.zs_layouts.pose_success" in run.data.metrics  # the tables, on the stage run
+    assert not any(name.endswith("_ci95") for name in run.data.metrics)  # intervals: in summary.json only
     assert {d.dataset.name for d in run.inputs.dataset_inputs} == {"val", "test", "zs_instructions", "zs_layouts"}
     assert "summary.json" in {a.path for a in client.list_artifacts(run.info.run_id)}
     pipeline = client.get_run(run.data.tags[tracking.PARENT_TAG])

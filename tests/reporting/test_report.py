@@ -8,7 +8,8 @@ from typing import Any
 import pytest
 
 from eval_fixtures import evaluated, tiny_models  # noqa: F401  (fixtures)
-from zstl.reporting import report
+from zstl.evaluation import metrics
+from zstl.reporting import report, report_tables
 
 
 @pytest.fixture(scope="module")
@@ -38,3 +39,26 @@ def test_report_compares_with_the_paper_and_links_every_figure(summary: dict[str
 def test_report_says_why_closed_loop_did_not_run(summary: dict[str, Any]) -> None:
     summary = {**summary, "closed_loop": {}, "meta": {**summary["meta"], "closed_loop_note": "evaluate.closed_loop_samples is 0"}}
     assert "Not run: evaluate.closed_loop_samples is 0." in report.report_markdown(summary, {})
+
+
+def _shown(results: dict[str, Any], key: str) -> str:
+    low, high = results[f"{key}_ci95"]
+    return f"| {results[key]:.1f} [{low:.1f}, {high:.1f}] |"
+
+
+def test_report_shows_each_rate_with_its_interval(summary: dict[str, Any]) -> None:
+    markdown = report.report_markdown(summary, {})
+    test = summary["trajectory"]["model"]["test"]
+    for key in ("pose_success_pct", "success_pct", "collision_free_pct", "stop_on_time_pct", "stopped_pct", "within_1sigma_pct"):
+        assert _shown(test["overall"], key) in markdown
+    for results in test["per_category"].values():  # the per-category tables too
+        assert _shown(results, "pose_success_pct") in markdown
+    assert "Wilson score interval" in markdown
+
+
+def test_a_rate_without_an_interval_is_a_plain_number() -> None:
+    assert report_tables.CI95 == metrics.CI95  # the key evaluate writes is the key the report reads
+    rate = report_tables.metric({"success_pct": 65.45, "success_pct_ci95": [61.64, 69.24]}, "success_pct")
+    assert report_tables.cell(rate) == "65.5 [61.6, 69.2]"
+    assert report_tables.metric({"success_pct": 65.45}, "success_pct") == 65.45
+    assert report_tables.cell(report_tables.metric({}, "success_pct")) == "-"

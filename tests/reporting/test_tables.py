@@ -17,3 +17,11 @@ def test_per_category_table_is_long_format_over_the_rows_present() -> None:
     ]
     both = tables.per_category_table({**trajectory, "blind": {"test": {"per_category": per_category}}})
     assert both["policy"].tolist() == ["model", "model", "blind", "blind"]
+
+
+def test_per_category_table_gives_each_interval_its_two_ends() -> None:
+    metrics = dict(n=4, pose_success_pct=50.0, success_pct=25.0, collision_free_pct=100.0, fpe_cm=3.0)
+    metrics |= dict(heading_error_deg=2.0, mpe_cm=1.0, nll=-1.0, pose_success_pct_ci95=[15.0, 85.0])
+    table = tables.per_category_table({"model": {"test": {"per_category": {"forward": metrics}}}})
+    assert table[["pose_success_pct_ci95_low", "pose_success_pct_ci95_high"]].values.tolist() == [[15.0, 85.0]]
+    assert "success_pct_ci95_low" not in table.columns

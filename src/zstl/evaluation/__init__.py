@@ -12,6 +12,10 @@
   ``outputs``: its files, its MLflow logging and the planner's registration.
 - ``summary``: the compact tables of ``metrics/*.json``.
 - ``metrics``: the per-sample errors, rates, recall@K and calibration.
+- ``stats``: the sampling uncertainty of rates: Wilson and bootstrap 95% intervals, and the
+  paired comparison of two configurations on the same samples (bootstrap difference, exact
+  McNemar test). Pure numpy, here because evaluation is its lowest user: the report only
+  shows the intervals that evaluate writes into ``summary.json``.
 
 May import every layer below it: core, schema, config, tracking, sim, data, models,
 training, reporting and inference.

@@ -182,7 +182,7 @@ def evaluate_closed_loop(
         if guard is not None:
             per_sample.update(filtered=executed.filtered, fallback=executed.fallback)
         results[name] = aggregate(per_sample, part[keys.CATEGORY])
-        if guard is not None:
+        if guard is not None:  # one episode's replans are not independent trials: no binomial interval
             results[name][names.OVERALL]["fallback_replans_pct"] = 100.0 * executed.fallback_replans / max(executed.replans, 1)
     results[names.MODEL_OPEN_LOOP] = aggregate(
         {k: v[rows] for k, v in open_loop.per_sample.items()}, part[keys.CATEGORY]

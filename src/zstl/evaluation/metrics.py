@@ -15,7 +15,8 @@ Trajectory metrics are per sample, so that they can be grouped by category:
   fraction of true velocities inside the 1-sigma and 2-sigma intervals;
 * stopping: the distance and turn executed after the expert's last step (*overshoot*);
   the stop step and whether the last steps stand still are ``sim.execution.stop_steps``
-  and ``sim.execution.stopped``, the rule a robot executes by.
+  and ``sim.execution.stopped``, the rule a robot executes by;
+* beside every rate, its 95% interval over the samples (``stats``).
 
 Retrieval metrics take a similarity matrix and a boolean matrix of positives, so
 the same code serves sample-level and category-level retrieval in both directions.
@@ -23,17 +24,19 @@ the same code serves sample-level and category-level retrieval in both direction
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from zstl.evaluation import stats
 from zstl.sim.execution import VELOCITY_CHANNELS
 from zstl.sim.kinematics import wrap_angle
 from zstl.training.losses import gaussian_nll
 
 RECALL_KS = (1, 5, 10)
+CI95 = "_ci95"  # suffix of a rate's 95% interval: ``pose_success_pct_ci95``
 MEDIANS = ("fpe_cm", "heading_error_deg", "overshoot_cm", "overshoot_deg", "stop_error_steps")
 
 
@@ -196,20 +199,32 @@ def latency_ms(seconds: Sequence[float]) -> dict[str, float]:
     return {"p50_ms": float(np.percentile(ms, 50)), "p95_ms": float(np.percentile(ms, 95)), "mean_ms": float(ms.mean())}
 
 
-def summarize(per_sample: Mapping[str, np.ndarray], rates: Sequence[str]) -> dict[str, float]:
-    """Means of per-sample metrics; the 0/1 or fractional ``rates`` become ``<name>_pct``.
+def rate_interval(values: np.ndarray, fractional: bool) -> list[float] | None:
+    """95% interval in percent of a rate over per-sample values (N,): Wilson for 0/1 outcomes, the
+    seeded bootstrap over samples for a fraction per sample; None for no samples."""
+    interval = stats.bootstrap_interval(values) if fractional else stats.binary_interval(values)
+    return None if interval is None else list(interval)
+
+
+def summarize(
+    per_sample: Mapping[str, np.ndarray], rates: Sequence[str], fractional: Sequence[str] = ()
+) -> dict[str, Any]:
+    """Means of per-sample metrics; the 0/1 or fractional ``rates`` become ``<name>_pct``, each with
+    its 95% interval ``<name>_pct_ci95`` (``[low, high]``, percent): Wilson for a 0/1 rate, the
+    bootstrap over samples for a rate named in ``fractional`` (a fraction per sample).
 
     Also the sample count ``n`` (alone when it is 0) and the medians (``<name>_median``) of
     the final position and heading errors, the overshoot and the stop error.
     """
     n = len(next(iter(per_sample.values())))
-    out: dict[str, float] = {"n": n}
+    out: dict[str, Any] = {"n": n}
     if n == 0:
         return out
     for name, values in per_sample.items():
         values = np.asarray(values, dtype=np.float64)
         if name in rates:
             out[f"{name}_pct"] = float(100.0 * values.mean())
+            out[f"{name}_pct{CI95}"] = rate_interval(values, name in fractional)
         else:
             out[name] = float(values.mean())
     for name in MEDIANS:

@@ -40,9 +40,11 @@ def _phase_metrics(phases: Phases) -> dict[str, float]:
 
 
 def log_run(run: tracking.Run, evaluated: Evaluated, phases: Phases, summary_json: bytes) -> None:
-    """The stage run's headline metrics (on the pipeline run too), tables' metrics, timing and ``summary.json``."""
+    """The stage run's headline metrics (on the pipeline run too), tables' numbers (not their
+    intervals), timing and ``summary.json``."""
     run.log_headline({k: v for content in evaluated.headline.values() for k, v in tracking.flatten(content).items()})
-    run.log_metrics(tracking.flatten(evaluated.tables), step=0)
+    numbers = {k: v for k, v in tracking.flatten(evaluated.tables).items() if isinstance(v, (int, float))}
+    run.log_metrics(numbers, step=0)  # the intervals are lists: summary.json, logged below, holds them
     run.log_metrics({**{f"latency/{k}": v for k, v in evaluated.latency.items()}, **_phase_metrics(phases)}, step=0)
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / SUMMARY).write_bytes(summary_json)

@@ -1,6 +1,7 @@
 """The headline metrics files (what ``dvc metrics show`` and ``dvc exp show`` list) and the
 aggregate tables, from evaluate's summary, with short namespaced names (``test.pose_success``,
-percentages).
+percentages). The tables hold each rate's 95% interval beside it (``test.pose_success_ci95``, a
+``[low, high]`` list, which ``dvc metrics show`` leaves out); the headline files hold none.
 
 Everything else, per category, detailed metrics and timing included, stays in ``eval/``.
 """
@@ -13,6 +14,7 @@ from typing import Any
 from zstl.schema import names
 from zstl.config import Params
 from zstl.core.errors import UserError
+from zstl.evaluation.metrics import CI95
 
 # Summary metric -> its short name in the tables and headline files (rates are percentages).
 SHORT = {
@@ -37,7 +39,11 @@ ZERO_SHOT = (names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)
 
 
 def _short(metrics: dict[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
-    return {SHORT[k]: metrics[k] for k in keys if k in metrics}
+    """``keys`` of ``metrics`` under their short names, each rate's 95% interval beside it
+    (``pose_success_ci95: [low, high]``)."""
+    short = {SHORT[k]: metrics[k] for k in keys if k in metrics}
+    short.update({f"{SHORT[k]}{CI95}": metrics[f"{k}{CI95}"] for k in keys if f"{k}{CI95}" in metrics})
+    return short
 
 
 def _overall(trajectory: dict[str, Any], row: str, split: str, part: str = names.OVERALL) -> dict[str, Any]:

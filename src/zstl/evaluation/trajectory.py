@@ -45,6 +45,7 @@ RATES = (
     "collision_free", "success", "pose_success", "within_1sigma", "within_2sigma", "filtered", "fallback",
     "stop_on_time", "stopped",
 )  # fmt: skip
+FRACTIONAL = ("within_1sigma", "within_2sigma")  # a fraction of each plan's steps, not 0/1: bootstrap intervals
 
 
 def plan_open_loop(policy: Policy, data: Mapping[str, Any], lidar_context: str, batch_size: int) -> Plan:
@@ -178,11 +179,12 @@ def score_masked(
 
 
 def aggregate(per_sample: Mapping[str, np.ndarray], categories: np.ndarray) -> dict[str, Any]:
-    """Overall, word-determined, perception-dependent and per-category means of per-sample metrics."""
+    """Overall, word-determined, perception-dependent and per-category means of per-sample metrics,
+    each rate with its 95% interval (``metrics.summarize``)."""
     categories = np.asarray(categories)
 
     def rows(selected: np.ndarray) -> dict[str, float]:
-        return metrics.summarize({k: np.asarray(v)[selected] for k, v in per_sample.items()}, RATES)
+        return metrics.summarize({k: np.asarray(v)[selected] for k, v in per_sample.items()}, RATES, FRACTIONAL)
 
     return {
         names.OVERALL: rows(np.ones(len(categories), dtype=bool)),

@@ -6,7 +6,8 @@ protocols side by side, every set's open-loop metrics, the closed loop, the
 calibration of the predicted sigma, the embedding mode, and every figure. It holds no
 timing (latency is in MLflow and ``logs/timings/evaluate.json``), so the same inputs give
 the same bytes.
-It is drawn from ``summary.json`` only; the figures are ``reporting.plots``'. The tables and
+It is drawn from ``summary.json`` only, each rate with the 95% interval that evaluate gave it; the
+figures are ``reporting.plots``'. The tables and
 row names are ``report_tables``', the safety and embedding sections their own modules'.
 """
 
@@ -16,7 +17,7 @@ from typing import Any, Mapping
 
 from zstl.reporting.report_embedding import embedding_section
 from zstl.reporting.report_safety import safety_section
-from zstl.reporting.report_tables import metric_rows, ordered_rows, row_label, table
+from zstl.reporting.report_tables import metric, metric_rows, ordered_rows, row_label, table
 from zstl.schema.names import (
     BLIND,
     EXPERT,
@@ -36,6 +37,11 @@ PAPER = {"fpe_cm": 9.97, "collision_free_pct": 65.9, "success_pct": 59.2}
 PROTOCOL_KEYS = ("fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct")
 PROTOCOL_NAMES = ("FPE cm", "collision-free %", "success %", "pose success %")
 EXPECTED_COVERAGE = {"within_1sigma_pct": 68.3, "within_2sigma_pct": 95.4}
+INTERVALS_NOTE = (
+    "A rate's 95% interval over the samples is in brackets: the Wilson score interval for a 0/1 rate, "
+    "the bootstrap over samples for the sigma coverage. It shows the sampling error of the set, not the "
+    "spread between trainings."
+)
 STOP_COLUMNS = (
     ("n", "n"),
     ("stop_on_time_pct", "stop within tolerance %"),
@@ -55,7 +61,7 @@ def _headline(summary: Mapping[str, Any]) -> list[str]:
     for name, sets in ordered_rows(trajectory):
         o = sets[TEST][OVERALL]
         rows.append(
-            [row_label(name, meta), o["fpe_cm"], o["collision_free_pct"], o["success_pct"], o.get("pose_success_pct"), o.get("heading_error_deg")]
+            [row_label(name, meta), o["fpe_cm"], *(metric(o, k) for k in ("collision_free_pct", "success_pct", "pose_success_pct")), o.get("heading_error_deg")]
         )
     model = trajectory[MODEL][TEST][OVERALL]
     checks = [
@@ -74,6 +80,8 @@ def _headline(summary: Mapping[str, Any]) -> list[str]:
         table(["", "mean FPE (cm)", "collision-free (%)", "success (%)", "pose success (%)", "heading error (deg)"], rows),
         "",
         f"Targets (at least the paper's numbers, with the history protocol): {verdict}.",
+        "",
+        INTERVALS_NOTE,
         "",
         f"Success is the paper's: final position error below {meta['success_threshold_cm']:g} cm, whatever the "
         f"heading. Pose success also needs the final heading within {meta.get('heading_threshold_deg', 10.0):g} "
@@ -94,10 +102,10 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
                     c,
                     model[c]["fpe_cm"],
                     blind[c]["fpe_cm"],
-                    model[c]["pose_success_pct"],
-                    blind[c]["pose_success_pct"],
-                    model[c]["success_pct"],
-                    blind[c]["success_pct"],
+                    metric(model[c], "pose_success_pct"),
+                    metric(blind[c], "pose_success_pct"),
+                    metric(model[c], "success_pct"),
+                    metric(blind[c], "success_pct"),
                     "yes" if beats else "NO",
                 ]
             )
@@ -150,7 +158,7 @@ def _protocol_section(trajectory: Mapping[str, Any]) -> list[str]:
             trajectory[MODEL][split][OVERALL],
             trajectory[FUTURE_MODEL].get(split, {}).get(OVERALL, {}),
         )
-        rows.append([split, *(history.get(k) for k in PROTOCOL_KEYS), *(future.get(k) for k in PROTOCOL_KEYS)])
+        rows.append([split, *(metric(history, k) for k in PROTOCOL_KEYS), *(metric(future, k) for k in PROTOCOL_KEYS)])
     header = ["set"] + [f"{protocol} {name}" for protocol in ("history", "future") for name in PROTOCOL_NAMES]
     return [
         "## LiDAR protocol: history against future",
@@ -170,7 +178,7 @@ def _stopping_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) ->
             continue
         named[f"{row_label(row, meta)}, all"] = trajectory[row][TEST][OVERALL]
         named.update({f"{row}, {c}": m for c, m in trajectory[row][TEST][PER_CATEGORY].items()})
-    rows = [[name, *(m.get(k) for k, _ in STOP_COLUMNS)] for name, m in named.items()]
+    rows = [[name, *(metric(m, k) for k, _ in STOP_COLUMNS)] for name, m in named.items()]
     return [
         "## Stopping (test, open loop)",
         "",
@@ -195,9 +203,11 @@ def _calibration_section(trajectory: Mapping[str, Any]) -> list[str]:
     ]
     for name in (MODEL, FUTURE_MODEL):
         for split, s in trajectory.get(name, {}).items():
-            rows.append([f"{name}, {split}", s[OVERALL]["within_1sigma_pct"], s[OVERALL]["within_2sigma_pct"]])
+            rows.append([f"{name}, {split}", metric(s[OVERALL], "within_1sigma_pct"), metric(s[OVERALL], "within_2sigma_pct")])
     return [
         "## Calibration of the predicted sigma (v and omega)",
+        "",
+        "The intervals here are the percentile bootstrap over samples (each sample covers a fraction of its steps).",
         "",
         table(["", "within 1 sigma %", "within 2 sigma %"], rows),
         "",

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from zstl.reporting.report_tables import table
+from zstl.reporting.report_tables import metric, table
 from zstl.schema.names import MODEL, MODEL_ORACLE, MODEL_SAFETY, OVERALL, PER_CATEGORY, PERCEPTION, TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
 
 
 def _safety_rows(results: Mapping[str, Any], subset: str) -> list[Any]:
     """Collision-free, pose success and success without the filter, with it and with the oracle; fallback rate."""
-    get = lambda row, key: results[row][subset].get(key) if row in results else None  # noqa: E731
+    get = lambda row, key: metric(results[row][subset], key) if row in results else None  # noqa: E731
     cells = [get(r, k) for k in ("collision_free_pct", "pose_success_pct", "success_pct") for r in (MODEL, MODEL_SAFETY, MODEL_ORACLE)]
     return [*cells, get(MODEL_SAFETY, "fallback_pct")]
 

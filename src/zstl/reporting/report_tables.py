@@ -1,7 +1,12 @@
-"""The report's Markdown tables, and its result rows in the order and under the names it shows them."""
+"""The report's Markdown tables, and its result rows in the order and under the names it shows them.
+
+A rate that evaluate gave a 95% interval (``<name>_ci95`` beside ``<name>``) shows it in its
+cell, ``65.5 [61.6, 69.2]``: the rate and the interval's ends in percent, one decimal.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -9,8 +14,30 @@ import numpy as np
 from zstl.schema.names import BLIND, EXPERT, FUTURE_MODEL, MASKED_SUFFIX, MODEL, MODEL_ORACLE, MODEL_SAFETY, ROWS
 
 
+CI95 = "_ci95"  # the suffix of a rate's interval in summary.json (``evaluation.metrics.CI95``)
+
+
+@dataclass(frozen=True)
+class WithInterval:
+    """A rate in percent and its 95% interval ``(low, high)``, as one cell."""
+
+    value: float
+    interval: Sequence[float]
+
+    def __str__(self) -> str:
+        low, high = self.interval
+        return f"{self.value:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def metric(metrics: Mapping[str, Any], key: str) -> Any:
+    """``metrics[key]`` (None where absent) with its 95% interval where ``metrics`` holds one."""
+    value, interval = metrics.get(key), metrics.get(f"{key}{CI95}")
+    return value if value is None or interval is None else WithInterval(value, interval)
+
+
 def cell(value: Any, digits: int = 2) -> str:
-    """A table cell: floats to ``digits`` decimals, None and non-finite values as ``-``."""
+    """A table cell: floats to ``digits`` decimals, a rate with its interval as ``65.5 [61.6, 69.2]``,
+    None and non-finite values as ``-``."""
     if value is None or (isinstance(value, float) and not np.isfinite(value)):
         return "-"
     return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
@@ -45,10 +72,10 @@ TRAJECTORY_COLUMNS = (
 
 
 def metric_rows(named: Mapping[str, Mapping[str, float]]) -> str:
-    """One table line of ``TRAJECTORY_COLUMNS`` per named result."""
+    """One table line of ``TRAJECTORY_COLUMNS`` per named result, rates with their intervals."""
     return table(
         ["", *(c[1] for c in TRAJECTORY_COLUMNS)],
-        [[name, *(m.get(k) for k, _ in TRAJECTORY_COLUMNS)] for name, m in named.items()],
+        [[name, *(metric(m, k) for k, _ in TRAJECTORY_COLUMNS)] for name, m in named.items()],
     )
 
 

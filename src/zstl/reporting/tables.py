@@ -1,4 +1,5 @@
-"""The plot stage's per-category CSV: evaluate's per-category test metrics in long format."""
+"""The plot stage's per-category CSV: evaluate's per-category test metrics in long format, each rate's
+95% interval beside it as ``<rate>_ci95_low`` and ``<rate>_ci95_high`` (where evaluate gave one)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,19 @@ from typing import Any, Mapping, Sequence
 
 import pandas as pd
 
+from zstl.reporting.report_tables import CI95
 from zstl.schema.names import BLIND, MODEL, PER_CATEGORY, TEST
 
 PER_CATEGORY_COLUMNS = ("n", "pose_success_pct", "success_pct", "collision_free_pct", "fpe_cm", "heading_error_deg", "mpe_cm", "nll")
+
+
+def _columns(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """``PER_CATEGORY_COLUMNS`` of one result, with the ends of the intervals it holds."""
+    out = {k: metrics[k] for k in PER_CATEGORY_COLUMNS}
+    for k in PER_CATEGORY_COLUMNS:
+        if f"{k}{CI95}" in metrics:
+            out[f"{k}{CI95}_low"], out[f"{k}{CI95}_high"] = metrics[f"{k}{CI95}"]
+    return out
 
 
 def per_category_table(
@@ -22,7 +33,7 @@ def per_category_table(
     present = [row for row in rows if split in trajectory.get(row, {})]
     return pd.DataFrame(
         [
-            {"category": category, "policy": row, **{k: metrics[k] for k in PER_CATEGORY_COLUMNS}}
+            {"category": category, "policy": row, **_columns(metrics)}
             for row in present
             for category, metrics in trajectory[row][split][PER_CATEGORY].items()
         ]
