@@ -20,11 +20,18 @@ experiment from the ``summary.json`` that its evaluate run logged to MLflow (the
 and the train-trajectory time from MLflow (the sum of the per-epoch
 ``trajectory/seconds``; for ``final``, ``logs/train_trajectory.csv``). Select on the ``val`` column; the test and zero-shot
 columns are reported, not tuned on.
+
+Each row is also compared with the committed config (the workspace, ``final``) on the same test
+samples, from the model's per-sample outcomes in each experiment's ``eval/test.npz`` (read from
+DVC's cache with ``dvc.api``): the difference in test pose success in points with its paired
+bootstrap 95% interval, and the exact McNemar p-value (``zstl.evaluation.stats``). A row whose
+test samples are not the workspace's gets ``-``: a paired comparison needs the same samples.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import subprocess
 import sys
@@ -32,6 +39,10 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from zstl.evaluation import stats
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -138,6 +149,50 @@ def _summary(name: str) -> dict[str, Any] | None:
         return json.loads(Path(client.download_artifacts(run.info.run_id, "summary.json", scratch)).read_text())
 
 
+PAIRED_SET, PAIRED_METRIC = "test", "pose_success"  # what the paired columns compare
+
+
+def _outcomes(name: str, split: str = PAIRED_SET, metric: str = PAIRED_METRIC) -> tuple[np.ndarray, np.ndarray] | None:
+    """Sample ids (N,) and the model's per-sample 0/1 ``metric`` (N,) on ``split`` of experiment ``name``
+    (``workspace``: ``eval/``), or None where its ``eval/<split>.npz`` cannot be read."""
+    if name == "workspace":
+        path = REPO / "eval" / f"{split}.npz"
+        if not path.is_file():
+            return None
+        data = path.read_bytes()
+    else:
+        import dvc.api
+
+        try:
+            with dvc.api.open(f"eval/{split}.npz", repo=str(REPO), rev=name, mode="rb") as f:
+                data = f.read()
+        except Exception as error:  # a missing experiment, output or cache entry: no paired columns
+            print(f"{name}: no eval/{split}.npz ({type(error).__name__}: {error})", file=sys.stderr)
+            return None
+    with np.load(io.BytesIO(data)) as npz:
+        return npz["sample_id"].astype(str), npz[metric].astype(np.float64)
+
+
+def paired_cells(row: tuple[np.ndarray, np.ndarray] | None, reference: tuple[np.ndarray, np.ndarray] | None) -> list[str]:
+    """The row's rate minus the reference's on the same samples, ``+3.0 [-3.6, +9.7]`` points, and the
+    McNemar p-value; ``-`` for both where either is missing or their samples differ."""
+    if row is None or reference is None:
+        return ["-", "-"]
+    (row_ids, row_outcomes), (ref_ids, ref_outcomes) = row, reference
+    if len(set(row_ids)) != len(row_ids) or sorted(row_ids) != sorted(ref_ids):
+        return ["-", "-"]
+    a, b = row_outcomes[np.argsort(row_ids)], ref_outcomes[np.argsort(ref_ids)]  # paired by sample id
+    difference = stats.paired_bootstrap(a, b)
+    p = stats.mcnemar_exact(a, b)
+    return [
+        f"{difference.difference_pts:+.1f} [{difference.low_pts:+.1f}, {difference.high_pts:+.1f}]",
+        "<0.001" if p < 0.001 else f"{p:.3f}",
+    ]
+
+
+PAIRED_HEADER = (f"{PAIRED_SET} pose vs final, pts [95%]", "McNemar p")
+
+
 def _csv_train_seconds() -> float:
     with open(REPO / "logs" / "train_trajectory.csv") as f:
         return sum(float(r["seconds"]) for r in csv.DictReader(f))
@@ -164,11 +219,12 @@ HEADER = (
     "zs_instructions pose %",
     "zs_layouts pose %",
     "train-trajectory s",
+    *PAIRED_HEADER,
 )
 
 
 def table() -> str:
-    done = _succeeded()
+    done, reference = _succeeded(), _outcomes("workspace")
     lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
     for row in ROWS:
         name = "workspace" if row == "final" else _name(row)
@@ -198,6 +254,7 @@ def table() -> str:
             metrics["zs_instructions"]["pose_success_pct"],
             metrics["zs_layouts"]["pose_success_pct"],
             seconds,
+            *(["(reference)", "-"] if row == "final" else paired_cells(_outcomes(name), reference)),
         ]
         lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     return "\n".join(lines)
@@ -215,13 +272,15 @@ STOP_HEADER = (
     "closed loop pose % / executed steps",
     "zs_instructions pose %",
     "train-trajectory s",
+    *PAIRED_HEADER,
 )
 
 
 def stop_table() -> str:
     """The stopping rows: the model open loop with no length given, beside the paper's masked
-    protocol of the same run, and closed loop on test."""
-    done = _succeeded()
+    protocol of the same run, and closed loop on test; each against the committed config (the workspace)
+    on the same test samples."""
+    done, reference = _succeeded(), _outcomes("workspace")
     lines = ["| " + " | ".join(STOP_HEADER) + " |", "|" + "---|" * len(STOP_HEADER)]
     for row in STOP_ROWS:
         name = f"stop-{row}"
@@ -242,6 +301,7 @@ def stop_table() -> str:
             f"{closed['pose_success_pct']:.1f} / {closed['executed_steps']:.1f}",
             model["zs_instructions"]["pose_success_pct"],
             _mlflow_train_seconds(name),
+            *paired_cells(_outcomes(name), reference),
         ]
         lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     return "\n".join(lines)
