@@ -203,7 +203,9 @@ stages:
       - src/zstl/evaluation
       - src/zstl/inference
       - src/zstl/models/__init__.py
+      - src/zstl/models/attention.py
       - src/zstl/models/checkpoint.py
+      - src/zstl/models/dropout.py
       - src/zstl/models/embedding.py
       - src/zstl/models/encoders.py
       - src/zstl/models/text.py
@@ -283,7 +285,9 @@ stages:
       - src/zstl/data/shards.py
       - src/zstl/inference
       - src/zstl/models/__init__.py
+      - src/zstl/models/attention.py
       - src/zstl/models/checkpoint.py
+      - src/zstl/models/dropout.py
       - src/zstl/models/embedding.py
       - src/zstl/models/encoders.py
       - src/zstl/models/text.py

@@ -27,6 +27,7 @@ from zstl.schema import keys
 from zstl.config import LidarConfig, VisionConfig
 from zstl.core.errors import UserError
 from zstl.core.inputs import load_tensors, read_bytes
+from zstl.models.dropout import Dropout
 
 RESNET_CHANNELS = 512
 RESNET_STRIDE = 32
@@ -38,7 +39,7 @@ class Projection(nn.Module):
 
     def __init__(self, in_dim: int, out_dim: int, dropout: float = 0.1) -> None:
         super().__init__()
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
         self.linear = nn.Linear(in_dim, out_dim)
 
     def forward(self, x: Tensor) -> Tensor:

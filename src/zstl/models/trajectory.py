@@ -42,6 +42,8 @@ from zstl.schema import keys
 from zstl.config import Params, TrajectoryConfig
 from zstl.sim.execution import Plan, full_length, stop_from_running
 from zstl.schema.modalities import MODALITIES, pair_modalities
+from zstl.models.attention import attend
+from zstl.models.dropout import Dropout
 from zstl.models.encoders import RESNET_STRIDE, ActionEncoder, DepthEncoder, LidarEncoder, Projection
 from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
 from zstl.models.text import TextEncoder, build_text_encoder
@@ -95,14 +97,14 @@ class DecoderLayer(nn.Module):
         super().__init__()
         self.self_attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
         self.cross_attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
-        self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.ReLU(), nn.Dropout(dropout), nn.Linear(ffn_dim, dim))
+        self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.ReLU(), Dropout(dropout), nn.Linear(ffn_dim, dim))
         self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def forward(self, tgt: Tensor, query_pos: Tensor, memory: Tensor) -> Tensor:
         q = tgt + query_pos
-        tgt = self.norms[0](tgt + self.dropout(self.self_attn(q, q, tgt, need_weights=False)[0]))
-        attended = self.cross_attn(tgt + query_pos, memory, memory, need_weights=False)[0]
+        tgt = self.norms[0](tgt + self.dropout(attend(self.self_attn, q, q, tgt)))
+        attended = attend(self.cross_attn, tgt + query_pos, memory, memory)
         tgt = self.norms[1](tgt + self.dropout(attended))
         return self.norms[2](tgt + self.dropout(self.ffn(tgt)))
 
@@ -216,7 +218,7 @@ class LSTMDecoder(nn.Module):
         self.attend = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
         self.inp = nn.Linear(dim + 3, dim)
         self.lstm = nn.LSTM(dim, dim, num_layers=layers, batch_first=True, dropout=dropout if layers > 1 else 0.0)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
         self.head = GaussianHead(dim)
         self.running = running_head(dim, stop_head)
         self.num_steps = num_steps
