@@ -77,6 +77,7 @@ embedding:
   early_stopping_patience:
   device: auto               # auto | cpu | cuda
   num_threads:               # null: the cores this process may use
+  precision: auto            # CPU autocast: auto (bf16 with AMX / AVX-512 BF16, else fp32) | fp32 | bf16
 
 trajectory:
   dim: 256
@@ -94,7 +95,8 @@ trajectory:
   early_stopping_patience:
   device: auto
   num_threads:
-  amp: true                  # CUDA only
+  precision: auto            # CPU autocast, as in embedding
+  amp: true                  # CUDA only: float16 autocast and a gradient scaler
   freeze_vision: true        # freeze ResNet-18 (from train-embedding) and cache its feature maps once
   init_from_embedding: true  # encoders start from models/embedding
   collision_margin: 0.05     # m added to the robot radius by the soft collision loss

@@ -1,13 +1,15 @@
 """Training throughput of both stages on this machine, in samples/s (printed, not asserted).
 
-    python benchmarks/bench_train.py --params params.yaml --samples 96 --epochs 2 [--threads N]
+    python benchmarks/bench_train.py --params params.yaml --samples 96 --epochs 2 [--threads N] [--precisions fp32,bf16]
 
 Generates ``--samples`` samples with the given params into a temporary directory and
 times, with the configured models (by default MiniLM frozen and ResNet-18 at 224x224)
 and batch sizes: train-embedding, and train-trajectory with ``trajectory.freeze_vision``
-false and true. Each figure is the mean of ``--epochs`` training epochs after one
-warm-up epoch (the library's ``train_epoch``), plus a validation pass and the one-off
-caches. The projection applies the rates to the split sizes and epoch counts of params.
+false and true, each in every precision of ``--precisions`` (the stage's ``precision``
+param), in this one process. Each figure is the mean of ``--epochs`` training epochs
+after one warm-up epoch (the library's ``train_epoch``), plus a validation pass and the
+one-off caches; the ratio is each precision's training samples/s over the first's. The
+projection applies the rates to the split sizes and epoch counts of params.
 
 Two threads on two cores are only faster than one while nothing else runs: intra-op
 threads then wait for each other at every operator. The load average is printed at
@@ -61,6 +63,7 @@ def bench_stage(name: str, params: Params, data: SplitData, epochs: int) -> dict
     loader = BatchLoader(data, cfg.batch_size, shuffle=True, seed=params.seed)
     objective = build_embedding_objective(params) if kind == "embedding" else build_trajectory_objective(params)
     trainer = build_trainer(model, cfg, len(loader), ctx, amp=kind == "trajectory" and cfg.amp)
+    figures["precision"] = trainer.precision
     rates = []
     for epoch in range(epochs + 1):  # the first epoch warms up the kernels
         loader.set_epoch(epoch)
@@ -68,6 +71,14 @@ def bench_stage(name: str, params: Params, data: SplitData, epochs: int) -> dict
     val_loader = BatchLoader(data, cfg.batch_size, shuffle=False)
     _, val_s = _timed(validate, trainer, objective, val_loader)
     return {"train_per_s": sum(rates[1:]) / epochs, "val_per_s": len(data) / val_s, **figures}
+
+
+def _with_precision(params: Params, precision: str) -> Params:
+    return dataclasses.replace(
+        params,
+        embedding=dataclasses.replace(params.embedding, precision=precision),
+        trajectory=dataclasses.replace(params.trajectory, precision=precision),
+    )
 
 
 def _projection(params: Params, figures: dict[str, float], num_samples: int, epochs: int) -> float:
@@ -84,11 +95,13 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=96, help="samples to generate and train on")
     parser.add_argument("--epochs", type=int, default=2, help="timed epochs per configuration")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: the params' or all cores)")
+    parser.add_argument("--precisions", default="fp32,bf16", help="comma-separated precisions to time (auto, fp32, bf16)")
     args = parser.parse_args()
     params = load_params(args.params)
     emb = dataclasses.replace(params.embedding, num_threads=args.threads or params.embedding.num_threads)
     traj = dataclasses.replace(params.trajectory, num_threads=args.threads or params.trajectory.num_threads)
     params = dataclasses.replace(params, embedding=emb)
+    precisions = [p.strip() for p in args.precisions.split(",") if p.strip()]
     configs = {
         "train-embedding": params,
         "train-trajectory freeze_vision=false": dataclasses.replace(params, trajectory=dataclasses.replace(traj, freeze_vision=False)),
@@ -98,17 +111,25 @@ def main() -> None:
         write_dataset(params, keys.MAIN, args.samples, Path(tmp), params.world.workers)
         data = load_split(Path(tmp) / keys.MAIN, params.lidar.context)
         print(f"torch {torch.__version__}, text.model {params.text.model}, load average {_load()}")
-        for name, cfg_params in configs.items():
-            figures = bench_stage(name.split()[0], cfg_params, data, args.epochs)
-            kind_cfg = cfg_params.embedding if name == "train-embedding" else cfg_params.trajectory
-            line = ", ".join(f"{k} {v:.1f}" for k, v in figures.items())
-            committed = _projection(cfg_params, figures, params.world.num_samples, kind_cfg.epochs)
-            paper = _projection(cfg_params, figures, 5000, 50)
-            print(f"{name} (batch {kind_cfg.batch_size}, {torch.get_num_threads()} threads): {line} samples/s")
-            print(
-                f"  projected epochs: {committed / 60:.1f} min at num_samples {params.world.num_samples} x "
-                f"{kind_cfg.epochs} epochs; {paper / 60:.1f} min at 5000 x 50"
-            )
+        for name, stage_params in configs.items():
+            first = None
+            for precision in precisions:
+                cfg_params = _with_precision(stage_params, precision)
+                figures = bench_stage(name.split()[0], cfg_params, data, args.epochs)
+                first = first or figures["train_per_s"]
+                kind_cfg = cfg_params.embedding if name == "train-embedding" else cfg_params.trajectory
+                resolved = figures.pop("precision")
+                line = ", ".join(f"{k} {v:.1f}" for k, v in figures.items())
+                committed = _projection(cfg_params, figures, params.world.num_samples, kind_cfg.epochs)
+                paper = _projection(cfg_params, figures, 5000, 50)
+                print(
+                    f"{name} precision {precision} ({resolved}; batch {kind_cfg.batch_size}, {torch.get_num_threads()} threads): "
+                    f"{line} samples/s; train x{figures['train_per_s'] / first:.2f} of {precisions[0]}"
+                )
+                print(
+                    f"  projected epochs: {committed / 60:.1f} min at num_samples {params.world.num_samples} x "
+                    f"{kind_cfg.epochs} epochs; {paper / 60:.1f} min at 5000 x 50"
+                )
         print(f"load average {_load()}")
 
 

@@ -26,6 +26,11 @@ class OptimConfig:
 
     The defaults are the ``embedding`` section's; ``TrajectoryConfig`` declares its own
     where the ``trajectory`` section differs.
+
+    ``precision`` is the CPU's: ``bf16`` runs the model's forward and backward under
+    bfloat16 autocast, ``fp32`` in float32, and ``auto`` is ``bf16`` on a CPU with
+    bfloat16 matrix units (AMX / AVX-512 BF16) and ``fp32`` elsewhere. The weights, the
+    optimiser and the losses stay in float32 in every case; CUDA follows ``amp``.
     """
 
     epochs: Upto(100_000) = 6
@@ -37,6 +42,7 @@ class OptimConfig:
     early_stopping_patience: Count | None = None
     device: Literal["auto", "cpu", "cuda"] = "auto"
     num_threads: Count | None = None
+    precision: Literal["auto", "fp32", "bf16"] = "auto"
 
 
 @dataclass(frozen=True)

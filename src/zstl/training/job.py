@@ -249,11 +249,11 @@ def run_job(
             job.stage, tracking.select(every, tracked), pipeline_params=every, datasets=datasets, enabled=ctx.is_main
         ) as run:
             total, trainable = parameter_counts(model)["all"]
-            run.log_params({"model.params_total": total, "model.params_trainable": trainable})
+            run.log_params({"model.params_total": total, "model.params_trainable": trainable, "trainer.precision": trainer.precision})
             _say(
                 ctx,
                 f"{job.stage}: {total:,} parameters ({trainable:,} trainable), {len(train)} train / {len(val)} val "
-                f"samples, on {ctx.device} with {torch.get_num_threads()} threads x {ctx.world_size} processes",
+                f"samples, on {ctx.device} in {trainer.precision} with {torch.get_num_threads()} threads x {ctx.world_size} processes",
             )
             state = fit(job, trainer, objective, *loaders, ctx, run)
             if ctx.is_main:

@@ -2,8 +2,10 @@
 
 * **Optimisation.** AdamW over the trainable parameters; the schedule is stepped per
   batch: linear warm-up over ``warmup_epochs`` epochs' worth of steps, then cosine
-  decay towards 0 at the last step. Optional L2 gradient clipping. AMP (float16
-  autocast and a GradScaler) on CUDA only; the losses are computed in float32.
+  decay towards 0 at the last step. Optional L2 gradient clipping.
+* **Precision.** The forward pass runs under autocast: float16 with a GradScaler on
+  CUDA with ``amp``; bfloat16 on a CPU by ``precision`` (``auto``: where the CPU has
+  bfloat16 matrix units). Weights, optimiser state and losses stay in float32.
 * **Speed.** ``torch.set_num_threads``: ``num_threads`` or the cores this process may
   use divided among the local ranks; frozen text features are cached once per
   instruction before the first epoch.
@@ -25,6 +27,7 @@ from torch import Tensor, nn
 
 from zstl.config import OptimConfig
 from zstl.core.progress import is_terminal, progress
+from zstl.models.encoders import cpu_has_fast_bf16
 from zstl.models.text import TextEncoder
 from zstl.training import distributed
 from zstl.training.batches import BatchLoader
@@ -72,7 +75,8 @@ def warmup_cosine(step: int, *, warmup_steps: int, total_steps: int) -> float:
 
 def build_optimizer(model: nn.Module, cfg: OptimConfig) -> torch.optim.AdamW:
     trainable = [p for p in model.parameters() if p.requires_grad]
-    return torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    fused = all(p.device.type in ("cpu", "cuda") and p.dtype == torch.float32 for p in trainable)
+    return torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=fused)
 
 
 def build_scheduler(optimizer: torch.optim.Optimizer, cfg: OptimConfig, steps_per_epoch: int) -> torch.optim.lr_scheduler.LambdaLR:
@@ -80,35 +84,56 @@ def build_scheduler(optimizer: torch.optim.Optimizer, cfg: OptimConfig, steps_pe
     return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
 
 
+def autocast_dtype(device: torch.device, precision: str, amp: bool) -> torch.dtype | None:
+    """The forward pass's autocast dtype on ``device``, or None for float32.
+
+    CUDA: float16 with ``amp``. CPU: bfloat16 for ``precision`` ``bf16``, and for ``auto``
+    where the CPU has bfloat16 matrix units (elsewhere bfloat16 is emulated, and slower).
+    """
+    if device.type == "cuda":
+        return torch.float16 if amp else None
+    if precision == "bf16" or (precision == "auto" and cpu_has_fast_bf16()):
+        return torch.bfloat16
+    return None
+
+
+def precision_name(dtype: torch.dtype | None) -> str:
+    return {None: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[dtype]
+
+
 @dataclass
 class Trainer:
-    """The model (DDP-wrapped under torchrun) and its optimiser, schedule and scaler."""
+    """The model (DDP-wrapped under torchrun), its optimiser, schedule and scaler, and its autocast dtype."""
 
     model: nn.Module
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LambdaLR
     scaler: torch.amp.GradScaler
-    amp: bool
+    dtype: torch.dtype | None  # autocast dtype; None: float32
 
     @property
     def module(self) -> nn.Module:
         return distributed.unwrap(self.model)
 
+    @property
+    def precision(self) -> str:
+        return precision_name(self.dtype)
+
     def autocast(self) -> torch.autocast:
         device = next(self.module.parameters()).device
-        return torch.autocast(device.type, dtype=torch.float16, enabled=self.amp)
+        return torch.autocast(device.type, dtype=self.dtype or torch.float32, enabled=self.dtype is not None)
 
 
 def build_trainer(model: nn.Module, cfg: OptimConfig, steps_per_epoch: int, ctx: Context, *, amp: bool, find_unused: bool = False) -> Trainer:
-    """DDP wrapping (under torchrun), AdamW, the warm-up cosine schedule and the AMP scaler."""
+    """DDP wrapping (under torchrun), AdamW, the warm-up cosine schedule, autocast and the float16 scaler."""
     optimizer = build_optimizer(model, cfg)
-    amp = amp and ctx.device.type == "cuda"
+    dtype = autocast_dtype(ctx.device, cfg.precision, amp)
     return Trainer(
         model=distributed.wrap(model, ctx, find_unused_parameters=find_unused),
         optimizer=optimizer,
         scheduler=build_scheduler(optimizer, cfg, steps_per_epoch),
-        scaler=torch.amp.GradScaler(ctx.device.type, enabled=amp),
-        amp=amp,
+        scaler=torch.amp.GradScaler(ctx.device.type, enabled=dtype == torch.float16),
+        dtype=dtype,
     )
 
 
