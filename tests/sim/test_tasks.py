@@ -98,33 +98,3 @@ def test_follow_corridor_stays_in_free_cells():
     for x, y, _ in poses:
         assert scene.free[scene.cell_of(np.array([x, y]))]
 
-
-def test_free_pose_batches_give_the_pose_and_generator_state_of_single_tries():
-    """``random_free_pose`` measures its tries in batches; the accepted pose and the
-    generator's state afterwards are those of drawing and measuring one try at a time."""
-    import torch
-
-    from zstl.sim.geometry import sdf
-    from zstl.sim.tasks import random_free_pose
-
-    def one_by_one(scene, rng, clearance):
-        cells = np.argwhere(scene.free)
-        for _ in range(100):
-            row, col = cells[rng.integers(len(cells))]
-            xy = scene.cell_center(row, col) + rng.uniform(-0.45, 0.45, size=2) * scene.cell_size
-            pose = np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
-            if float(sdf(scene.batch, torch.tensor(xy[None, None]).float())) >= CFG.robot_radius + clearance:
-                return pose
-        raise Infeasible("no free start pose")
-
-    for seed in range(12):
-        scene = make_scene(("open_room", "corridor", "u_turn")[seed % 3], CFG, np.random.default_rng(seed))
-        clearance = (0.1, 0.6, 5.0)[seed % 3]  # the last is never met: every try fails
-        outcomes = []
-        for draw in (one_by_one, lambda s, r, c: random_free_pose(s, CFG, r, c)):
-            rng = np.random.default_rng(100 + seed)
-            try:
-                outcomes.append((draw(scene, rng, clearance).tolist(), rng.random()))
-            except Infeasible:
-                outcomes.append(("infeasible", rng.random()))
-        assert outcomes[0] == outcomes[1]

@@ -148,33 +148,14 @@ def track_path(path: np.ndarray, start: np.ndarray, cfg: WorldConfig, speed: flo
 # ----- start poses --------------------------------------------------------------------
 
 
-FREE_POSE_TRIES = 100
-FREE_POSE_BATCH = 8  # tries drawn, then measured in one ``sdf`` call
-
-
-def _draw_free_pose(scene: Scene, cells: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One try of ``random_free_pose``: a pose (3,) anywhere in a free cell."""
-    row, col = cells[rng.integers(len(cells))]
-    xy = scene.cell_center(row, col) + rng.uniform(-0.45, 0.45, size=2) * scene.cell_size
-    return np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
-
-
 def random_free_pose(scene: Scene, cfg: WorldConfig, rng: np.random.Generator, clearance: float = 0.1) -> np.ndarray:
-    """The first of up to ``FREE_POSE_TRIES`` poses anywhere in a free cell with the robot disc clear of everything.
-
-    Tries are drawn and measured a batch at a time; the generator is then left where
-    drawing the tries one by one, up to the accepted one, leaves it.
-    """
+    """A pose with the robot disc clear of everything, anywhere in a free cell."""
     cells = np.argwhere(scene.free)
-    for first in range(0, FREE_POSE_TRIES, FREE_POSE_BATCH):
-        state = rng.bit_generator.state
-        poses = np.stack([_draw_free_pose(scene, cells, rng) for _ in range(min(FREE_POSE_BATCH, FREE_POSE_TRIES - first))])
-        distance = sdf(scene.batch, _t(poses[None, :, :2]).float())[0].double()  # (N,) compared in float64
-        accepted = torch.nonzero(distance >= cfg.robot_radius + clearance)
-        if len(accepted):
-            rng.bit_generator.state = state
-            for _ in range(int(accepted[0, 0]) + 1):
-                pose = _draw_free_pose(scene, cells, rng)
+    for _ in range(100):
+        row, col = cells[rng.integers(len(cells))]
+        xy = scene.cell_center(row, col) + rng.uniform(-0.45, 0.45, size=2) * scene.cell_size
+        pose = np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
+        if float(sdf(scene.batch, _t(xy[None, None]).float())) >= cfg.robot_radius + clearance:
             return pose
     raise Infeasible("no free start pose")
 
