@@ -8,7 +8,6 @@ from typing import Any
 import pytest
 
 from eval_fixtures import evaluated, tiny_models  # noqa: F401  (fixtures)
-from zstl.evaluation import metrics
 from zstl.reporting import report, report_tables
 
 
@@ -57,7 +56,6 @@ def test_report_shows_each_rate_with_its_interval(summary: dict[str, Any]) -> No
 
 
 def test_a_rate_without_an_interval_is_a_plain_number() -> None:
-    assert report_tables.CI95 == metrics.CI95  # the key evaluate writes is the key the report reads
     rate = report_tables.metric({"success_pct": 65.45, "success_pct_ci95": [61.64, 69.24]}, "success_pct")
     assert report_tables.cell(rate) == "65.5 [61.6, 69.2]"
     assert report_tables.metric({"success_pct": 65.45}, "success_pct") == 65.45

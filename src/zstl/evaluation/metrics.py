@@ -31,12 +31,12 @@ import torch
 from torch import Tensor
 
 from zstl.evaluation import stats
+from zstl.schema.names import CI95
 from zstl.sim.execution import VELOCITY_CHANNELS
 from zstl.sim.kinematics import wrap_angle
 from zstl.training.losses import gaussian_nll
 
 RECALL_KS = (1, 5, 10)
-CI95 = "_ci95"  # suffix of a rate's 95% interval: ``pose_success_pct_ci95``
 MEDIANS = ("fpe_cm", "heading_error_deg", "overshoot_cm", "overshoot_deg", "stop_error_steps")
 
 

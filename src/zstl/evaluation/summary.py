@@ -14,7 +14,7 @@ from typing import Any
 from zstl.schema import names
 from zstl.config import Params
 from zstl.core.errors import UserError
-from zstl.evaluation.metrics import CI95
+from zstl.schema.names import CI95
 
 # Summary metric -> its short name in the tables and headline files (rates are percentages).
 SHORT = {

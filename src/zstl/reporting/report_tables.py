@@ -11,10 +11,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from zstl.schema.names import BLIND, EXPERT, FUTURE_MODEL, MASKED_SUFFIX, MODEL, MODEL_ORACLE, MODEL_SAFETY, ROWS
+from zstl.schema.names import BLIND, CI95, EXPERT, FUTURE_MODEL, MASKED_SUFFIX, MODEL, MODEL_ORACLE, MODEL_SAFETY, ROWS
 
 
-CI95 = "_ci95"  # the suffix of a rate's interval in summary.json (``evaluation.metrics.CI95``)
 
 
 @dataclass(frozen=True)

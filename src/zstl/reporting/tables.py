@@ -7,7 +7,7 @@ from typing import Any, Mapping, Sequence
 
 import pandas as pd
 
-from zstl.reporting.report_tables import CI95
+from zstl.schema.names import CI95
 from zstl.schema.names import BLIND, MODEL, PER_CATEGORY, TEST
 
 PER_CATEGORY_COLUMNS = ("n", "pose_success_pct", "success_pct", "collision_free_pct", "fpe_cm", "heading_error_deg", "mpe_cm", "nll")

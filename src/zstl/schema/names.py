@@ -30,6 +30,7 @@ MODEL_ORACLE = "model_oracle"  # the same filter screening against the true scen
 ROWS = (MODEL, MODEL_SAFETY, MODEL_ORACLE, FUTURE_MODEL, BLIND, EXPERT)  # also the order of the report's tables
 SAFETY_ROWS = (MODEL_SAFETY, MODEL_ORACLE)
 MASKED_SUFFIX = "_masked"  # a row under the paper's protocol: executed for the expert's number of steps
+CI95 = "_ci95"  # a rate's 95% interval, [low, high] in percent: ``pose_success_pct_ci95``
 
 
 def masked(row: str) -> str:
