@@ -167,6 +167,7 @@ def collision_free(clearance: Tensor, robot_radius: float) -> Tensor:
 
 _CULL_MARGIN = 0.01  # m: a ray outside a primitive's window passes at least this far from it
 _CULL_NEAR = 0.05  # m: from an origin this close to a primitive, every ray is tested
+_CULL_MIN_PAIRS = 20_000  # fewer rays times primitives are all tested: culling would cost what it saves
 _TWO_PI = 2.0 * np.pi
 _FAN_GAP = 4.0 * _TWO_PI  # keeps the fans' angles apart in one sorted key
 
@@ -249,11 +250,11 @@ def _pairs(
     return _Pairs(ray, ray // fans.per_fan, slot)
 
 
-def _all_pairs(rays: int, valid: np.ndarray) -> _Pairs:
-    """Every ray of single-ray fans (fan = ray) with every valid one of P primitives."""
-    slots = np.flatnonzero(valid)
+def _all_pairs(fans: _Fans, valid: np.ndarray) -> _Pairs:
+    """Every ray with every valid one of P primitives."""
+    slots, rays = np.flatnonzero(valid), len(fans.key)
     ray = np.repeat(np.arange(rays), len(slots))
-    return _Pairs(ray, ray, np.tile(slots, rays))
+    return _Pairs(ray, ray // fans.per_fan, np.tile(slots, rays))
 
 
 def _corner_pairs(fans: _Fans, corners: np.ndarray, distance: np.ndarray, valid: np.ndarray, max_range: float) -> _Pairs:
@@ -358,8 +359,8 @@ def _cast_scene(scene: SceneBatch, b: int, fans: _Fans, max_range: float) -> tup
     masks = [m[b].numpy() for m in (scene.segment_mask, scene.box_mask, scene.circle_mask)]
     with torch.no_grad():
         cos_sin = torch.stack([torch.cos(boxes[:, 4]), torch.sin(boxes[:, 4])], -1).numpy()
-        if fans.per_fan == 1:  # single rays: culling would cost what it saves
-            seg_pairs, box_pairs, cir_pairs = (_all_pairs(len(fans.key), m) for m in masks)
+        if fans.per_fan == 1 or len(fans.key) * (len(seg) + len(box) + len(cir)) < _CULL_MIN_PAIRS:
+            seg_pairs, box_pairs, cir_pairs = (_all_pairs(fans, m) for m in masks)
         else:
             points = torch.from_numpy(fans.origins)[None]  # (1, U, 2)
             distances = [

@@ -14,6 +14,7 @@ The world is 2-D, so an object hidden behind a nearer, lower one stays hidden.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -77,29 +78,49 @@ def lidar_scans(scene: Scene, poses: np.ndarray, num_rays: int, max_range: float
     return scans[inverse.reshape(-1)]
 
 
-def depth_image(scene: Scene, pose: np.ndarray, cam: CameraConfig) -> np.ndarray:
-    """(H, W) float32 depth in [0, 1] seen from ``pose``; column 0 is the robot's left."""
+@functools.lru_cache(maxsize=8)
+def _camera_geometry(cam: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+    """What a depth image's pixels share, whatever the pose.
+
+    Returns:
+        alpha (W,), the column angles (left positive), and their cosines (W,); rows (H, 1),
+        the tan of each row's elevation (up positive); the slant range that reaches
+        ``max_depth`` at the image edge; and floor (H,) float32, the pixel value of a row
+        that sees no face: the floor's depth over ``max_depth``, clipped to 1.
+    """
     size = cam.image_size
     focal = (size / 2) / math.tan(math.radians(cam.fov_deg) / 2)
-    offsets = (size / 2 - np.arange(size) - 0.5) / focal  # (W,) tan of the column angle, left positive
-    alpha = np.arctan(offsets)
-    angles = pose[2] + alpha
-    far = cam.max_depth / np.cos(alpha).min()  # slant range that reaches max_depth at the image edge
+    tangents = (size / 2 - np.arange(size) - 0.5) / focal  # columns left to right, rows top to bottom
+    alpha = np.arctan(tangents)
+    cos_alpha = np.cos(alpha)
+    rows = tangents[:, None]
+    with np.errstate(divide="ignore"):
+        z_floor = np.where(rows[:, 0] < 0, cam.height / -rows[:, 0], np.inf)
+    floor = (np.minimum(z_floor, cam.max_depth) / cam.max_depth).astype(np.float32)
+    for array in (alpha, cos_alpha, rows, floor):
+        array.flags.writeable = False
+    return alpha, cos_alpha, rows, float(cam.max_depth / cos_alpha.min()), floor
+
+
+def depth_image(scene: Scene, pose: np.ndarray, cam: CameraConfig) -> np.ndarray:
+    """(H, W) float32 depth in [0, 1] seen from ``pose``; column 0 is the robot's left.
+
+    A pixel is the nearer of its row's floor and its column's face, if it sees the face;
+    both are divided by ``max_depth`` and rounded to float32 before that minimum, which
+    rounding and division by a positive number leave unchanged.
+    """
+    alpha, cos_alpha, rows, far, floor = _camera_geometry(cam)
     t, index = raycast(
         scene.batch,
         torch.as_tensor(np.asarray(pose[:2], dtype=np.float64)[None, None], dtype=torch.float32),
-        torch.as_tensor(angles[None, None], dtype=torch.float32),
-        float(far),
+        torch.as_tensor((pose[2] + alpha)[None, None], dtype=torch.float32),
+        far,
     )  # one fan of W rays from the camera
     t, index = t[0, 0].numpy().astype(np.float64), index[0, 0].numpy()
-    z_hit = t * np.cos(alpha)  # (W,) forward depth of the hit face
+    z_hit = t * cos_alpha  # (W,) forward depth of the hit face
     heights = scene.heights(cam.wall_height, cam.box_height, cam.cylinder_height)
-    top = np.where(index >= 0, heights[np.clip(index, 0, None)], 0.0)  # (W,)
-    rows = ((size / 2 - np.arange(size) - 0.5) / focal)[:, None]  # (H, 1) tan of the row elevation, up positive
+    top = np.where(index >= 0, heights[np.clip(index, 0, None)], -1.0)  # (W,); a column that hits nothing sees no face
     elevation = cam.height + rows * z_hit[None, :]  # (H, W) height where the pixel ray meets the face
-    sees_face = (index[None, :] >= 0) & (elevation >= 0) & (elevation <= top[None, :])
-    with np.errstate(divide="ignore"):
-        z_floor = np.where(rows < 0, cam.height / -rows, np.inf) * np.ones((1, size))
-    depth = np.where(sees_face, z_hit[None, :], np.inf)
-    depth = np.minimum(depth, z_floor)
-    return (np.minimum(depth, cam.max_depth) / cam.max_depth).astype(np.float32)
+    sees_face = (elevation >= 0) & (elevation <= top[None, :])
+    face = (z_hit / cam.max_depth).astype(np.float32)  # (W,)
+    return np.where(sees_face, np.minimum(face[None, :], floor[:, None]), floor[:, None])
