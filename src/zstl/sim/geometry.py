@@ -189,18 +189,20 @@ class _Fans:
     sorted_rays: np.ndarray | None  # (N,) the ray at each position of ``key``; None: the identity
 
     @staticmethod
-    def build(origins: np.ndarray, directions: np.ndarray, angles: np.ndarray) -> "_Fans":
-        """``origins`` (U, 2), ``directions`` (U * A, 2), ``angles`` (U, A) float64."""
+    def build(origins: np.ndarray, dx: np.ndarray, dy: np.ndarray, angles: np.ndarray) -> "_Fans":
+        """``origins`` (U, 2), directions ``dx``, ``dy`` (U * A,), ``angles`` (U, A) float64."""
         fans, per_fan = angles.shape
         base = angles[:, :1]
-        rel = _wrap_positive(angles - base)  # (U, A)
+        rel = angles - base  # (U, A)
+        if rel.min() < 0 or rel.max() >= _TWO_PI:
+            rel = _wrap_positive(rel)
         sorted_rays = None
         if per_fan > 1 and np.any(rel[:, 1:] < rel[:, :-1]):
             order = np.argsort(rel, axis=1, kind="stable")
             rel = np.take_along_axis(rel, order, axis=1)
             sorted_rays = (order + per_fan * np.arange(fans)[:, None]).ravel()
         key = (rel + _FAN_GAP * np.arange(fans)[:, None]).ravel()
-        return _Fans(origins, directions[:, 0].copy(), directions[:, 1].copy(), base, key, sorted_rays)
+        return _Fans(origins, dx, dy, base, key, sorted_rays)
 
     @property
     def per_fan(self) -> int:
@@ -396,11 +398,11 @@ def raycast(scene: SceneBatch, origins: Tensor, angles: Tensor, max_range: float
     dtype = scene.segments.dtype
     fans = angles if angles.dim() == 3 else angles[..., None]  # (B, U, A)
     o = origins.to(dtype).numpy()
-    d = torch.stack([torch.cos(fans), torch.sin(fans)], dim=-1).to(dtype).numpy()  # (B, U, A, 2)
+    dx, dy = torch.cos(fans).to(dtype).numpy(), torch.sin(fans).to(dtype).numpy()  # (B, U, A) unit directions
     angles64 = fans.double().numpy()
     ranges, index = [], []
     for b in range(fans.shape[0]):
-        t, i = _cast_scene(scene, b, _Fans.build(o[b], d[b].reshape(-1, 2), angles64[b]), max_range)
+        t, i = _cast_scene(scene, b, _Fans.build(o[b], dx[b].ravel(), dy[b].ravel(), angles64[b]), max_range)
         ranges.append(torch.from_numpy(t).reshape(fans.shape[1:]))
         index.append(torch.from_numpy(i).reshape(fans.shape[1:]))
     return torch.stack(ranges).reshape(angles.shape), torch.stack(index).reshape(angles.shape)
