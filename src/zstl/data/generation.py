@@ -113,7 +113,8 @@ def _make_shard(params: Params, task: ShardTask) -> ShardResult:
     """Make and write one shard."""
     first = task.shard * params.world.shard_size
     indices = range(first, min(first + params.world.shard_size, task.count))
-    rows = [make_sample(params.world, params.lidar, params.seed, task.dataset, i) for i in indices]
+    with torch.inference_mode():  # the samples are arrays: no tensor of theirs needs autograd's bookkeeping
+        rows = [make_sample(params.world, params.lidar, params.seed, task.dataset, i) for i in indices]
     entry = write_table(rows_to_table(rows), shard_path(task.out_dir, task.shard))
     return ShardResult(task.dataset, entry, [{c: r[c] for c in LIGHT_COLUMNS} for r in rows])
 

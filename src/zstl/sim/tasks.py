@@ -99,22 +99,42 @@ def _range_ahead(scene: Scene, pose: np.ndarray, max_range: float) -> tuple[floa
 # ----- path tracking ------------------------------------------------------------------
 
 
-def _arc_lengths(path: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+@dataclass(frozen=True)
+class _Polyline:
+    """A path to track, with what each step's projection on it reuses.
 
+    Attributes:
+        points: (M, 2) the path; starts (M - 1, 2) and edges (M - 1, 2) its segments;
+        edge_sq (M - 1,) their squared lengths (floored), edge_len (M - 1,) their lengths;
+        arc (M,) the arc length at each point.
+    """
 
-def _point_at(path: np.ndarray, arc: np.ndarray, s: float) -> np.ndarray:
-    s = float(np.clip(s, 0.0, arc[-1]))
-    return np.array([np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1])])
+    points: np.ndarray
+    starts: np.ndarray
+    edges: np.ndarray
+    edge_sq: np.ndarray
+    edge_len: np.ndarray
+    arc: np.ndarray
 
+    @staticmethod
+    def of(path: np.ndarray) -> "_Polyline":
+        edges = path[1:] - path[:-1]
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        edge_len = np.array([np.linalg.norm(e) for e in edges])
+        return _Polyline(path, path[:-1], edges, np.maximum((edges * edges).sum(1), 1e-12), edge_len, arc)
 
-def _closest_arc(path: np.ndarray, arc: np.ndarray, xy: np.ndarray) -> float:
-    a, b = path[:-1], path[1:]
-    e = b - a
-    t = np.clip(((xy - a) * e).sum(1) / np.maximum((e * e).sum(1), 1e-12), 0.0, 1.0)
-    d = np.linalg.norm(a + t[:, None] * e - xy, axis=1)
-    i = int(np.argmin(d))
-    return float(arc[i] + t[i] * np.linalg.norm(e[i]))
+    def point_at(self, s: float) -> np.ndarray:
+        """The point (2,) at arc length ``s``, clipped to the path (``s`` is positive)."""
+        s = float(min(max(s, 0.0), self.arc[-1]))
+        return np.array([np.interp(s, self.arc, self.points[:, 0]), np.interp(s, self.arc, self.points[:, 1])])
+
+    def closest_arc(self, xy: np.ndarray) -> float:
+        """Arc length of the point of the path closest to ``xy`` (2,)."""
+        a, e = self.starts, self.edges
+        t = np.clip(((xy - a) * e).sum(1) / self.edge_sq, 0.0, 1.0)
+        d = np.linalg.norm(a + t[:, None] * e - xy, axis=1)
+        i = int(np.argmin(d))
+        return float(self.arc[i] + t[i] * self.edge_len[i])
 
 
 def track_path(path: np.ndarray, start: np.ndarray, cfg: WorldConfig, speed: float = PATH_SPEED) -> np.ndarray:
@@ -123,23 +143,23 @@ def track_path(path: np.ndarray, start: np.ndarray, cfg: WorldConfig, speed: flo
     Each step is integrated by ``kinematics.step``, the shared rollout of one step, so the
     controller sees the poses of the commands it gave.
     """
-    arc = _arc_lengths(path)
+    line = _Polyline.of(path)
     pose = np.asarray(start, dtype=np.float64)
     actions = []
     step_length = cfg.v_max * cfg.dt
     for _ in range(cfg.horizon):
-        s = _closest_arc(path, arc, pose[:2])
-        remaining = arc[-1] - s
+        s = line.closest_arc(pose[:2])
+        remaining = line.arc[-1] - s
         if remaining < 0.02:
             break
-        target = _point_at(path, arc, s + LOOKAHEAD)
+        target = line.point_at(s + LOOKAHEAD)
         alpha = math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2]
         alpha = wrap_angle(alpha)
         v = speed * max(math.cos(alpha), 0.0) ** 2
         v = min(v, remaining / step_length)  # do not overshoot the end of the path
         dist = max(np.hypot(*(target - pose[:2])), 1e-6)
         omega = 2.0 * math.sin(alpha) / dist * max(v * cfg.v_max, 0.15)  # curvature * speed, rad/s
-        a = np.array([v, 0.0, float(np.clip(omega / cfg.w_max, -1.0, 1.0))])
+        a = np.array([v, 0.0, float(min(max(omega / cfg.w_max, -1.0), 1.0))])
         actions.append(a)
         pose = step(pose, a, dt=cfg.dt, v_max=cfg.v_max, w_max=cfg.w_max)
     return np.asarray(actions).reshape(-1, 3)
