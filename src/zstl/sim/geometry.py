@@ -211,15 +211,20 @@ class _Fans:
 
 @dataclass(frozen=True)
 class _Pairs:
-    """Candidate (ray, primitive) pairs: flat ray ids, their fans, and the primitives' slots."""
+    """Candidate pairs of rays and P primitives of one kind: flat ray ids, the primitives'
+    slots, and each pair's (fan, slot) cell of a (U, P) array, flattened."""
 
     ray: np.ndarray  # (n,) int64
-    fan: np.ndarray  # (n,)
     slot: np.ndarray  # (n,)
+    cell: np.ndarray  # (n,)
+
+    @staticmethod
+    def of(fans: _Fans, ray: np.ndarray, slot: np.ndarray, slots: int) -> "_Pairs":
+        return _Pairs(ray, slot, (ray // fans.per_fan) * slots + slot)
 
     def at(self, per_fan_slot: np.ndarray) -> np.ndarray:
         """Values (n,) of a (U, P) per-fan, per-primitive array at the pairs."""
-        return np.take(per_fan_slot, self.fan * per_fan_slot.shape[1] + self.slot)
+        return np.take(per_fan_slot, self.cell)
 
 
 def _pairs(
@@ -249,14 +254,14 @@ def _pairs(
     position = np.arange(int(counts.sum())) + np.repeat(first - (np.cumsum(counts) - counts), counts)
     ray = position if fans.sorted_rays is None else np.take(fans.sorted_rays, position)
     slot = np.repeat(np.tile(np.repeat(np.arange(low.shape[1]), 2), len(fans.base)), counts)
-    return _Pairs(ray, ray // fans.per_fan, slot)
+    return _Pairs.of(fans, ray, slot, low.shape[1])
 
 
 def _all_pairs(fans: _Fans, valid: np.ndarray) -> _Pairs:
     """Every ray with every valid one of P primitives."""
     slots, rays = np.flatnonzero(valid), len(fans.key)
     ray = np.repeat(np.arange(rays), len(slots))
-    return _Pairs(ray, ray // fans.per_fan, np.tile(slots, rays))
+    return _Pairs.of(fans, ray, np.tile(slots, rays), len(valid))
 
 
 def _corner_pairs(fans: _Fans, corners: np.ndarray, distance: np.ndarray, valid: np.ndarray, max_range: float) -> _Pairs:
@@ -317,7 +322,9 @@ def _hit_boxes(fans: _Fans, boxes: np.ndarray, cos_sin: np.ndarray, pairs: _Pair
     tiny = dx.dtype.type(1e-12)
     near, far = [], []
     for lo, h, ld in ((lox, hx, cb * dx + sb * dy), (loy, hy, -sb * dx + cb * dy)):  # per box axis
-        ld = np.where(np.abs(ld) < 1e-12, np.where(ld < 0, -tiny, tiny), ld)
+        parallel = np.abs(ld) < 1e-12
+        if parallel.any():  # a ray parallel to the slab: a tiny slope of its sign, so no division by zero
+            ld = np.where(parallel, np.where(ld < 0, -tiny, tiny), ld)
         t1, t2 = pairs.at(-h - lo) / ld, pairs.at(h - lo) / ld
         near.append(np.minimum(t1, t2))
         far.append(np.maximum(t1, t2))
