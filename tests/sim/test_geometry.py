@@ -120,3 +120,17 @@ def test_fans_cast_the_bits_of_single_rays():
             t1, index1 = raycast(scene.batch, singles, angles.reshape(1, -1), max_range)
             assert torch.equal(t.reshape(1, -1), t1) and torch.equal(index.reshape(1, -1), index1)
             assert (index1 >= 0).any() and ((index1 == -1).any() or max_range == 8.0)
+
+
+def test_equal_hits_report_the_first_primitive():
+    """Two boxes sharing an edge: a ray along it hits both at once, and the first box is reported,
+    from a single ray and from a fan alike."""
+    scene = SceneBatch.from_arrays(
+        [np.zeros((0, 4))], [np.array([[2.0, 0.5, 0.5, 0.5, 0.0], [2.0, -0.5, 0.5, 0.5, 0.0]])], [np.zeros((0, 3))]
+    )
+    t, idx = raycast(scene, torch.zeros(1, 1, 2), torch.zeros(1, 1), 10.0)
+    assert t.item() == 1.5 and idx.item() == 1  # slot 0 is the padded segment
+    fan = torch.tensor(np.r_[np.linspace(-1.0, -0.005, 200), 0.0, np.linspace(0.005, 1.0, 200)], dtype=torch.float32)[None, None]
+    origins = torch.zeros(1, 50, 2)
+    t, idx = raycast(scene, origins, fan.expand(1, 50, -1).contiguous(), 10.0)
+    assert (t[0, :, 200] == 1.5).all() and (idx[0, :, 200] == 1).all()

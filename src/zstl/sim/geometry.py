@@ -353,10 +353,14 @@ def _nearest(rays: int, ray: np.ndarray, slot: np.ndarray, t: np.ndarray, max_ra
     nearest = np.full(rays, FAR, dtype=t.dtype)
     np.minimum.at(nearest, ray, t)
     first = np.full(rays, np.iinfo(np.int64).max)
-    ties = t == np.take(nearest, ray)
-    np.minimum.at(first, ray[ties], slot[ties])
-    won = ties & (slot == np.take(first, ray))
-    nearest[ray[won]] = t[won]  # the winner's own bits (a -0.0 stays -0.0)
+    ties = (t == np.take(nearest, ray)) & (t < FAR)  # a ray that hits nothing reads (max_range, -1) anyway
+    tie_rays, tie_slots = ray[ties], slot[ties]
+    if np.bincount(tie_rays, minlength=rays).max(initial=0) <= 1:  # no two slots tie: the nearest is the one pair
+        first[tie_rays] = tie_slots
+    else:
+        np.minimum.at(first, tie_rays, tie_slots)
+        won = ties & (slot == np.take(first, ray))
+        nearest[ray[won]] = t[won]  # the winner's own bits (a -0.0 stays -0.0)
     limit = t.dtype.type(max_range)
     return np.minimum(nearest, limit), np.where(nearest > limit, -1, first)
 
