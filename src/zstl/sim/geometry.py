@@ -121,11 +121,11 @@ def sdf(scene: SceneBatch, points: Tensor) -> Tensor:
     """
     shape = points.shape[:-1]
     pts = points.reshape(shape[0], -1, 2).to(scene.segments.dtype)
-    d_seg = _segment_distance(pts, scene.segments).masked_fill(~scene.segment_mask[:, None], FAR)
-    d_box = _box_sdf(pts, scene.boxes).masked_fill(~scene.box_mask[:, None], FAR)
-    d_cir = _circle_sdf(pts, scene.circles).masked_fill(~scene.circle_mask[:, None], FAR)
-    d = torch.cat([d_seg, d_box, d_cir], dim=-1).min(dim=-1).values
-    return d.reshape(shape)
+    d = torch.cat(
+        [_segment_distance(pts, scene.segments), _box_sdf(pts, scene.boxes), _circle_sdf(pts, scene.circles)], dim=-1
+    )  # (B, N, S + K + C)
+    valid = torch.cat([scene.segment_mask, scene.box_mask, scene.circle_mask], dim=-1)
+    return d.masked_fill(~valid[:, None], FAR).min(dim=-1).values.reshape(shape)
 
 
 def swept_sdf(scene: SceneBatch, poses: Tensor, substeps: int) -> Tensor:
