@@ -73,7 +73,9 @@ def test_step_is_the_one_step_rollout_bit_for_bit():
     from zstl.sim.kinematics import step
 
     rng = np.random.default_rng(0)
-    for _ in range(200):
-        pose, action = rng.uniform(-4, 4, 3), rng.uniform(-1, 1, 3)
+    cases = [(rng.uniform(-4, 4, 3), rng.uniform(-1, 1, 3)) for _ in range(200)]
+    cases += [(np.array([-0.0, -0.0, -0.0]), np.array([0.0, 0.0, -0.0])), (np.array([-0.0, 0.0, 3.0]), np.zeros(3))]
+    for pose, action in cases:
         expected = rollout(torch.tensor(action[None]), torch.tensor(pose), dt=0.1, v_max=1.0, w_max=math.pi / 2)[-1].numpy()
-        assert np.array_equal(step(pose, action, dt=0.1, v_max=1.0, w_max=math.pi / 2), expected)
+        got = step(pose, action, dt=0.1, v_max=1.0, w_max=math.pi / 2)
+        assert got.tobytes() == expected.tobytes()  # the bits, signed zeros included

@@ -74,15 +74,15 @@ def step(pose: np.ndarray, action: np.ndarray, *, dt: float, v_max: float, w_max
     """The pose (3,) float64 one command ``action`` (3,) takes ``pose`` (3,) to: ``rollout`` of one step.
 
     For controllers that choose each command from the pose the last one reached. With one
-    step, each cumulative sum of ``rollout`` is its single term, so this is its arithmetic
-    in floats, with torch's cosine and sine, bit for bit, without the per-call cost of
-    a batched rollout.
+    step, each cumulative sum of ``rollout`` is its single term added to zero (which turns
+    a -0.0 into 0.0, as torch's does), so this is its arithmetic in floats, with torch's
+    cosine and sine, bit for bit, without the per-call cost of a batched rollout.
     """
     heading = torch.tensor([pose[2]], dtype=torch.float64)
     cos, sin = float(torch.cos(heading)), float(torch.sin(heading))
     v = float(action[0]) * (v_max * dt)
     w = float(action[2]) * (w_max * dt)
-    return np.array([float(pose[0]) + v * cos, float(pose[1]) + v * sin, float(pose[2]) + w])
+    return np.array([float(pose[0]) + (0.0 + v * cos), float(pose[1]) + (0.0 + v * sin), float(pose[2]) + (0.0 + w)])
 
 
 def execute(commands: Tensor, start: Tensor, world: WorldConfig, mask: Tensor | None = None) -> Tensor:
