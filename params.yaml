@@ -14,9 +14,9 @@ w_stop: 1.0        # stop head: BCE of the per-step "still running" probability 
 tau: 0.07
 
 world:
-  num_samples: 1100          # paper: 5000
-  zs_instructions_samples: 220
-  zs_layouts_samples: 220
+  num_samples: 4000          # paper: 5000; val and test 600 each (see README, Scale)
+  zs_instructions_samples: 500
+  zs_layouts_samples: 500
   shard_size: 100
   workers: 2
   arena_size: 8.0            # m
@@ -71,8 +71,8 @@ embedding:
   batch_size: 32
   lr: 0.001
   weight_decay: 0.0001
-  epochs: 6                  # paper: 50 (CPU budget; see README)
-  warmup_epochs: 5
+  epochs: 2                  # paper: 50 (CPU budget; see README, Scale)
+  warmup_epochs: 1
   grad_clip: 1.0
   early_stopping_patience:
   device: auto               # auto | cpu | cuda
@@ -89,7 +89,7 @@ trajectory:
   batch_size: 16
   lr: 0.0005                 # paper: 1e-4; 40 epochs at 1e-4 underfit (see README, the ablation)
   weight_decay: 0.00001
-  epochs: 40                 # paper: 50 (CPU budget; see README)
+  epochs: 12                 # paper: 50 (CPU budget; see README, Scale)
   warmup_epochs: 2
   grad_clip: 1.0
   early_stopping_patience:

@@ -18,7 +18,7 @@ Every metric is the protocol a robot runs (no length given), beside the paper's 
 protocol's test pose success where the run has it. ``table`` reads the metrics of every
 experiment from the ``summary.json`` that its evaluate run logged to MLflow (the ``final`` row: the workspace's ``eval/summary.json``)
 and the train-trajectory time from MLflow (the sum of the per-epoch
-``trajectory/seconds``; for ``final``, ``logs/train_trajectory.csv``). Select on the ``val`` column; the test and zero-shot
+``trajectory/seconds``; for ``final``, of the workspace's latest run). Select on the ``val`` column; the test and zero-shot
 columns are reported, not tuned on.
 
 Each row is also compared with the committed config (the workspace, ``final``) on the same test
@@ -30,7 +30,6 @@ test samples are not the workspace's gets ``-``: a paired comparison needs the s
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import subprocess
@@ -43,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from zstl.evaluation import stats
+from zstl.tracking.runs import WORKSPACE
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -193,11 +193,6 @@ def paired_cells(row: tuple[np.ndarray, np.ndarray] | None, reference: tuple[np.
 PAIRED_HEADER = (f"{PAIRED_SET} pose vs final, pts [95%]", "McNemar p")
 
 
-def _csv_train_seconds() -> float:
-    with open(REPO / "logs" / "train_trajectory.csv") as f:
-        return sum(float(r["seconds"]) for r in csv.DictReader(f))
-
-
 def _cell(value: Any) -> str:
     return "-" if value is None else (value if isinstance(value, str) else f"{value:.1f}")
 
@@ -235,7 +230,7 @@ def table() -> str:
             continue
         metrics = {split: parts["overall"] for split, parts in summary["trajectory"]["model"].items()}
         metrics.update({f"test_{part}": summary["trajectory"]["model"]["test"][part] for part in ("word", "perception")})
-        seconds = _csv_train_seconds() if row == "final" else _mlflow_train_seconds(name)
+        seconds = _mlflow_train_seconds(WORKSPACE if row == "final" else name)
         t, w, p = metrics["test"], metrics["test_word"], metrics["test_perception"]
         cells = [
             row,

@@ -33,11 +33,11 @@ class OptimConfig:
     optimiser and the losses stay in float32 in every case; CUDA follows ``amp``.
     """
 
-    epochs: Upto(100_000) = 6
+    epochs: Upto(100_000) = 2
     batch_size: Upto(4_096) = 32
     lr: Positive = 1e-3
     weight_decay: NonNegative = 1e-4
-    warmup_epochs: NonNegativeInt = 5
+    warmup_epochs: NonNegativeInt = 1
     grad_clip: Positive | None = 1.0
     early_stopping_patience: Count | None = None
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -92,7 +92,7 @@ class TrajectoryConfig(OptimConfig):
             weight ``w_stop``; the plan ends at its first step under 0.5.
     """
 
-    epochs: Upto(100_000) = 40
+    epochs: Upto(100_000) = 12
     batch_size: Upto(4_096) = 16
     lr: Positive = 5e-4
     weight_decay: NonNegative = 1e-5

@@ -53,9 +53,9 @@ class WorldConfig:
             the swept path: the experts' check, the evaluator, the safety filter, predict.
     """
 
-    num_samples: Upto(1_000_000) = 1100  # ~90 KB of disk per sample
-    zs_instructions_samples: Upto(100_000, 0) = 220
-    zs_layouts_samples: Upto(100_000, 0) = 220
+    num_samples: Upto(1_000_000) = 4000  # ~90 KB of disk per sample
+    zs_instructions_samples: Upto(100_000, 0) = 500
+    zs_layouts_samples: Upto(100_000, 0) = 500
     shard_size: Upto(5_000) = 100  # ~0.3 MB of memory per sample while a shard is built
     workers: Upto(256) = 2
     arena_size: Annotated[float, Bound(ge=4.0, le=50.0)] = 8.0
