@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-from ablation import _latest_run, _succeeded, _summary, queue_and_run
+from ablation import REPO, _latest_run, _succeeded, _summary, queue_and_run
 
+from zstl.config import load_params
 from zstl.tracking.runs import WORKSPACE
-
 
 
 @dataclass(frozen=True)
@@ -49,12 +50,20 @@ class Row:
         }
 
 
+def committed(path: Path = REPO / "params.yaml") -> Row:
+    """The committed params.yaml's point of the curve (what `dvc repro` runs)."""
+    params = load_params(path)
+    e, t = params.embedding, params.trajectory
+    precision = e.precision if e.precision == t.precision else f"{e.precision} / {t.precision}"
+    return Row(params.world.num_samples, e.epochs, e.warmup_epochs, t.epochs, precision)
+
+
 # At each size, the epochs that keep the training stages near the committed config's minutes.
 # "workspace" is the committed params.yaml (`dvc repro`); the fp32 row is the 1,100 row in float32.
 ROWS: dict[str, Row] = {
     "lc-1100": Row(1100, 6, 5, 40),
     "lc-2500": Row(2500, 3, 2, 18),
-    "workspace": Row(4000, 2, 1, 12),
+    "workspace": committed(),
     "lc-5000": Row(5000, 2, 1, 9),
     "lc-1100-fp32": Row(1100, 6, 5, 40, precision="fp32"),
 }
