@@ -91,7 +91,15 @@ stages:
       - src/zstl/data/reader.py
       - src/zstl/data/shards.py
       - src/zstl/inference/__init__.py
-      - src/zstl/models
+      - src/zstl/models/__init__.py
+      - src/zstl/models/attention.py
+      - src/zstl/models/checkpoint.py
+      - src/zstl/models/dropout.py
+      - src/zstl/models/embedding.py
+      - src/zstl/models/encoders.py
+      - src/zstl/models/param_counts.py
+      - src/zstl/models/text.py
+      - src/zstl/models/trajectory.py
       - src/zstl/schema/__init__.py
       - src/zstl/schema/families.py
       - src/zstl/schema/keys.py
@@ -137,7 +145,15 @@ stages:
       - src/zstl/data/reader.py
       - src/zstl/data/shards.py
       - src/zstl/inference/__init__.py
-      - src/zstl/models
+      - src/zstl/models/__init__.py
+      - src/zstl/models/attention.py
+      - src/zstl/models/checkpoint.py
+      - src/zstl/models/dropout.py
+      - src/zstl/models/embedding.py
+      - src/zstl/models/encoders.py
+      - src/zstl/models/param_counts.py
+      - src/zstl/models/text.py
+      - src/zstl/models/trajectory.py
       - src/zstl/schema/__init__.py
       - src/zstl/schema/families.py
       - src/zstl/schema/keys.py
@@ -178,6 +194,7 @@ stages:
     cmd: >-
       zstl evaluate --params params.yaml --train data/split/train --val data/split/val --test data/split/test
       --zs-instructions data/generated/zs_instructions --zs-layouts data/generated/zs_layouts
+      --zs-values data/generated/zs_values --zs-val data/generated/zs_val
       --trajectory models/trajectory --embedding models/embedding
       --trajectory-metrics metrics/trajectory.json --safety-metrics metrics/safety.json
       --reference-metrics metrics/reference.json --embedding-metrics metrics/embedding.json
@@ -188,6 +205,8 @@ stages:
       - data/split/train
       - data/generated/zs_instructions
       - data/generated/zs_layouts
+      - data/generated/zs_values
+      - data/generated/zs_val
       - models/trajectory
       - models/embedding
       - src/zstl/__init__.py

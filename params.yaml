@@ -17,6 +17,8 @@ world:
   num_samples: 4000          # paper: 5000; val and test 600 each (see README, Scale)
   zs_instructions_samples: 500
   zs_layouts_samples: 500
+  zs_values_samples: 500      # distances, angles and forward_then_turn pairs held out of the main set
+  zs_val_samples: 500         # held-out phrasings for choosing language changes (disjoint from zs_instructions)
   shard_size: 100
   workers: 2
   arena_size: 8.0            # m
@@ -26,7 +28,6 @@ world:
   v_max: 1.0                 # m/s at v = 1
   w_max: 1.5707963267948966  # rad/s at omega = 1 (pi/2)
   zs_layout_family: cross    # held out of the main set
-  held_out_phrasings: 2      # per category, only in zs_instructions
   approach_clearance: 0.3    # m between robot and target when `approach` stops
   max_obstacles: 6
   collision_substeps: 5       # points per step where every collision check samples the swept path

@@ -48,7 +48,7 @@ def main() -> None:
     print(f"shard_size {raw['world']['shard_size']}, 1 worker; {resource.getpagesize()} B pages")
     print("samples  seconds  peak RSS (MB)")
     for n in args.samples:
-        raw["world"].update(num_samples=n, zs_instructions_samples=0, zs_layouts_samples=0, workers=1)
+        raw["world"].update(num_samples=n, zs_instructions_samples=0, zs_layouts_samples=0, zs_values_samples=0, zs_val_samples=0, workers=1)
         with tempfile.TemporaryDirectory() as tmp:
             seconds, rss = peak_rss_mb(raw, Path(tmp))
         print(f"{n:7d}  {seconds:7.1f}  {rss:13.0f}")

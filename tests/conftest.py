@@ -19,7 +19,7 @@ def tiny_params_dict() -> dict:
     """params.yaml with a dataset and models small enough for unit tests."""
     raw = yaml.safe_load((REPO / "params.yaml").read_text())
     raw = copy.deepcopy(raw)
-    raw["world"].update(num_samples=33, zs_instructions_samples=11, zs_layouts_samples=11, shard_size=16, workers=1)
+    raw["world"].update(num_samples=33, zs_instructions_samples=11, zs_layouts_samples=11, zs_values_samples=5, zs_val_samples=11, shard_size=16, workers=1)
     raw["text"]["model"] = "tiny-random-bert"
     for section in ("embedding", "trajectory"):
         raw[section].update(epochs=2, batch_size=8)

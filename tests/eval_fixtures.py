@@ -64,6 +64,8 @@ def set_paths(tiny_dataset: dict[str, Path]) -> dict[str, Path]:
         "test": split / "test",
         "zs_instructions": generated / "zs_instructions",
         "zs_layouts": generated / "zs_layouts",
+        "zs_values": generated / "zs_values",
+        "zs_val": generated / "zs_val",
     }
 
 

@@ -106,7 +106,7 @@ def _kill_when(proc: subprocess.Popen, ready: Callable[[], bool], timeout: float
 
 def test_generate_killed_after_6_shards_leaves_the_previous_datasets(previous, capsys):
     raw = tiny_params_dict()
-    raw["world"].update(num_samples=30, shard_size=1, zs_instructions_samples=0, zs_layouts_samples=0)
+    raw["world"].update(num_samples=30, shard_size=1, zs_instructions_samples=0, zs_layouts_samples=0, zs_values_samples=0, zs_val_samples=0)
     params = write_params(previous["root"] / "params-30.yaml", raw)
     out, metrics = previous["generated"], previous["root"] / "generate.json"
     before = snapshot(out, metrics)
@@ -121,7 +121,7 @@ def test_generate_killed_after_6_shards_leaves_the_previous_datasets(previous, c
 
 def test_generate_rerun_with_fewer_samples_replaces_the_folder(previous, capsys):
     raw = tiny_params_dict()
-    raw["world"].update(num_samples=20, shard_size=8, zs_instructions_samples=0, zs_layouts_samples=0)
+    raw["world"].update(num_samples=20, shard_size=8, zs_instructions_samples=0, zs_layouts_samples=0, zs_values_samples=0, zs_val_samples=0)
     params = write_params(previous["root"] / "params-20.yaml", raw)
     args = ["generate", "--params", params, "--out", previous["generated"], "--metrics", previous["root"] / "generate.json"]
     assert run_cli(capsys, args)[0] == 0
@@ -177,6 +177,7 @@ def evaluate_args(previous: dict, tiny_models: dict, metrics: Path, out: Path) -
     split, generated = previous["root"] / "split", previous["generated"]
     args = ["evaluate", "--params", previous["params"], "--train", split / "train", "--val", split / "val", "--test", split / "test"]
     args += ["--zs-instructions", generated / "zs_instructions", "--zs-layouts", generated / "zs_layouts"]
+    args += ["--zs-values", generated / "zs_values", "--zs-val", generated / "zs_val"]
     args += ["--trajectory", tiny_models["trajectory"], "--embedding", tiny_models["embedding"], "--out", out]
     return args + [arg for name, path in headline_files(metrics).items() for arg in (f"--{name.replace('_', '-')}", path)]
 
@@ -432,7 +433,7 @@ def no_leftovers(directory: Path) -> None:
 @pytest.mark.parametrize("budget", [0, 200_000], ids=["at-once", "after-a-shard"])
 def test_a_full_disk_during_generate_leaves_the_previous_datasets(previous, capsys, full_disk, budget):
     raw = tiny_params_dict()
-    raw["world"].update(num_samples=20, shard_size=4, zs_instructions_samples=0, zs_layouts_samples=0)
+    raw["world"].update(num_samples=20, shard_size=4, zs_instructions_samples=0, zs_layouts_samples=0, zs_values_samples=0, zs_val_samples=0)
     params = write_params(previous["root"] / "p.yaml", raw)
     full_disk(budget)
     refused(capsys, generate_args(params, previous), r"cannot write .*shard-\d+\.parquet: No space left on device", keep=generate_outputs(previous))

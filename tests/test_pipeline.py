@@ -22,7 +22,7 @@ STAGES = ("generate", "split", "train-embedding", "train-trajectory", "evaluate"
 
 def _tiny_pipeline_params() -> dict:
     raw = copy.deepcopy(tiny_params_dict())
-    raw["world"].update(num_samples=22, zs_instructions_samples=11, zs_layouts_samples=11)
+    raw["world"].update(num_samples=22, zs_instructions_samples=11, zs_layouts_samples=11, zs_values_samples=5, zs_val_samples=11)
     for section in ("embedding", "trajectory"):
         raw[section].update(epochs=1, batch_size=8, warmup_epochs=0)
     raw["evaluate"].update(latency_runs=3, closed_loop_samples=3)

@@ -48,7 +48,7 @@ def pipeline_repo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]
     shutil.copy(REPO / "dvc.yaml", root / "dvc.yaml")
     shutil.copytree(REPO / "src", root / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     raw = tiny_train_params(embedding={"epochs": 1}, trajectory={"epochs": 1})
-    raw["world"].update(num_samples=20, zs_instructions_samples=2, zs_layouts_samples=2)
+    raw["world"].update(num_samples=20, zs_instructions_samples=2, zs_layouts_samples=2, zs_values_samples=2, zs_val_samples=2)
     (root / "params.yaml").write_text(yaml.safe_dump(raw))
     env = {
         **os.environ,

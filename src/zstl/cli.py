@@ -27,6 +27,8 @@ SET_ARGS = {  # evaluate's datasets
     "test": "test split",
     "zs_instructions": "zero-shot set of held-out phrasings",
     "zs_layouts": "zero-shot set of the held-out layout family",
+    "zs_values": "zero-shot set of held-out distances, angles and forward_then_turn pairs",
+    "zs_val": "zero-shot set of held-out phrasings for choosing language changes",
 }
 
 

@@ -16,7 +16,7 @@ from conftest import tiny_params_dict
 
 def small_params(num_samples: int, **data):
     raw = tiny_params_dict()
-    raw["world"].update(num_samples=num_samples, zs_instructions_samples=2, zs_layouts_samples=2, shard_size=4, **data)
+    raw["world"].update(num_samples=num_samples, zs_instructions_samples=2, zs_layouts_samples=2, zs_values_samples=2, zs_val_samples=2, shard_size=4, **data)
     return params_from_dict(raw)
 
 
@@ -82,9 +82,27 @@ def test_categories_are_balanced_and_zero_shot_sets_hold_out(tiny_dataset):
     assert len(counts) == 11 and set(counts.values()) == {3}
     zs_i = load(gen / "zs_instructions", [keys.TEMPLATE_ID])
     assert not set(zs_i[keys.TEMPLATE_ID]) & set(main[keys.TEMPLATE_ID])
+    zs_v = load(gen / "zs_val", [keys.TEMPLATE_ID])
+    assert not set(zs_v[keys.TEMPLATE_ID]) & (set(main[keys.TEMPLATE_ID]) | set(zs_i[keys.TEMPLATE_ID]))
     zs_l = load(gen / "zs_layouts", [keys.FAMILY])
     assert set(zs_l[keys.FAMILY]) == {"cross"} and "cross" not in set(main[keys.FAMILY])
     stats = json.loads((gen / "meta" / "stats.json").read_text())
     assert 0 < stats["main"]["diversity_ratio"] <= 1
     info = json.loads((gen / "meta" / "info.json").read_text())
     assert info["counts"]["main"] == 33 and info["shapes"]["lidar_history"] == [51, 360]
+
+
+def _values(category: str, task: dict):
+    return (task["distance"], task["side"]) if category == "forward_then_turn" else task.get("distance", task.get("angle"))
+
+
+def test_held_out_values_never_reach_the_main_set_and_make_zs_values(tiny_dataset):
+    from zstl.sim.tasks import VALUE_CATEGORIES, task_values
+
+    gen = tiny_dataset["generated"]
+    for dataset, held_out in (("main", False), ("zs_values", True)):
+        data = load(gen / dataset, [keys.CATEGORY, keys.TASK_PARAMS])
+        seen = [(c, _values(c, json.loads(p))) for c, p in zip(data[keys.CATEGORY], data[keys.TASK_PARAMS]) if c in VALUE_CATEGORIES]
+        assert seen and all(v in task_values(c, held_out) for c, v in seen)
+    zs = load(gen / "zs_values", [keys.CATEGORY])
+    assert set(zs[keys.CATEGORY]) == set(VALUE_CATEGORIES)

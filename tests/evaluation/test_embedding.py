@@ -13,7 +13,7 @@ from zstl.evaluation import embedding
 from zstl.schema.modalities import MODALITIES
 from zstl.config import Params
 from zstl.data.reader import load
-from zstl.sim.instructions import CATEGORIES, TEMPLATES
+from zstl.sim.instructions import CATEGORIES, TEMPLATES, phrasings
 
 
 def test_retrieval_is_perfect_for_identical_embeddings(zs: dict) -> None:
@@ -28,9 +28,11 @@ def test_retrieval_is_perfect_for_identical_embeddings(zs: dict) -> None:
 
 def test_zero_shot_prompts_never_use_held_out_phrasings(tiny_dataset: dict[str, Path], params: Params) -> None:
     train = load(tiny_dataset["split"] / "train", columns=[keys.CATEGORY, keys.TASK_PARAMS])
-    texts, labels = embedding.category_prompts(train, params.world.held_out_phrasings, seed=0)
-    zs = load(tiny_dataset["generated"] / keys.ZS_INSTRUCTIONS, columns=[keys.INSTRUCTION])
-    assert set(texts).isdisjoint(set(zs[keys.INSTRUCTION]))
-    held_out = [t for c in CATEGORIES for t in TEMPLATES[c][-params.world.held_out_phrasings :] if "{" not in t]
+    texts, labels = embedding.category_prompts(train, seed=0)
+    for held_out_set in (keys.ZS_INSTRUCTIONS, keys.ZS_VAL):
+        zs = load(tiny_dataset["generated"] / held_out_set, columns=[keys.INSTRUCTION])
+        assert set(texts).isdisjoint(set(zs[keys.INSTRUCTION]))
+    groups = ("zs_val", "zs_instructions")
+    held_out = [TEMPLATES[c][i] for c in CATEGORIES for g in groups for i in phrasings(c, g) if "{" not in TEMPLATES[c][i]]
     assert held_out and not any(h in text for h in held_out for text in texts)
     assert set(labels) <= set(range(len(CATEGORIES)))

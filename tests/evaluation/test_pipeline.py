@@ -26,7 +26,7 @@ def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
         "embedding.json", "reference.json", "safety.json", "trajectory.json",
     ]  # fmt: skip
     trajectory = _metrics(evaluated, "trajectory.json")  # the headline columns of `dvc exp show`
-    assert trajectory.keys() == {"test", "val", "test_masked"} and trajectory["val"].keys() == {"pose_success"}
+    assert trajectory.keys() == {"test", "val", "zs_val", "test_masked"} and trajectory["val"].keys() == {"pose_success"}
     assert trajectory["test"].keys() == {"pose_success", "success", "fpe_cm", "collision_free", "stop_on_time"}
     summary = json.loads((evaluated["eval"] / "summary.json").read_text())
     assert trajectory["test"]["pose_success"] == summary["trajectory"]["model"]["test"]["overall"]["pose_success_pct"]
@@ -43,7 +43,8 @@ def test_evaluate_stage_writes_metrics_and_predictions(evaluated: dict) -> None:
     tables = json.loads((evaluated["eval"] / "tables.json").read_text())  # the rest, short names
     assert tables.keys() == {"open_loop", "closed_loop", "safety", "reference", "embedding"}
     assert set(tables["open_loop"]) == {
-        "val", "test", "test_word", "test_perception", "zs_instructions", "zs_layouts", "val_masked", "test_masked",
+        "val", "test", "test_word", "test_perception", "zs_instructions", "zs_layouts", "zs_values", "zs_val",
+        "val_masked", "test_masked",
     }  # fmt: skip
     assert {"stop_on_time", "stopped", "overshoot_cm_median", "overshoot_deg_median"} <= set(tables["open_loop"]["test"])
     assert tables["closed_loop"].keys() == {"test", "test_perception"}
@@ -113,7 +114,7 @@ def test_evaluate_logs_its_headline_datasets_and_summary_to_mlflow(evaluated: di
     assert run.data.metrics["eval/safety.collision_free"] == _metrics(evaluated, "safety.json")["safety"]["collision_free"]
     assert "eval/open_loop.zs_layouts.pose_success" in run.data.metrics  # the tables, on the stage run
     assert not any(name.endswith("_ci95") for name in run.data.metrics)  # intervals: in summary.json only
-    assert {d.dataset.name for d in run.inputs.dataset_inputs} == {"val", "test", "zs_instructions", "zs_layouts"}
+    assert {d.dataset.name for d in run.inputs.dataset_inputs} == {"val", "test", "zs_instructions", "zs_layouts", "zs_values", "zs_val"}
     assert "summary.json" in {a.path for a in client.list_artifacts(run.info.run_id)}
     pipeline = client.get_run(run.data.tags[tracking.PARENT_TAG])
     assert pipeline.data.metrics["eval/test.pose_success"] == trajectory["test"]["pose_success"]

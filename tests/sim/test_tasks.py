@@ -7,7 +7,8 @@ from zstl.config import WorldConfig, LidarConfig
 from zstl.sim.geometry import raycast
 from zstl.sim.instructions import CATEGORIES
 from zstl.sim.scene import make_scene
-from zstl.sim.tasks import Infeasible, clearance, expert_poses, sample_task
+from zstl.sim.tasks import FORWARD_DISTANCES, HELD_OUT_ANGLES, HELD_OUT_DISTANCES, HELD_OUT_FTT_PAIRS, TURN_ANGLES
+from zstl.sim.tasks import VALUE_CATEGORIES, Infeasible, _expert_open_loop, clearance, expert_poses, sample_task, task_values
 
 CFG = WorldConfig()
 LIDAR = LidarConfig()
@@ -41,7 +42,7 @@ def test_backward_reverses():
     assert abs((poses[-1, :2] - start[:2]) @ ahead + 1.0) < 0.02
 
 
-@pytest.mark.parametrize("category,angle,sign", [("turn_left", 90, 1), ("turn_right", 45, -1), ("turn_left", 135, 1)])
+@pytest.mark.parametrize("category,angle,sign", [("turn_left", 90, 1), ("turn_right", 45, -1), ("turn_left", 130, 1), ("turn_right", 175, -1)])
 def test_turns_end_at_the_angle(category, angle, sign):
     _, start, _, poses = expert(category, angle=angle)
     turned = math.degrees(poses[-1, 2] - start[2])
@@ -98,3 +99,30 @@ def test_follow_corridor_stays_in_free_cells():
     for x, y, _ in poses:
         assert scene.free[scene.cell_of(np.array([x, y]))]
 
+
+
+def test_the_grids_a_user_speaks_in():
+    assert FORWARD_DISTANCES[0] == 0.3 and FORWARD_DISTANCES[-1] == 3.0 and len(FORWARD_DISTANCES) == 28
+    assert TURN_ANGLES == tuple(range(15, 185, 5))
+    assert 0 < len(HELD_OUT_DISTANCES) / len(FORWARD_DISTANCES) <= 0.15 and min(HELD_OUT_DISTANCES) < 1 < 2.5 < max(HELD_OUT_DISTANCES)
+    assert 0 < len(HELD_OUT_ANGLES) / len(TURN_ANGLES) <= 0.15 and min(HELD_OUT_ANGLES) < 60 < 120 < max(HELD_OUT_ANGLES)
+
+
+@pytest.mark.parametrize("category", VALUE_CATEGORIES)
+def test_held_out_values_are_disjoint_from_the_seen_ones(category):
+    seen, unseen = task_values(category, False), task_values(category, True)
+    assert seen and unseen and not set(seen) & set(unseen)
+    if category == "forward_then_turn":
+        assert set(unseen) >= HELD_OUT_FTT_PAIRS
+        for d, side in HELD_OUT_FTT_PAIRS:  # the distance is seen, only with the other side
+            assert (d, "left" if side == "right" else "right") in seen
+
+
+def test_values_are_drawn_uniformly():
+    rng = np.random.default_rng(0)
+    drawn = [_expert_open_loop("turn_left", CFG, rng).task["angle"] for _ in range(3100)]
+    counts = np.array([drawn.count(a) for a in task_values("turn_left", False)])
+    assert counts.min() > 60 and counts.max() < 145  # 100 expected per value
+    assert not set(drawn) & HELD_OUT_ANGLES
+    held = {_expert_open_loop("forward", CFG, rng, held_out=True).task["distance"] for _ in range(50)}
+    assert held == HELD_OUT_DISTANCES

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Annotated
 
-from zstl.config.fields import Bound, Count, Fixed, Fraction, Positive, Upto, require
+from zstl.config.fields import Bound, Fixed, Fraction, Positive, Upto, require
 from zstl.schema import keys
 from zstl.schema.families import LayoutFamily
 
@@ -38,7 +38,9 @@ class WorldConfig:
 
     Args:
         num_samples: size of the main set (5,000 in the paper).
-        zs_instructions_samples / zs_layouts_samples: sizes of the zero-shot sets.
+        zs_instructions_samples / zs_layouts_samples / zs_values_samples / zs_val_samples: sizes
+            of the zero-shot sets (held-out phrasings, layout family, parameter values, and the
+            held-out phrasings for choosing language changes).
         shard_size: samples per Parquet shard.
         workers: generator processes; the bytes written do not depend on it.
         arena_size: side of the square arena, m.
@@ -46,7 +48,6 @@ class WorldConfig:
         dt: control period, s. horizon: steps per trajectory, fixed by the schema.
         v_max / w_max: physical speeds for a normalised command of 1, m/s and rad/s.
         zs_layout_family: family held out of the main set for ``zs_layouts``.
-        held_out_phrasings: phrasings per category kept for ``zs_instructions``.
         approach_clearance: gap between robot and obstacle where ``approach`` stops, m.
         max_obstacles: upper bound of random boxes and cylinders per scene.
         collision_substeps: points per control step at which every collision check samples
@@ -56,6 +57,8 @@ class WorldConfig:
     num_samples: Upto(1_000_000) = 4000  # ~90 KB of disk per sample
     zs_instructions_samples: Upto(100_000, 0) = 500
     zs_layouts_samples: Upto(100_000, 0) = 500
+    zs_values_samples: Upto(100_000, 0) = 500
+    zs_val_samples: Upto(100_000, 0) = 500
     shard_size: Upto(5_000) = 100  # ~0.3 MB of memory per sample while a shard is built
     workers: Upto(256) = 2
     arena_size: Annotated[float, Bound(ge=4.0, le=50.0)] = 8.0
@@ -65,7 +68,6 @@ class WorldConfig:
     v_max: Positive = 1.0
     w_max: Positive = math.pi / 2
     zs_layout_family: LayoutFamily = "cross"
-    held_out_phrasings: Count = 2
     approach_clearance: Positive = 0.3
     max_obstacles: Upto(64, 0) = 6
     collision_substeps: Upto(100) = 5

@@ -32,12 +32,18 @@ from zstl.core.progress import progress
 from zstl.sim.instructions import CATEGORIES
 from zstl.sim.samples import make_sample
 
-DATASETS = (keys.MAIN, keys.ZS_INSTRUCTIONS, keys.ZS_LAYOUTS)
+DATASETS = (keys.MAIN, keys.ZS_INSTRUCTIONS, keys.ZS_LAYOUTS, keys.ZS_VALUES, keys.ZS_VAL)
 
 
 def dataset_sizes(params: Params) -> dict[str, int]:
     d = params.world
-    return {keys.MAIN: d.num_samples, keys.ZS_INSTRUCTIONS: d.zs_instructions_samples, keys.ZS_LAYOUTS: d.zs_layouts_samples}
+    return {
+        keys.MAIN: d.num_samples,
+        keys.ZS_INSTRUCTIONS: d.zs_instructions_samples,
+        keys.ZS_LAYOUTS: d.zs_layouts_samples,
+        keys.ZS_VALUES: d.zs_values_samples,
+        keys.ZS_VAL: d.zs_val_samples,
+    }
 
 
 def _init_worker() -> None:

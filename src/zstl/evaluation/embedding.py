@@ -62,19 +62,23 @@ def retrieval_metrics(emb: Mapping[str, np.ndarray], data: Mapping[str, Any]) ->
     return out
 
 
-def category_prompts(train: Mapping[str, Any], held_out: int, seed: int) -> tuple[list[str], np.ndarray]:
-    """Every seen phrasing of every category, rendered with each task parameter set of the training data.
+PROMPT_TASKS = 3  # task parameter sets each training phrasing is rendered with
 
-    These texts, embedded and averaged per category, are the zero-shot classifier;
-    the held-out phrasings of ``zs_instructions`` are never among them.
+
+def category_prompts(train: Mapping[str, Any], seed: int) -> tuple[list[str], np.ndarray]:
+    """Every training phrasing of every category, rendered with ``PROMPT_TASKS`` task parameter
+    sets of the training data (drawn with ``seed``).
+
+    These texts, embedded and averaged per category, are the zero-shot classifier; the
+    held-out phrasings (``zs_val``, ``zs_instructions``) are never among them.
     """
     rng = np.random.default_rng(seed)
     texts, labels = [], []
     for label, category in enumerate(CATEGORIES):
         tasks = sorted({p for c, p in zip(train[keys.CATEGORY], train[keys.TASK_PARAMS]) if c == category})
-        for template in phrasings(category, held_out, zero_shot=False):
-            for task in tasks:
-                texts.append(render(category, json.loads(task), template, rng))
+        for template in phrasings(category, "train"):
+            for k in rng.permutation(len(tasks))[:PROMPT_TASKS]:
+                texts.append(render(category, json.loads(tasks[k]), template, rng))
                 labels.append(label)
     return texts, np.asarray(labels, dtype=int)
 
@@ -117,12 +121,11 @@ def evaluate_embedding(
     lidar_context: str,
     sets: Mapping[str, Mapping[str, Any]],
     train: Mapping[str, Any],
-    held_out: int,
     seed: int,
     batch_size: int,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Retrieval, cosine and zero-shot classification per set, and the category similarity matrices."""
-    texts, labels = category_prompts(train, held_out, seed)
+    texts, labels = category_prompts(train, seed)
     prototypes = metrics.class_prototypes(embed_texts(model, texts, batch_size), labels, len(CATEGORIES))
     results, similarity = {}, {}
     for split, data in sets.items():

@@ -13,8 +13,16 @@ from zstl.data.reader import load
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys, names
 
-SETS = (names.VAL, names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)  # val: for choosing configurations
-CONTEXTS = {names.VAL: "validation", names.TEST: "testing", names.ZS_INSTRUCTIONS: "zero-shot", names.ZS_LAYOUTS: "zero-shot"}
+# val and zs_val: for choosing configurations; the others are reported only
+SETS = (names.VAL, names.TEST, names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS, names.ZS_VALUES, names.ZS_VAL)
+CONTEXTS = {
+    names.VAL: "validation",
+    names.TEST: "testing",
+    names.ZS_INSTRUCTIONS: "zero-shot",
+    names.ZS_LAYOUTS: "zero-shot",
+    names.ZS_VALUES: "zero-shot",
+    names.ZS_VAL: "validation",
+}
 TRAIN_COLUMNS = (keys.CATEGORY, keys.TASK_PARAMS, keys.ACTIONS)  # the blind baseline's and the zero-shot prompts'
 
 

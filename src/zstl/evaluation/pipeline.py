@@ -81,7 +81,7 @@ def evaluate(
                 zero_shot[split] = _closed_loop(model, sets[split], scored[split][names.MODEL], params, False, split)
     with phases("embedding"):
         embedding_results, similarity = embedding.evaluate_embedding(
-            *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, world.held_out_phrasings, params.seed, cfg.batch_size
+            *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, params.seed, cfg.batch_size
         )
     result = {
         "meta": summary.meta(params, {k: c for k, (_, c) in models.items()}, note),

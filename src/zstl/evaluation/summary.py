@@ -35,7 +35,7 @@ MASKED = "masked"  # the paper's protocol, in the tables' names
 RATES = ("pose_success_pct", "success_pct", "collision_free_pct")
 FILTERED = ("pose_success_pct", "collision_free_pct", "fallback_pct")
 REFERENCE_ROWS = (names.EXPERT, names.BLIND)
-ZERO_SHOT = (names.ZS_INSTRUCTIONS, names.ZS_LAYOUTS)
+ZERO_SHOT = names.ZERO_SHOT_SETS
 
 
 def _short(metrics: dict[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
@@ -137,7 +137,7 @@ def metrics_files(table: dict[str, Any]) -> dict[str, Any]:
     """The headline files' contents by name (``trajectory``, ``safety``, ``reference``,
     ``embedding``; the evaluate stage writes each to the path dvc.yaml gives it, for ``dvc
     metrics show`` and ``dvc exp show``), picked from ``tables``: few enough columns that
-    ``dvc exp show`` fits them beside the changed params on 160 columns. The model's open-loop test metrics and its val pose success (what runs are
+    ``dvc exp show`` fits them beside the changed params on 160 columns. The model's open-loop test metrics and its val and zs_val pose success (what runs are
     selected on), all with no ground-truth length, with the stop on time and the test pose
     success under the paper's masked protocol; closed-loop collision-free with the safety
     filter, the blind and expert pose success, and the embedding's zero-shot category accuracy
@@ -147,6 +147,7 @@ def metrics_files(table: dict[str, Any]) -> dict[str, Any]:
         "trajectory": {
             names.TEST: {SHORT[k]: open_loop[names.TEST][SHORT[k]] for k in (*OPEN_LOOP, "stop_on_time_pct")},
             names.VAL: {"pose_success": open_loop[names.VAL]["pose_success"]},
+            names.ZS_VAL: {"pose_success": open_loop[names.ZS_VAL]["pose_success"]},
             f"{names.TEST}_{MASKED}": {"pose_success": open_loop[f"{names.TEST}_{MASKED}"]["pose_success"]},
         },
         "safety": {"safety": {k: closed_test[k] for k in ("collision_free",) if k in closed_test}},

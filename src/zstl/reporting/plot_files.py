@@ -19,9 +19,9 @@ from zstl.core.atomic import write_files
 from zstl.core.errors import UserError
 from zstl.reporting import plots, report, tables, vega_offline
 from zstl.reporting.render import png_bytes
-from zstl.schema.names import TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
+from zstl.schema.names import TEST, ZERO_SHOT_SETS
 
-SETS = (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS)
+SETS = (TEST, *ZERO_SHOT_SETS)
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,7 @@ from zstl.schema.names import (
     PER_CATEGORY,
     PERCEPTION,
     TEST,
-    ZS_INSTRUCTIONS,
-    ZS_LAYOUTS,
+    ZERO_SHOT_SETS,
 )
 from zstl.sim.instructions import PERCEPTION_CATEGORIES
 
@@ -135,7 +134,7 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
 
 def _sets_section(trajectory: Mapping[str, Any], meta: Mapping[str, Any]) -> list[str]:
     out = ["## All open-loop trajectory metrics", ""]
-    for split in (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS):
+    for split in (TEST, *ZERO_SHOT_SETS):
         named = {row_label(n, meta): s[split][OVERALL] for n, s in ordered_rows(trajectory) if split in s}
         named.update(
             {

@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from zstl.reporting.report_tables import metric, table
-from zstl.schema.names import MODEL, MODEL_ORACLE, MODEL_SAFETY, OVERALL, PER_CATEGORY, PERCEPTION, TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS
+from zstl.schema.names import MODEL, MODEL_ORACLE, MODEL_SAFETY, OVERALL, PER_CATEGORY, PERCEPTION, TEST, ZERO_SHOT_SETS
 
 
 def _safety_rows(results: Mapping[str, Any], subset: str) -> list[Any]:
@@ -29,7 +29,7 @@ def safety_section(summary: Mapping[str, Any]) -> list[str]:
     if MODEL_SAFETY not in trajectory:
         return []
     safety, rows = meta.get("safety", {}), []
-    for split in (TEST, ZS_INSTRUCTIONS, ZS_LAYOUTS):
+    for split in (TEST, *ZERO_SHOT_SETS):
         results = {row: sets[split] for row, sets in trajectory.items() if split in sets}
         rows.append([f"{split}, open loop", *_safety_rows(results, OVERALL)])
         if split == TEST:

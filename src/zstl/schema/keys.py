@@ -61,4 +61,6 @@ LIDAR_COLUMN = {"history": LIDAR_HISTORY, "future": LIDAR_FUTURE}
 MAIN = "main"
 ZS_INSTRUCTIONS = "zs_instructions"
 ZS_LAYOUTS = "zs_layouts"
+ZS_VALUES = "zs_values"
+ZS_VAL = "zs_val"
 SPLITS = ("train", "val", "test")

@@ -17,7 +17,9 @@ The closed-loop results (``summary["closed_loop"][row][subset]``) add a row: the
 model's open-loop plans on the same samples.
 """
 
-from zstl.schema.keys import ZS_INSTRUCTIONS, ZS_LAYOUTS  # noqa: F401  (the generated sets, named with the schema)
+from zstl.schema.keys import ZS_INSTRUCTIONS, ZS_LAYOUTS, ZS_VAL, ZS_VALUES  # noqa: F401  (the generated sets, named with the schema)
+
+ZERO_SHOT_SETS = (ZS_INSTRUCTIONS, ZS_LAYOUTS, ZS_VALUES, ZS_VAL)  # zs_val is for choosing language changes
 
 
 MODEL = "model"

@@ -17,9 +17,11 @@ from zstl.sim.instructions import CATEGORIES, phrasings, render
 from zstl.schema.families import main_families
 from zstl.sim.scene import Scene, make_scene
 from zstl.sim.sensors import depth_image, lidar_scans
-from zstl.sim.tasks import Infeasible, approach_path, expert_poses, sample_task
+from zstl.sim.tasks import VALUE_CATEGORIES, Infeasible, approach_path, expert_poses, sample_task
 
-DATASET_CODES = {keys.MAIN: 0, keys.ZS_INSTRUCTIONS: 1, keys.ZS_LAYOUTS: 2}
+DATASET_CODES = {keys.MAIN: 0, keys.ZS_INSTRUCTIONS: 1, keys.ZS_LAYOUTS: 2, keys.ZS_VALUES: 3, keys.ZS_VAL: 4}
+# the phrasing group of each dataset (``instructions.GROUPS``)
+PHRASINGS = {keys.ZS_INSTRUCTIONS: "zs_instructions", keys.ZS_VAL: "zs_val"}
 MAX_ATTEMPTS = 500
 
 
@@ -31,12 +33,19 @@ def _families(cfg: WorldConfig, dataset: str) -> tuple[str, ...]:
     return (cfg.zs_layout_family,) if dataset == keys.ZS_LAYOUTS else main_families(cfg.zs_layout_family)
 
 
+def sample_category(dataset: str, index: int) -> str:
+    """The category of sample ``index``: the categories in turn; ``zs_values`` has those with values only."""
+    categories = VALUE_CATEGORIES if dataset == keys.ZS_VALUES else CATEGORIES
+    return categories[index % len(categories)]
+
+
 def _feasible_task(category: str, cfg: WorldConfig, lidar: LidarConfig, dataset: str, rng: np.random.Generator):
     families = _families(cfg, dataset)
+    held_out = dataset == keys.ZS_VALUES
     for _ in range(MAX_ATTEMPTS):
         scene = make_scene(families[int(rng.integers(len(families)))], cfg, rng)
         try:
-            return sample_task(category, scene, cfg, lidar.max_range, rng)
+            return sample_task(category, scene, cfg, lidar.max_range, rng, held_out)
         except Infeasible:
             continue
     raise RuntimeError(
@@ -68,13 +77,13 @@ def scene_columns(scene: Scene) -> dict:
 def make_sample(cfg: WorldConfig, lidar: LidarConfig, seed: int, dataset: str, index: int) -> dict:
     """Build sample ``index`` of ``dataset`` as a row of column name -> value."""
     rng = sample_rng(seed, dataset, index)
-    category = CATEGORIES[index % len(CATEGORIES)]
+    category = sample_category(dataset, index)
     scene, start, expert = _feasible_task(category, cfg, lidar, dataset, rng)
     actions, mask = pad_actions(expert.actions, cfg.horizon)
     poses = expert_poses(actions, start, cfg)  # (51, 3); stays put after the last valid step
     history = approach_path(scene, start, cfg, rng)  # (51, 3), ends at start
     scans = lidar_scans(scene, np.concatenate([history, poses[1:]]), lidar.num_rays, lidar.max_range)
-    template = int(rng.choice(phrasings(category, cfg.held_out_phrasings, dataset == keys.ZS_INSTRUCTIONS)))
+    template = int(rng.choice(phrasings(category, PHRASINGS.get(dataset, "train"))))
     return {
         keys.SAMPLE_ID: f"{dataset}-{index:06d}",
         keys.CATEGORY: category,

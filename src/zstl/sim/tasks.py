@@ -23,11 +23,26 @@ from zstl.sim.kinematics import rollout, step, wrap_angle
 from zstl.sim.geometry import collision_free, path_clearance, raycast, sdf
 from zstl.sim.scene import Scene
 
-FORWARD_DISTANCES = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
-BACKWARD_DISTANCES = (0.5, 1.0, 1.5, 2.0)
-TURN_ANGLES = (45, 90, 135)
-FTT_DISTANCES = (0.5, 1.0, 1.5, 2.0)
+def _grid(first: float, last: float, step: float) -> tuple[float, ...]:
+    """Values ``first, first + step, .., last``, rounded to the step's decimals."""
+    count = int(round((last - first) / step)) + 1
+    return tuple(round(first + k * step, 6) for k in range(count))
+
+
+# The task space a user speaks in: distances on a 0.1 m grid, angles on a 5 degree grid.
+FORWARD_DISTANCES = _grid(0.3, 3.0, 0.1)
+BACKWARD_DISTANCES = _grid(0.3, 2.0, 0.1)
+FTT_DISTANCES = _grid(0.3, 2.0, 0.1)
+TURN_ANGLES = tuple(int(a) for a in _grid(15, 180, 5))
 SIDES = ("left", "right")
+
+# Held out of train, val and test for the ``zs_values`` set: about a tenth of each grid,
+# spread over its range (every value whose tenths digit is 7; angles 35, 85 and 135), and
+# (distance, side) pairs of forward_then_turn whose distance is seen only with the other side.
+HELD_OUT_DISTANCES = frozenset(d for d in FORWARD_DISTANCES if round(d * 10) % 10 == 7)
+HELD_OUT_ANGLES = frozenset((35, 85, 135))
+HELD_OUT_FTT_PAIRS = frozenset(((0.5, "left"), (1.0, "right"), (1.4, "left"), (1.9, "right")))
+VALUE_CATEGORIES = ("forward", "backward", "turn_left", "turn_right", "forward_then_turn")
 
 CLEARANCE_SLACK = 0.02  # m kept between the robot disc and any primitive
 PATH_SPEED = 0.8  # normalised cruise speed of the path-tracking experts
@@ -210,23 +225,39 @@ def _right_of(d: tuple[int, int]) -> tuple[int, int]:
 # ----- experts ------------------------------------------------------------------------
 
 
-def _expert_open_loop(category: str, cfg: WorldConfig, rng: np.random.Generator) -> Expert:
-    if category == "forward":
-        d = float(rng.choice(FORWARD_DISTANCES))
-        return Expert(_straight(d, cfg, 1.0), {"distance": d})
-    if category == "backward":
-        d = float(rng.choice(BACKWARD_DISTANCES))
-        return Expert(_straight(d, cfg, -1.0), {"distance": d})
-    if category in ("turn_left", "turn_right"):
-        a = int(rng.choice(TURN_ANGLES))
-        return Expert(_turn(a, cfg, 1.0 if category == "turn_left" else -1.0), {"angle": a})
+def task_values(category: str, held_out: bool) -> list:
+    """The parameter values ``category`` draws from: the seen ones, or with ``held_out`` only
+    those of ``zs_values``. A distance or an angle; a (distance, side) pair for forward_then_turn."""
+    if category == "forward_then_turn":
+        pairs = [(d, side) for d in FTT_DISTANCES for side in SIDES]
+        unseen = [p for p in pairs if p[0] in HELD_OUT_DISTANCES or p in HELD_OUT_FTT_PAIRS]
+        return unseen if held_out else [p for p in pairs if p not in unseen]
+    grid, unseen = {
+        "forward": (FORWARD_DISTANCES, HELD_OUT_DISTANCES),
+        "backward": (BACKWARD_DISTANCES, HELD_OUT_DISTANCES),
+        "turn_left": (TURN_ANGLES, HELD_OUT_ANGLES),
+        "turn_right": (TURN_ANGLES, HELD_OUT_ANGLES),
+    }[category]
+    return [v for v in grid if (v in unseen) == held_out]
+
+
+def _expert_open_loop(category: str, cfg: WorldConfig, rng: np.random.Generator, held_out: bool = False) -> Expert:
+    """The expert of a category that needs no perception; its value is drawn uniformly from
+    ``task_values(category, held_out)``, so every value is equally represented."""
     if category == "turn_around":
         return Expert(_turn(180, cfg, 1.0), {})
     if category == "stop":
         return Expert(np.zeros((cfg.horizon, 3)), {})
+    values = task_values(category, held_out)
+    value = values[int(rng.integers(len(values)))]
+    if category == "forward":
+        return Expert(_straight(value, cfg, 1.0), {"distance": value})
+    if category == "backward":
+        return Expert(_straight(value, cfg, -1.0), {"distance": value})
+    if category in ("turn_left", "turn_right"):
+        return Expert(_turn(value, cfg, 1.0 if category == "turn_left" else -1.0), {"angle": value})
     if category == "forward_then_turn":
-        d = float(rng.choice(FTT_DISTANCES))
-        side = str(rng.choice(SIDES))
+        d, side = value
         turn = _turn(90, cfg, 1.0 if side == "left" else -1.0)
         return Expert(np.concatenate([_straight(d, cfg, 1.0), turn]), {"distance": d, "side": side})
     raise ValueError(category)
@@ -332,9 +363,10 @@ def _expert_go_around(scene: Scene, cfg: WorldConfig, rng: np.random.Generator) 
 
 
 def sample_task(
-    category: str, scene: Scene, cfg: WorldConfig, max_range: float, rng: np.random.Generator
+    category: str, scene: Scene, cfg: WorldConfig, max_range: float, rng: np.random.Generator, held_out: bool = False
 ) -> tuple[Scene, np.ndarray, Expert]:
-    """Sample a start pose and the expert for ``category``; raise ``Infeasible`` if unsafe."""
+    """Sample a start pose and the expert for ``category``, its value from the held-out ones with
+    ``held_out`` (``task_values``); raise ``Infeasible`` if unsafe."""
     if category == "follow_corridor":
         start, expert = _expert_follow(scene, cfg, rng)
     elif category == "take_opening":
@@ -346,7 +378,7 @@ def sample_task(
         expert = _expert_approach(scene, start, cfg, max_range)
     else:
         start = random_free_pose(scene, cfg, rng)
-        expert = _expert_open_loop(category, cfg, rng)
+        expert = _expert_open_loop(category, cfg, rng, held_out)
     actions = expert.actions[: cfg.horizon]
     if len(actions) == 0 or not is_clear(scene, expert_poses(actions, start, cfg), cfg):
         raise Infeasible("expert path collides")

@@ -24,6 +24,7 @@ from zstl.inference import registry
 
 def run(
     params_path: Path, train: Path, val: Path, test: Path, zs_instructions: Path, zs_layouts: Path,
+    zs_values: Path, zs_val: Path,
     trajectory: Path, embedding: Path, future_trajectory: Path | None,
     trajectory_metrics: Path, safety_metrics: Path, reference_metrics: Path, embedding_metrics: Path,
     out: Path, timings: Path | None = None,
@@ -31,7 +32,7 @@ def run(
     """Evaluate and register the planner, then write ``out`` and each headline file, its content
     (``summary.metrics_files``) named by its argument."""
     params = load_params(params_path)
-    sets = dict(zip(loading.SETS, (val, test, zs_instructions, zs_layouts)))
+    sets = dict(zip(loading.SETS, (val, test, zs_instructions, zs_layouts, zs_values, zs_val)))
     inputs = loading.load_inputs(sets, train, trajectory, embedding, future_trajectory)
     every = tracking.flatten(to_dict(params))
     tracked = tracking.select(every, tracking.stage_params("evaluate"))
