@@ -91,15 +91,7 @@ stages:
       - src/zstl/data/reader.py
       - src/zstl/data/shards.py
       - src/zstl/inference/__init__.py
-      - src/zstl/models/__init__.py
-      - src/zstl/models/attention.py
-      - src/zstl/models/checkpoint.py
-      - src/zstl/models/dropout.py
-      - src/zstl/models/embedding.py
-      - src/zstl/models/encoders.py
-      - src/zstl/models/param_counts.py
-      - src/zstl/models/text.py
-      - src/zstl/models/trajectory.py
+      - src/zstl/models
       - src/zstl/schema/__init__.py
       - src/zstl/schema/families.py
       - src/zstl/schema/keys.py
@@ -145,15 +137,7 @@ stages:
       - src/zstl/data/reader.py
       - src/zstl/data/shards.py
       - src/zstl/inference/__init__.py
-      - src/zstl/models/__init__.py
-      - src/zstl/models/attention.py
-      - src/zstl/models/checkpoint.py
-      - src/zstl/models/dropout.py
-      - src/zstl/models/embedding.py
-      - src/zstl/models/encoders.py
-      - src/zstl/models/param_counts.py
-      - src/zstl/models/text.py
-      - src/zstl/models/trajectory.py
+      - src/zstl/models
       - src/zstl/schema/__init__.py
       - src/zstl/schema/families.py
       - src/zstl/schema/keys.py
@@ -227,6 +211,7 @@ stages:
       - src/zstl/models/dropout.py
       - src/zstl/models/embedding.py
       - src/zstl/models/encoders.py
+      - src/zstl/models/numerals.py
       - src/zstl/models/text.py
       - src/zstl/models/trajectory.py
       - src/zstl/reporting/__init__.py
@@ -309,6 +294,7 @@ stages:
       - src/zstl/models/dropout.py
       - src/zstl/models/embedding.py
       - src/zstl/models/encoders.py
+      - src/zstl/models/numerals.py
       - src/zstl/models/text.py
       - src/zstl/models/trajectory.py
       - src/zstl/reporting

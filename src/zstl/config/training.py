@@ -82,6 +82,12 @@ class TrajectoryConfig(OptimConfig):
             state) or ``adapter`` (``text_tokens`` tokens pooled by a trainable
             adapter of ``text_layers`` layers over the backbone's token states).
         film: the instruction modulates the decoder queries after every layer.
+        numeral_tokens: context tokens of the quantities a general numeral reader finds in
+            the instruction (``models/numerals.py``: value times a learned vector, xVal); 0: none.
+        sentence_token: one more context token, the instruction's mean-pooled token states
+            (the sentence embedding of all-MiniLM-L6-v2's own pooling), beside the adapter's.
+        text_noise: standard deviation of the Gaussian noise added to the text token states
+            in training (NEFTune); 0: none.
         nll_beta: beta of the beta-NLL (0: the paper's plain NLL); each step's NLL is
             weighted by its detached predicted variance to the power beta, so a large
             learned variance does not stall the mean.
@@ -113,6 +119,9 @@ class TrajectoryConfig(OptimConfig):
     text_tokens: Count = 4
     text_layers: NonNegativeInt = 1
     film: bool = True
+    numeral_tokens: Upto(8, 0) = 0
+    sentence_token: bool = False
+    text_noise: NonNegative = 0.0
     nll_beta: Fraction = 0.5
     supervise_padding: bool = False
     stop_head: bool = True

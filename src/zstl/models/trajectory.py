@@ -5,7 +5,11 @@ The context is 49 depth tokens (ResNet-18 map + row/column position embeddings),
 tokens, each plus a learned modality embedding, all at width ``dim``. The paper's
 instruction token is one, the frozen backbone's [CLS] state (``text_pathway: cls``,
 the 101-token context); ``text_pathway: adapter`` makes it ``text_tokens`` tokens,
-attention-pooled by a trainable ``TextAdapter`` from the backbone's token states.
+attention-pooled by a trainable ``TextAdapter`` from the backbone's token states. Two more
+kinds of instruction token can follow: the mean-pooled token states (``sentence_token``, the
+sentence embedding as HULC conditions on it) and one token per quantity the numeral reader
+finds in the text (``numeral_tokens``, ``models/numerals.py``). In training, Gaussian noise of
+``text_noise`` can be added to the token states (NEFTune).
 
 The decoder follows DETR (``models/transformer.py`` of facebookresearch/detr):
 ``num_steps`` learnable queries, the query embedding re-added at every layer,
@@ -46,6 +50,7 @@ from zstl.models.attention import attend
 from zstl.models.dropout import Dropout
 from zstl.models.encoders import RESNET_STRIDE, ActionEncoder, DepthEncoder, LidarEncoder, Projection
 from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
+from zstl.models.numerals import NumeralTokens
 from zstl.models.text import TextEncoder, build_text_encoder
 
 LOG_VAR_MIN, LOG_VAR_MAX = -10.0, 2.0
@@ -279,6 +284,9 @@ class TrajectoryModel(nn.Module):
         contrastive_modalities: tuple[str, ...] = (),
         dropout: float = 0.1,
         text_adapter: TextAdapter | None = None,
+        sentence: Projection | None = None,
+        numerals: NumeralTokens | None = None,
+        text_noise: float = 0.0,
         image_size: int = keys.IMAGE_SIZE,
         num_scans: int = keys.NUM_SCANS,
     ) -> None:
@@ -286,7 +294,7 @@ class TrajectoryModel(nn.Module):
         if "action" in contrastive_modalities and action is None:
             raise ValueError("an ActionEncoder is needed for an 'action' contrastive modality")
         self.text, self.depth, self.lidar, self.action = text, depth, lidar, action
-        self.text_adapter = text_adapter
+        self.text_adapter, self.sentence, self.numerals, self.text_noise = text_adapter, sentence, numerals, text_noise
         in_dims = {"depth": depth.out_dim, "lidar": lidar.out_dim}
         if text_adapter is None:
             in_dims["text"] = text.out_dim
@@ -312,10 +320,27 @@ class TrajectoryModel(nn.Module):
         }
 
     def text_tokens(self, instructions: Sequence[str]) -> Tensor:
-        """The instruction's context tokens: (B, K, d), K = 1 for [CLS] pooling."""
+        """The instruction's context tokens: (B, K, d); K = 1 for [CLS] pooling alone, plus the
+        sentence token and the numeral tokens where the model has them."""
         if self.text_adapter is None:
-            return self.proj["text"](self.text(instructions)).unsqueeze(1)
-        return self.text_adapter(*self.text.token_states(instructions))
+            parts = [self.proj["text"](self.text(instructions)).unsqueeze(1)]  # (B, 1, d)
+        if self.text_adapter is not None or self.sentence is not None:
+            states, mask = self.noisy_token_states(instructions)
+        if self.text_adapter is not None:
+            parts = [self.text_adapter(states, mask)]  # (B, K, d)
+        if self.sentence is not None:
+            m = mask.unsqueeze(-1).to(states.dtype)
+            parts.append(self.sentence((states * m).sum(1) / m.sum(1).clamp_min(1.0)).unsqueeze(1))  # (B, 1, d)
+        if self.numerals is not None:
+            parts.append(self.numerals.encode(instructions))  # (B, N, d)
+        return torch.cat(parts, dim=1)
+
+    def noisy_token_states(self, instructions: Sequence[str]) -> tuple[Tensor, Tensor]:
+        """The backbone's token states (B, L, H) and mask (B, L), with ``text_noise`` in training."""
+        states, mask = self.text.token_states(instructions)
+        if self.training and self.text_noise > 0:
+            states = states + self.text_noise * torch.randn_like(states) * mask.unsqueeze(-1)
+        return states, mask
 
     def embeddings(self, tokens: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """Unit embeddings of the contrastive modalities, (B, d) each."""
@@ -363,6 +388,9 @@ def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -
         contrastive_modalities=modalities,
         dropout=cfg.dropout,
         text_adapter=build_text_adapter(cfg, text.out_dim),
+        sentence=Projection(text.out_dim, cfg.dim, cfg.dropout) if cfg.sentence_token else None,
+        numerals=NumeralTokens(cfg.dim, cfg.numeral_tokens, cfg.dropout) if cfg.numeral_tokens else None,
+        text_noise=cfg.text_noise,
     )
 
 
