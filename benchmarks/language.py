@@ -1,0 +1,100 @@
+"""The text pathway's changes: one real ``dvc exp run`` per row, then the table of their metrics.
+
+    python benchmarks/language.py run [ROW ...]    # queue the rows and run them one at a time
+    python benchmarks/language.py table            # print the Markdown table of what ran
+
+Each row is the committed ``params.yaml`` with the text pathway's params of ``ROWS`` set,
+queued as ``dvc exp run --queue -n <row> -S ...`` and run by ``dvc queue start`` in a
+temporary copy of the repository. ``lang-base`` has none of the changes.
+
+Changes are chosen on ``zs_val`` (held-out phrasings made for it) and ``val``: the table shows
+each row's zs_val pose success and its difference from ``lang-base`` on the same samples (paired
+bootstrap interval and exact McNemar p). ``zs_instructions``, ``zs_values`` and ``test`` are
+reported beside them and never used to choose.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from ablation import _outcomes, _succeeded, _summary, paired_cells, queue_and_run
+from learning_curve import _minutes, _rate
+
+from zstl.sim.tasks import VALUE_CATEGORIES
+
+BASE = "lang-base"
+ROWS: dict[str, dict[str, str]] = {
+    BASE: {"trajectory.numeral_tokens": "0", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.0"},
+    "lang-numerals": {"trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.0"},
+    "lang-sentence": {"trajectory.numeral_tokens": "0", "trajectory.sentence_token": "true", "trajectory.text_noise": "0.0"},
+    "lang-noise": {"trajectory.numeral_tokens": "0", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.2"},
+    "lang-all": {"trajectory.numeral_tokens": "2", "trajectory.sentence_token": "true", "trajectory.text_noise": "0.2"},
+}
+SELECTION = "zs_val"
+
+
+def _overall(summary: dict[str, Any], split: str) -> dict[str, Any]:
+    return summary["trajectory"]["model"][split]["overall"]
+
+
+def _worst_value_category(summary: dict[str, Any]) -> str:
+    """The lowest test pose success among the categories that carry a value, and its name."""
+    per = summary["trajectory"]["model"]["test"]["per_category"]
+    name = min(VALUE_CATEGORIES, key=lambda c: per[c]["pose_success_pct"])
+    return f"{per[name]['pose_success_pct']:.1f} ({name})"
+
+
+def _coverage(summary: dict[str, Any], split: str) -> str:
+    value = _overall(summary, split).get("within_1sigma_pct")
+    return "-" if value is None else f"{value:.1f}"
+
+
+HEADER = (
+    "row", "changes", f"{SELECTION} pose %", f"{SELECTION} vs {BASE}, pts [95%]", "McNemar p", "val pose %",
+    "zs_instructions pose %", "zs_values pose %", "test pose %", "worst value category, test %",
+    "zs_instructions within 1 sigma %", "test within 1 sigma %", "train-trajectory min",
+)  # fmt: skip
+
+
+def table() -> str:
+    done = _succeeded()
+    reference = _outcomes(BASE, SELECTION) if BASE in done else None
+    lines = []
+    for name, overrides in ROWS.items():
+        summary = _summary(name) if name in done else None
+        if not summary:
+            continue
+        changes = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in overrides.items())
+        cells = [
+            name,
+            changes,
+            _rate(_overall(summary, SELECTION)),
+            *paired_cells(_outcomes(name, SELECTION), reference),
+            _rate(_overall(summary, "val")),
+            _rate(_overall(summary, "zs_instructions")),
+            _rate(_overall(summary, "zs_values")),
+            _rate(_overall(summary, "test")),
+            _worst_value_category(summary),
+            _coverage(summary, "zs_instructions"),
+            _coverage(summary, "test"),
+            "-" if (m := _minutes(name, "train-trajectory", "trajectory/seconds")) is None else f"{m:.1f}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER), *lines])
+
+
+def main(argv: list[str]) -> None:
+    if not argv or argv[0] not in ("run", "table"):
+        sys.exit("usage: python benchmarks/language.py run [ROW ...] | table")
+    if argv[0] == "run":
+        names = argv[1:] or list(ROWS)
+        unknown = [n for n in names if n not in ROWS]
+        if unknown:
+            sys.exit(f"error: unknown rows {unknown}; rows are {list(ROWS)}")
+        queue_and_run({n: ROWS[n] for n in names}, jobs=1)
+    print(table())
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
