@@ -227,6 +227,7 @@ stages:
       - src/zstl/sim/scene_json.py
       - src/zstl/sim/sensors.py
       - src/zstl/sim/stored.py
+      - src/zstl/sim/tasks.py
       - src/zstl/stages/__init__.py
       - src/zstl/stages/evaluate.py
       - src/zstl/tracking

@@ -213,6 +213,10 @@ def summarize(
     its 95% interval ``<name>_pct_ci95`` (``[low, high]``, percent): Wilson for a 0/1 rate, the
     bootstrap over samples for a rate named in ``fractional`` (a fraction per sample).
 
+    A rate that is NaN for a sample is undefined there (intent success outside the perception
+    categories): it is averaged over the samples where it is defined, with their count
+    ``<name>_n``, and left out where it is defined for none.
+
     Also the sample count ``n`` (alone when it is 0) and the medians (``<name>_median``) of
     the final position and heading errors, the overshoot and the stop error.
     """
@@ -222,6 +226,11 @@ def summarize(
         return out
     for name, values in per_sample.items():
         values = np.asarray(values, dtype=np.float64)
+        if name in rates and np.isnan(values).any():
+            values = values[~np.isnan(values)]
+            if not len(values):
+                continue
+            out[f"{name}_n"] = len(values)
         if name in rates:
             out[f"{name}_pct"] = float(100.0 * values.mean())
             out[f"{name}_pct{CI95}"] = rate_interval(values, name in fractional)

@@ -19,6 +19,7 @@ from zstl.schema.names import CI95
 # Summary metric -> its short name in the tables and headline files (rates are percentages).
 SHORT = {
     "pose_success_pct": "pose_success",
+    "intent_success_pct": "intent_success",
     "success_pct": "success",
     "fpe_cm": "fpe_cm",
     "heading_error_deg": "heading_deg",
@@ -59,7 +60,7 @@ def open_loop_table(trajectory: dict[str, Any]) -> dict[str, Any]:
         f"{names.TEST}_{names.PERCEPTION}": _overall(trajectory, names.MODEL, names.TEST, names.PERCEPTION),
     }
     parts.update({split: _overall(trajectory, names.MODEL, split) for split in ZERO_SHOT})
-    table = {split: _short(metrics, OPEN_LOOP + ("heading_error_deg",) + STOPPING) for split, metrics in parts.items()}
+    table = {split: _short(metrics, OPEN_LOOP + ("heading_error_deg", "intent_success_pct") + STOPPING) for split, metrics in parts.items()}
     masked = names.masked(names.MODEL)
     table.update({f"{split}_{MASKED}": _short(_overall(trajectory, masked, split), OPEN_LOOP) for split in (names.VAL, names.TEST)})
     return {"open_loop": table}
@@ -71,7 +72,7 @@ def closed_loop_table(closed_loop: dict[str, Any]) -> dict[str, Any]:
     return {
         "closed_loop": {
             names.TEST: _short(model[names.OVERALL], RATES + ("fpe_cm",) + STOPPING),
-            f"{names.TEST}_{names.PERCEPTION}": _short(model[names.PERCEPTION], ("pose_success_pct",)),
+            f"{names.TEST}_{names.PERCEPTION}": _short(model[names.PERCEPTION], ("pose_success_pct", "intent_success_pct")),
         }
     }
 

@@ -27,6 +27,7 @@ from torch import Tensor
 from zstl.schema import keys
 
 from zstl.evaluation import metrics
+from zstl.evaluation.intent import intent_rates
 
 from zstl.schema import names
 from zstl.config import WorldConfig, EvaluateConfig
@@ -42,8 +43,8 @@ from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.scene_json import scene_to_dict
 
 RATES = (
-    "collision_free", "success", "pose_success", "within_1sigma", "within_2sigma", "filtered", "fallback",
-    "stop_on_time", "stopped",
+    "collision_free", "success", "pose_success", "intent_success", "within_1sigma", "within_2sigma", "filtered",
+    "fallback", "stop_on_time", "stopped",
 )  # fmt: skip
 FRACTIONAL = ("within_1sigma", "within_2sigma")  # a fraction of each plan's steps, not 0/1: bootstrap intervals
 
@@ -127,6 +128,9 @@ def score(
 ) -> tuple[dict[str, np.ndarray], Tensor]:
     """Per-sample metrics of executed commands against the dataset's experts, with no ground-truth length.
 
+    Intent success (``evaluation.intent``, the perception categories only, NaN elsewhere)
+    checks the task from the scene and the executed path, the robot at rest at its end.
+
     Every executed step counts: the final pose is the one after the last of the M
     executed steps, compared with the expert's final pose (held after its last step),
     and pose success also needs the robot at rest there wherever the expert is;
@@ -156,7 +160,10 @@ def score(
         **_distribution_metrics(mu, log_var, actions, torch.ones(actions.shape[:2], dtype=actions.dtype)),
         **stopping,
     }
-    return {k: v.double().numpy() for k, v in per_sample.items()}, poses
+    out = {k: v.double().numpy() for k, v in per_sample.items()}
+    intent = intent_rates(data, poses.double().numpy(), world)  # (N,), NaN outside the perception categories
+    out["intent_success"] = np.where(np.isnan(intent), intent, intent * out["stopped"])  # and come to rest there
+    return out, poses
 
 
 def score_masked(

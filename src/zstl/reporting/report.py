@@ -105,6 +105,8 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
                     metric(blind[c], "pose_success_pct"),
                     metric(model[c], "success_pct"),
                     metric(blind[c], "success_pct"),
+                    metric(model[c], "intent_success_pct"),
+                    metric(blind[c], "intent_success_pct"),
                     "yes" if beats else "NO",
                 ]
             )
@@ -113,7 +115,10 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
         "",
         "The blind baseline replays the mean training expert of the instruction's category and parameters; "
         "it cannot see where the wall, the opening or the obstacle is. Where the instruction alone fixes the "
-        "motion (forward 2 m, turn left 90 degrees, ...) it is exact, so it is the reference to beat here.",
+        "motion (forward 2 m, turn left 90 degrees, ...) it is exact, so it is the reference to beat here. "
+        "Intent success checks the task itself from the scene and the executed path (`zstl.evaluation.intent`): "
+        "into the opening on the named side, past the obstacle, along the corridor to the expert's final cell, "
+        "stopped facing the target in the approach band; collision-free and at rest.",
         "",
         table(
             [
@@ -124,6 +129,8 @@ def _perception_section(trajectory: Mapping[str, Any]) -> list[str]:
                 "blind pose success %",
                 "model success %",
                 "blind success %",
+                "model intent %",
+                "blind intent %",
                 "model beats blind",
             ],
             rows,
