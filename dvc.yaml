@@ -243,7 +243,6 @@ stages:
       - world.arena_size
       - world.collision_substeps
       - world.camera
-      - world.held_out_phrasings
       - lidar.num_rays
       - lidar.max_range
       - safety
