@@ -107,7 +107,7 @@ trajectory:
   text_tokens: 4             # instruction tokens in the context (adapter only)
   text_layers: 1             # adapter Transformer layers
   film: true                 # the instruction modulates the decoder queries after every layer
-  numeral_tokens: 0          # tokens of the quantities read from the instruction (value x learned vector); 0: none
+  numeral_tokens: 2          # tokens of the quantities read from the instruction (value x learned vector); 0: none (see README, Zero-shot language)
   sentence_token: false      # the mean-pooled sentence embedding as one more context token
   text_noise: 0.0            # std of Gaussian noise on the text token states in training (NEFTune); 0: none
   nll_beta: 0.5              # beta-NLL (0: the paper's NLL)

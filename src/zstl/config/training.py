@@ -119,7 +119,7 @@ class TrajectoryConfig(OptimConfig):
     text_tokens: Count = 4
     text_layers: NonNegativeInt = 1
     film: bool = True
-    numeral_tokens: Upto(8, 0) = 0
+    numeral_tokens: Upto(8, 0) = 2
     sentence_token: bool = False
     text_noise: NonNegative = 0.0
     nll_beta: Fraction = 0.5
