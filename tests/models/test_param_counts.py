@@ -29,7 +29,7 @@ def test_components_add_up_and_frozen_text_is_not_trainable():
     counts = model_counts(TINY, "tiny-random-bert")["trajectory"]
     parts = [v for k, v in counts.items() if k != "all"]
     assert counts["all"] == (sum(t for t, _ in parts), sum(g for _, g in parts))
-    assert set(counts) == {"all", "text", "depth", "lidar", "action", "proj", "context", "decoder"}
+    assert set(counts) == {"all", "text", "depth", "lidar", "action", "proj", "context", "decoder", "numerals"}
     assert counts["text"][1] == 2 * 32  # only the LayerNorm after the frozen backbone
 
 

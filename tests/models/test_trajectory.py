@@ -16,7 +16,9 @@ from zstl.models.trajectory import LOG_VAR_MAX, build_trajectory_model, load_enc
 
 B = 2
 # the paper's model: one [CLS] text token, no FiLM, a trainable ResNet-18, no stop head
-PAPER_MODEL = {"text_pathway": "cls", "text_tokens": 1, "film": False, "freeze_vision": False, "stop_head": False}
+PAPER_MODEL = {
+    "text_pathway": "cls", "text_tokens": 1, "numeral_tokens": 0, "film": False, "freeze_vision": False, "stop_head": False,
+}  # fmt: skip
 
 
 def _params(encoder: str = "conv", **trajectory) -> Params:
