@@ -51,7 +51,7 @@ from zstl.models.dropout import Dropout
 from zstl.models.encoders import RESNET_STRIDE, ActionEncoder, DepthEncoder, LidarEncoder, Projection
 from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
 from zstl.models.numerals import NumeralTokens
-from zstl.models.text import TextEncoder, build_text_encoder
+from zstl.models.text import TextEncoder, build_text_encoder, pool
 
 LOG_VAR_MIN, LOG_VAR_MAX = -10.0, 2.0
 
@@ -329,8 +329,7 @@ class TrajectoryModel(nn.Module):
         if self.text_adapter is not None:
             parts = [self.text_adapter(states, mask)]  # (B, K, d)
         if self.sentence is not None:
-            m = mask.unsqueeze(-1).to(states.dtype)
-            parts.append(self.sentence((states * m).sum(1) / m.sum(1).clamp_min(1.0)).unsqueeze(1))  # (B, 1, d)
+            parts.append(self.sentence(pool(states, mask, "mean")).unsqueeze(1))  # (B, 1, d)
         if self.numerals is not None:
             parts.append(self.numerals.encode(instructions))  # (B, N, d)
         return torch.cat(parts, dim=1)
