@@ -9,8 +9,8 @@ temporary copy of the repository. ``lang-base`` has none of the changes.
 
 Changes are chosen on ``zs_val`` (held-out phrasings made for it) and ``val``: the table shows
 each row's zs_val pose success and its difference from ``lang-base`` on the same samples (paired
-bootstrap interval and exact McNemar p). ``zs_instructions``, ``zs_values`` and ``test`` are
-reported beside them and never used to choose.
+bootstrap interval and exact McNemar p), and from ``lang-numerals``, the row committed.
+``zs_instructions``, ``zs_values`` and ``test`` are reported beside them and never used to choose.
 """
 
 from __future__ import annotations
@@ -24,12 +24,14 @@ from learning_curve import _minutes, _rate
 from zstl.sim.tasks import VALUE_CATEGORIES
 
 BASE = "lang-base"
+KEPT = "lang-numerals"  # the row whose params are committed
 ROWS: dict[str, dict[str, str]] = {
     BASE: {"trajectory.numeral_tokens": "0", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.0"},
     "lang-numerals": {"trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.0"},
     "lang-sentence": {"trajectory.numeral_tokens": "0", "trajectory.sentence_token": "true", "trajectory.text_noise": "0.0"},
     "lang-noise": {"trajectory.numeral_tokens": "0", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.2"},
     "lang-all": {"trajectory.numeral_tokens": "2", "trajectory.sentence_token": "true", "trajectory.text_noise": "0.2"},
+    "lang-numerals-noise": {"trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3"},
 }
 SELECTION = "zs_val"
 
@@ -51,7 +53,8 @@ def _coverage(summary: dict[str, Any], split: str) -> str:
 
 
 HEADER = (
-    "row", "changes", f"{SELECTION} pose %", f"{SELECTION} vs {BASE}, pts [95%]", "McNemar p", "val pose %",
+    "row", "changes", f"{SELECTION} pose %", f"{SELECTION} vs {BASE}, pts [95%]", "McNemar p",
+    f"{SELECTION} vs {KEPT}, pts [95%]", "McNemar p", "val pose %",
     "zs_instructions pose %", "zs_values pose %", "test pose %", "worst value category, test %",
     "zs_instructions within 1 sigma %", "test within 1 sigma %", "train-trajectory min",
 )  # fmt: skip
@@ -60,6 +63,7 @@ HEADER = (
 def table() -> str:
     done = _succeeded()
     reference = _outcomes(BASE, SELECTION) if BASE in done else None
+    kept = _outcomes(KEPT, SELECTION) if KEPT in done else None
     lines = []
     for name, overrides in ROWS.items():
         summary = _summary(name) if name in done else None
@@ -71,6 +75,7 @@ def table() -> str:
             changes,
             _rate(_overall(summary, SELECTION)),
             *paired_cells(_outcomes(name, SELECTION), reference),
+            *paired_cells(_outcomes(name, SELECTION), kept),
             _rate(_overall(summary, "val")),
             _rate(_overall(summary, "zs_instructions")),
             _rate(_overall(summary, "zs_values")),
