@@ -212,6 +212,7 @@ stages:
       - src/zstl/models/embedding.py
       - src/zstl/models/encoders.py
       - src/zstl/models/numerals.py
+      - src/zstl/models/stop.py
       - src/zstl/models/text.py
       - src/zstl/models/trajectory.py
       - src/zstl/reporting/__init__.py
@@ -295,6 +296,7 @@ stages:
       - src/zstl/models/embedding.py
       - src/zstl/models/encoders.py
       - src/zstl/models/numerals.py
+      - src/zstl/models/stop.py
       - src/zstl/models/text.py
       - src/zstl/models/trajectory.py
       - src/zstl/reporting

@@ -113,6 +113,7 @@ trajectory:
   nll_beta: 0.5              # beta-NLL (0: the paper's NLL)
   supervise_padding: false   # the steps after the expert's end trained as standing still (false: the paper's masked losses)
   stop_head: true            # a per-step "still running" head; the plan ends at its first step under 0.5
+  stop_progress: false       # the stop head also reads the plan's progress and the instruction's quantities (models/stop.py)
 
 evaluate:
   success_threshold_cm: 10.0

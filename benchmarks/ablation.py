@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -93,7 +94,10 @@ def queue_and_run(rows: dict[str, dict[str, str]], jobs: int) -> None:
             command += ["-S", f"{key}={value}"]
         print("+", " ".join(command), flush=True)
         subprocess.run(command, cwd=REPO, check=True)
-    subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], cwd=REPO, check=True)
+    # each experiment imports zstl from its own copy's src/, not from the editable install's
+    # workspace, so that editing the workspace while the queue runs changes none of them
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, ["src", os.environ.get("PYTHONPATH")])))
+    subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], cwd=REPO, check=True, env=env)
     while True:  # `dvc queue start` returns at once; wait for the workers
         status = subprocess.run(["dvc", "queue", "status"], cwd=REPO, capture_output=True, text=True).stdout
         if not any(word in status for word in ("Running", "Queued")):

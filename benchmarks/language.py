@@ -32,7 +32,14 @@ ROWS: dict[str, dict[str, str]] = {
     "lang-noise": {"trajectory.numeral_tokens": "0", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.2"},
     "lang-all": {"trajectory.numeral_tokens": "2", "trajectory.sentence_token": "true", "trajectory.text_noise": "0.2"},
     "lang-numerals-noise": {"trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3"},
-}
+    # the stop head also reads the plan's progress and the instruction's quantities (models/stop.py)
+    "lang-numerals-stop": {
+        "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.0",
+        "trajectory.stop_progress": "true",
+    },
+}  # fmt: skip
+for row in ROWS.values():  # the rows before the progress stop head had none
+    row.setdefault("trajectory.stop_progress", "false")
 SELECTION = "zs_val"
 
 

@@ -96,6 +96,10 @@ class TrajectoryConfig(OptimConfig):
             plan itself stops. False: the paper's masked losses.
         stop_head: a per-step "still running" Bernoulli head, trained on the mask with
             weight ``w_stop``; the plan ends at its first step under 0.5.
+        stop_progress: the stop head also reads the plan's own progress (distance and heading
+            change of its mean commands before each step) and the instruction's quantities
+            from the numeral reader (``models/stop.py``); false: a linear read-out of the
+            decoder state.
     """
 
     epochs: Upto(100_000) = 12
@@ -125,8 +129,10 @@ class TrajectoryConfig(OptimConfig):
     nll_beta: Fraction = 0.5
     supervise_padding: bool = False
     stop_head: bool = True
+    stop_progress: bool = False
 
     def __post_init__(self) -> None:
+        require(self.stop_head or not self.stop_progress, "trajectory.stop_progress needs trajectory.stop_head: true")
         require(
             self.text_pathway == "adapter" or self.text_tokens == 1,
             f"trajectory.text_tokens must be 1 with text_pathway 'cls', got {self.text_tokens}",

@@ -20,9 +20,11 @@ queries only through cross-attention, and on the CPU budget the decoder learned 
 ignore it, predicting the same plan for every instruction. With ``film``, the
 instruction (the mean of its tokens) also modulates the queries after every layer
 (``FiLM``). The alternative is an autoregressive LSTM. Both end in ``GaussianHead``: linear mean
-and log-variance, the log-variance clamped to [-10, 2]. With ``stop_head``, a linear
-``running`` logit per step says whether the task is still running there (trained on the
-dataset's mask); the plan ends at its first step under 0.5 (``zstl.sim.execution``).
+and log-variance, the log-variance clamped to [-10, 2]. With ``stop_head``, a ``running``
+logit per step says whether the task is still running there (trained on the dataset's
+mask; ``models/stop.py``: a linear read-out, or with ``stop_progress`` one that also reads
+the plan's own progress and the instruction's quantities); the plan ends at its first step
+under 0.5 (``zstl.sim.execution``).
 
 The mean is not squashed with tanh: expert commands sit exactly at the bounds +-1
 (full speed), which a tanh only reaches at infinite pre-activation, and the NLL stays
@@ -43,14 +45,15 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from zstl.schema import keys
-from zstl.config import Params, TrajectoryConfig
+from zstl.config import Params, TrajectoryConfig, WorldConfig
 from zstl.sim.execution import Plan, full_length, stop_from_running
 from zstl.schema.modalities import MODALITIES, pair_modalities
 from zstl.models.attention import attend
 from zstl.models.dropout import Dropout
 from zstl.models.encoders import RESNET_STRIDE, ActionEncoder, DepthEncoder, LidarEncoder, Projection
 from zstl.models.encoders import build_depth_encoder, build_lidar_encoder
-from zstl.models.numerals import NumeralTokens
+from zstl.models.numerals import MAX_NUMERALS, NumeralTokens, numeral_features
+from zstl.models.stop import ProgressStopHead, build_stop_head
 from zstl.models.text import TextEncoder, build_text_encoder, pool
 
 LOG_VAR_MIN, LOG_VAR_MAX = -10.0, 2.0
@@ -136,13 +139,11 @@ class FiLM(nn.Module):
 Decoded = tuple[Tensor, Tensor, Tensor | None]  # mu, log_var (B, T, 3); running logit (B, T) or None
 
 
-def running_head(dim: int, enabled: bool) -> nn.Linear | None:
-    """The stop head: one "still running" logit per step, or None."""
-    return nn.Linear(dim, 1) if enabled else None
+Quantities = tuple[Tensor, Tensor]  # the numeral reader's units (B, N) and scaled values (B, N)
 
 
-def _running(head: nn.Linear | None, h: Tensor) -> Tensor | None:
-    return None if head is None else head(h).squeeze(-1)  # (B, T)
+def _running(head: nn.Module | None, h: Tensor, mu: Tensor, quantities: Quantities | None) -> Tensor | None:
+    return None if head is None else head(h, mu, quantities)  # (B, T)
 
 
 class TransformerDecoder(nn.Module):
@@ -161,24 +162,26 @@ class TransformerDecoder(nn.Module):
         num_steps: int,
         ffn_dim: int = 2048,
         film: bool = False,
-        stop_head: bool = False,
+        stop_head: nn.Module | None = None,
     ) -> None:
         super().__init__()
         self.queries = nn.Embedding(num_steps, dim)
         self.layers = nn.ModuleList(DecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(layers))
         self.film = nn.ModuleList(FiLM(dim) for _ in range(layers)) if film else None
         self.head = GaussianHead(dim)
-        self.running = running_head(dim, stop_head)
+        self.running = stop_head
 
-    def forward(self, context: Tensor, instruction: Tensor) -> Decoded:
-        """context (B, N, d), instruction (B, 1, d): the projected text token."""
+    def forward(self, context: Tensor, instruction: Tensor, quantities: Quantities | None = None) -> Decoded:
+        """context (B, N, d), instruction (B, 1, d): the projected text token; ``quantities`` for a
+        stop head that reads them."""
         query_pos = self.queries.weight.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, T, d)
         tgt = instruction.expand_as(query_pos)  # every query starts from the instruction
         for i, layer in enumerate(self.layers):
             tgt = layer(tgt, query_pos, context)
             if self.film is not None:
                 tgt = self.film[i](tgt, instruction)
-        return (*self.head(tgt), _running(self.running, tgt))
+        mu, log_var = self.head(tgt)
+        return mu, log_var, _running(self.running, tgt, mu, quantities)
 
 
 class TextAdapter(nn.Module):
@@ -217,7 +220,7 @@ class LSTMDecoder(nn.Module):
     """
 
     def __init__(
-        self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int, stop_head: bool = False
+        self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int, stop_head: nn.Module | None = None
     ) -> None:
         super().__init__()
         self.attend = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
@@ -225,10 +228,10 @@ class LSTMDecoder(nn.Module):
         self.lstm = nn.LSTM(dim, dim, num_layers=layers, batch_first=True, dropout=dropout if layers > 1 else 0.0)
         self.dropout = Dropout(dropout)
         self.head = GaussianHead(dim)
-        self.running = running_head(dim, stop_head)
+        self.running = stop_head
         self.num_steps = num_steps
 
-    def forward(self, context: Tensor, instruction: Tensor) -> Decoded:
+    def forward(self, context: Tensor, instruction: Tensor, quantities: Quantities | None = None) -> Decoded:
         """context (B, N, d), instruction (B, 1, d): the projected text token, the first
         attention query and part of every step's input."""
         query = instruction  # (B, 1, d)
@@ -243,12 +246,14 @@ class LSTMDecoder(nn.Module):
             prev_mu, log_var = self.head(outputs[-1])
             mus.append(prev_mu)
             log_vars.append(log_var)
-        return torch.cat(mus, dim=1), torch.cat(log_vars, dim=1), _running(self.running, torch.cat(outputs, dim=1))
+        mu = torch.cat(mus, dim=1)
+        return mu, torch.cat(log_vars, dim=1), _running(self.running, torch.cat(outputs, dim=1), mu, quantities)
 
 
-def build_decoder(cfg: TrajectoryConfig, num_steps: int = keys.HORIZON) -> nn.Module:
+def build_decoder(cfg: TrajectoryConfig, world: WorldConfig, num_steps: int = keys.HORIZON) -> nn.Module:
+    """The decoder of ``cfg``, its stop head made last (as the decoders' own last module)."""
     if cfg.decoder == "transformer":
-        return TransformerDecoder(
+        decoder: nn.Module = TransformerDecoder(
             dim=cfg.dim,
             heads=cfg.heads,
             layers=cfg.layers,
@@ -256,11 +261,16 @@ def build_decoder(cfg: TrajectoryConfig, num_steps: int = keys.HORIZON) -> nn.Mo
             num_steps=num_steps,
             ffn_dim=cfg.ffn_dim,
             film=cfg.film,
-            stop_head=cfg.stop_head,
         )
-    return LSTMDecoder(
-        dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps, stop_head=cfg.stop_head
-    )
+    else:
+        decoder = LSTMDecoder(
+            dim=cfg.dim, heads=cfg.heads, layers=cfg.layers, dropout=cfg.dropout, num_steps=num_steps
+        )
+    decoder.running = build_stop_head(
+        cfg.dim, enabled=cfg.stop_head, progress=cfg.stop_progress, dt=world.dt, v_max=world.v_max,
+        w_max=world.w_max, max_numerals=MAX_NUMERALS,
+    )  # fmt: skip
+    return decoder
 
 
 class TrajectoryModel(nn.Module):
@@ -313,11 +323,15 @@ class TrajectoryModel(nn.Module):
     def tokens(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """Projected tokens per modality, before position embeddings."""
         fmap = self.depth.batch_feature_map(batch)
-        return {
+        tokens = {
             "depth": self.proj["depth"](self.depth.tokens(fmap)),  # (B, 49, d)
             "lidar": self.proj["lidar"](self.lidar(batch["lidar"])),  # (B, 51, d)
             "text": self.text_tokens(batch["instruction"]),  # (B, K, d)
         }
+        if isinstance(self.decoder.running, ProgressStopHead):  # the stop head reads the quantities too
+            units, values = numeral_features(batch["instruction"], self.decoder.running.max_numerals)
+            tokens["numeral_units"], tokens["numeral_values"] = units.to(fmap.device), values.to(fmap.device)
+        return tokens
 
     def text_tokens(self, instructions: Sequence[str]) -> Tensor:
         """The instruction's context tokens: (B, K, d); K = 1 for [CLS] pooling alone, plus the
@@ -355,7 +369,8 @@ class TrajectoryModel(nn.Module):
     def decode(self, tokens: Mapping[str, Tensor]) -> Decoded:
         """Projected tokens -> mu, log_var (B, T, 3) and the running logit (B, T), None without a stop head."""
         context = self.context(tokens["depth"], tokens["lidar"], tokens["text"])  # (B, 100 + K, d)
-        return self.decoder(context, tokens["text"].mean(dim=1, keepdim=True))
+        quantities = (tokens["numeral_units"], tokens["numeral_values"]) if "numeral_units" in tokens else None
+        return self.decoder(context, tokens["text"].mean(dim=1, keepdim=True), quantities)
 
     def plan(self, batch: Mapping[str, Any]) -> Plan:
         """The plan alone, with its stop step: no contrastive embeddings, so no expert actions needed."""
@@ -380,7 +395,7 @@ def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -
         text,
         build_depth_encoder(params.vision, freeze=cfg.freeze_vision),
         build_lidar_encoder(params.lidar),
-        build_decoder(cfg),
+        build_decoder(cfg, params.world),
         dim=cfg.dim,
         tau=params.tau,
         action=ActionEncoder(params.embedding.action_hidden) if "action" in modalities else None,

@@ -1,0 +1,96 @@
+"""The stop head: per decoder step, the logit of "the task is still running here".
+
+``LinearStopHead`` reads the step's decoder state alone. A plan on the 0.1 m and 5 degree
+grids must stop on one exact step, and a linear read-out of the state has to count the
+steps itself. ``ProgressStopHead`` also reads, per step, how far the plan has already
+driven and turned (its own clamped mean commands before that step, detached) and the
+quantities the numeral reader finds in the instruction, in the same units: metres, and
+right angles as ``models/numerals.FEATURE_SCALE`` scales them. An MLP over both can learn
+"still running while the distance driven is short of the distance asked" for every
+wording at once. It reads no labels: the progress is the plan's own, the quantities the
+instruction's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from zstl.models.numerals import FEATURE_SCALE, UNITS
+
+# Inputs in tenths of their unit: one 0.1 m step of distance, or about one step of turning, is one.
+FEATURE_GAIN = 10.0
+PROGRESS_FEATURES = 4  # distance and heading change so far, signed and absolute
+STATE_FEATURES = 32  # the decoder state's projection beside the progress features
+
+
+class LinearStopHead(nn.Linear):
+    """(B, T, d) decoder states -> (B, T) running logits: one linear read-out per step."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__(dim, 1)
+
+    def forward(self, h: Tensor, mu: Tensor | None = None, quantities: tuple[Tensor, Tensor] | None = None) -> Tensor:
+        return super().forward(h).squeeze(-1)
+
+
+class ProgressStopHead(nn.Module):
+    """(B, T, d) states, (B, T, 3) mean commands and the instruction's quantities -> (B, T) logits.
+
+    Args:
+        dim: decoder width.
+        metres_per_step: distance of one full-speed step, ``v_max * dt``.
+        right_angles_per_step: heading change of one full-rate step, ``w_max * dt / (pi / 2)``.
+        max_numerals: quantity slots read (``numerals.numeral_features``).
+        hidden: MLP width.
+    """
+
+    def __init__(
+        self, dim: int, *, metres_per_step: float, right_angles_per_step: float, max_numerals: int, hidden: int = 64
+    ) -> None:
+        super().__init__()
+        if metres_per_step <= 0 or right_angles_per_step <= 0:
+            raise ValueError(f"step sizes must be > 0, got {metres_per_step} and {right_angles_per_step}")
+        self.max_numerals = max_numerals
+        # commands (v, 0, omega) -> (metres, 0, right angles) per step, in FEATURE_SCALE units
+        scale = [metres_per_step / FEATURE_SCALE["length"], 0.0, right_angles_per_step * 90.0 / FEATURE_SCALE["angle"]]
+        self.register_buffer("step_scale", torch.tensor(scale), persistent=False)
+        self.state = nn.Linear(dim, STATE_FEATURES)
+        in_features = STATE_FEATURES + PROGRESS_FEATURES + max_numerals * (2 + len(UNITS))
+        self.mlp = nn.Sequential(nn.Linear(in_features, hidden), nn.GELU(), nn.Linear(hidden, 1))
+
+    def progress(self, mu: Tensor) -> Tensor:
+        """(B, T, 4): distance and heading change executed before each step, signed and absolute."""
+        step = mu.detach().clamp(-1.0, 1.0) * self.step_scale.to(mu.dtype)  # (B, T, 3), as executed
+        before = torch.cumsum(step, dim=1) - step  # exclusive: what the steps before t did
+        moved = before[..., [0, 2]]  # (B, T, 2) metres, right angles
+        return torch.cat([moved, moved.abs()], dim=-1) * FEATURE_GAIN
+
+    def quantity_features(self, quantities: tuple[Tensor, Tensor], batch: int) -> Tensor:
+        """(B, N * (2 + |UNITS|)): each slot's one-hot unit (empty first) and its scaled value."""
+        units, values = quantities  # (B, N) long, (B, N) float
+        if units.shape != (batch, self.max_numerals):
+            raise ValueError(f"expected quantities of shape ({batch}, {self.max_numerals}), got {tuple(units.shape)}")
+        one_hot = nn.functional.one_hot(units, 1 + len(UNITS)).float()  # (B, N, 1 + U)
+        return torch.cat([one_hot, values[..., None].float() * FEATURE_GAIN], dim=-1).flatten(1)
+
+    def forward(self, h: Tensor, mu: Tensor, quantities: tuple[Tensor, Tensor]) -> Tensor:
+        b, t, _ = h.shape
+        numbers = self.quantity_features(quantities, b).to(h.dtype)[:, None].expand(b, t, -1)  # (B, T, Q)
+        x = torch.cat([self.state(h), self.progress(mu).to(h.dtype), numbers], dim=-1)
+        return self.mlp(x).squeeze(-1)  # (B, T)
+
+
+def build_stop_head(
+    dim: int, *, enabled: bool, progress: bool, dt: float, v_max: float, w_max: float, max_numerals: int
+) -> nn.Module | None:
+    """The decoder's stop head: None, ``LinearStopHead`` or ``ProgressStopHead``."""
+    if not enabled:
+        return None
+    if not progress:
+        return LinearStopHead(dim)
+    return ProgressStopHead(
+        dim, metres_per_step=v_max * dt, right_angles_per_step=w_max * dt / (math.pi / 2), max_numerals=max_numerals
+    )
