@@ -79,6 +79,7 @@ embedding:
   device: auto               # auto | cpu | cuda
   num_threads:               # null: the cores this process may use
   precision: auto            # CPU autocast: auto (bf16 with AMX / AVX-512 BF16, else fp32) | fp32 | bf16
+  seed:                      # initialisation, batch order and dropout; null: the top-level seed (which also seeds the data)
 
 trajectory:
   dim: 256
@@ -97,6 +98,7 @@ trajectory:
   device: auto
   num_threads:
   precision: auto            # CPU autocast, as in embedding
+  seed:                      # as in embedding: `dvc exp run -S trajectory.seed=1` retrains on the same data
   amp: true                  # CUDA only: float16 autocast and a gradient scaler
   freeze_vision: true        # freeze ResNet-18 (from train-embedding) and cache its feature maps once
   init_from_embedding: true  # encoders start from models/embedding

@@ -173,3 +173,25 @@ def test_a_checkpoint_written_with_the_data_section_loads_as_the_world(params_di
     assert params_from_checkpoint(old) == params_from_dict(params_dict)
     with pytest.raises(ConfigError, match="data"):
         params_from_dict(old)
+
+
+def test_a_training_stage_seed_defaults_to_the_top_level_one(params_dict):
+    params = params_from_dict(params_dict)
+    assert params.trajectory.seed is None and params.trajectory.training_seed(params.seed) == params.seed
+    params_dict["trajectory"]["seed"], params_dict["embedding"]["seed"] = 3, 0
+    params = params_from_dict(params_dict)
+    assert params.trajectory.training_seed(7) == 3 and params.embedding.training_seed(7) == 0
+    params_dict["trajectory"]["seed"] = -1
+    with pytest.raises(ConfigError, match="trajectory.seed must be >= 0"):
+        params_from_dict(params_dict)
+
+
+def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_trained(params_dict):
+    old = yaml.safe_load(yaml.safe_dump(params_dict))
+    for key in ("numeral_tokens", "sentence_token", "text_noise", "stop_progress", "seed"):
+        del old["trajectory"][key]
+    del old["embedding"]["seed"]
+    params = params_from_checkpoint(old)
+    assert params.trajectory.numeral_tokens == 0 and not params.trajectory.sentence_token
+    assert params.trajectory.text_noise == 0.0 and not params.trajectory.stop_progress
+    assert params.trajectory.seed is None and params.embedding.seed is None

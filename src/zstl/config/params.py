@@ -67,7 +67,8 @@ def params_from_dict(raw: dict[str, Any]) -> Params:
 
 
 # Settings added after checkpoints were first written, with the values that reproduce what a
-# checkpoint without them was trained with (no stopping supervision, no stop head).
+# checkpoint without them was trained with (no stopping supervision, no stop head, no numeral
+# or sentence tokens, a linear stop head, the top-level seed).
 ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("w_stop",): 0.0,
     ("trajectory", "supervise_padding"): False,
@@ -76,6 +77,12 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("evaluate", "stop_speed"): EvaluateConfig.stop_speed,
     ("evaluate", "stopped_steps"): EvaluateConfig.stopped_steps,
     ("evaluate", "stop_tolerance_steps"): EvaluateConfig.stop_tolerance_steps,
+    ("trajectory", "numeral_tokens"): 0,
+    ("trajectory", "sentence_token"): False,
+    ("trajectory", "text_noise"): 0.0,
+    ("trajectory", "stop_progress"): False,
+    ("embedding", "seed"): None,
+    ("trajectory", "seed"): None,
 }
 
 

@@ -31,6 +31,9 @@ class OptimConfig:
     bfloat16 autocast, ``fp32`` in float32, and ``auto`` is ``bf16`` on a CPU with
     bfloat16 matrix units (AMX / AVX-512 BF16) and ``fp32`` elsewhere. The weights, the
     optimiser and the losses stay in float32 in every case; CUDA follows ``amp``.
+
+    ``seed`` seeds the stage's initialisation, batch order and dropout; null: the top-level
+    ``seed``, which also seeds the data. Set it to retrain on the same data with other draws.
     """
 
     epochs: Upto(100_000) = 2
@@ -43,6 +46,11 @@ class OptimConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     num_threads: Count | None = None
     precision: Literal["auto", "fp32", "bf16"] = "auto"
+    seed: NonNegativeInt | None = None
+
+    def training_seed(self, data_seed: int) -> int:
+        """The stage's seed: its own ``seed``, else the top-level one."""
+        return data_seed if self.seed is None else self.seed
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ STAGE = "train-embedding"
 def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path) -> TrainState:
     params = load_params(params_path)
     cfg = params.embedding
-    ctx = prepare(cfg, params.seed)
+    ctx = prepare(cfg, cfg.training_seed(params.seed))
     train_data, val_data = load_splits(train, val, params.lidar.context, ctx.device)
     model = build_embedding_model(params).to(ctx.device)
     job = Job(STAGE, "embedding", cfg, params, fingerprint("embedding", params, train_data, val_data), out, log_csv)

@@ -45,7 +45,7 @@ def init_from_embedding(model: TrajectoryModel, embedding_dir: Path, *, verbose:
 def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, embedding: Path) -> TrainState:
     params = load_params(params_path)
     cfg = params.trajectory
-    ctx = prepare(cfg, params.seed)
+    ctx = prepare(cfg, cfg.training_seed(params.seed))
     train_data, val_data = load_splits(train, val, params.lidar.context, ctx.device)
     model = build_trajectory_model(params).to(ctx.device)
     source = init_from_embedding(model, embedding, verbose=ctx.is_main) if cfg.init_from_embedding else ""

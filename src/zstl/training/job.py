@@ -177,7 +177,7 @@ def fit(job: Job, trainer: Trainer, objective: Objective, train: BatchLoader, va
     if state is None:
         if ctx.is_main:
             checkpoint.remove_stale(job.out)
-        seed_everything(job.params.seed + ctx.rank)  # per-rank dropout streams
+        seed_everything(job.cfg.training_seed(job.params.seed) + ctx.rank)  # per-rank dropout streams
         state = TrainState()
     distributed.barrier()
     for row in state.history:
@@ -239,7 +239,10 @@ def run_job(
     warm_text_cache(model.text, unique_instructions(train, val))
     cfg = job.cfg
     loaders = [
-        BatchLoader(split, cfg.batch_size, shuffle=shuffle, seed=job.params.seed, rank=ctx.rank, world_size=ctx.world_size)
+        BatchLoader(
+            split, cfg.batch_size, shuffle=shuffle, seed=cfg.training_seed(job.params.seed), rank=ctx.rank,
+            world_size=ctx.world_size,
+        )
         for split, shuffle in ((train, True), (val, False))
     ]
     trainer = build_trainer(model, cfg, len(loaders[0]), ctx, amp=job.amp, find_unused=find_unused)
