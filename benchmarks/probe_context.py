@@ -88,7 +88,7 @@ LABELS: dict[str, dict[str, tuple[str, Callable[[dict, int], float]]]] = {
     },
     "take_opening": {
         "distance driven before the turn (m)": ("quantity", _distance_before_turn),
-        "instructed side": ("side", lambda d, i: 1.0 if json.loads(d[keys.PARAMS][i])["side"] == "left" else -1.0),
+        "instructed side": ("side", lambda d, i: 1.0 if json.loads(d[keys.TASK_PARAMS][i])["side"] == "left" else -1.0),
     },
     "follow_corridor": {
         "heading change along the corridor (rad)": ("quantity", lambda d, i: float(_heading_change(_expert_path(d, i))[-1])),
@@ -170,9 +170,14 @@ def main() -> None:
         for name, data in splits.items():
             index = np.flatnonzero(np.asarray(data[keys.CATEGORY]) == category)
             subsets[name] = {k: (v[index] if isinstance(v, np.ndarray) else [v[i] for i in index]) for k, v in data.items()}
+        targets = {  # the labels first: a bad label fails before the slow forward passes
+            label: {name: np.array([fn(d, i) for i in range(len(d[keys.SAMPLE_ID]))]) for name, d in subsets.items()}
+            for label, (_, fn) in labels.items()
+        }
+        for name in splits:
             features[name] = context_features(model, subsets[name], params.lidar.context)
-        for label, (kind, fn) in labels.items():
-            y = {name: np.array([fn(d, i) for i in range(len(d[keys.SAMPLE_ID]))]) for name, d in subsets.items()}
+        for label, (kind, _) in labels.items():
+            y = targets[label]
             cells = [probe(kind, features["train"][f], y["train"], features["val"][f], y["val"]) for f in features["train"]]
             metric = "accuracy %" if kind == "side" else "R^2"
             shown = [f"{100 * c:.1f}" if kind == "side" else f"{c:.2f}" for c in cells]
