@@ -9,7 +9,7 @@ temporary copy of the repository. ``lang-base`` has none of the changes.
 
 Changes are chosen on ``zs_val`` (held-out phrasings made for it) and ``val``: the table shows
 each row's zs_val pose success and its difference from ``lang-base`` on the same samples (paired
-bootstrap interval and exact McNemar p), and from ``lang-numerals``, the row committed.
+bootstrap interval and exact McNemar p), and from ``lang-numerals``, the row the later ones build on.
 ``zs_instructions``, ``zs_values`` and ``test`` are reported beside them and never used to choose.
 """
 
@@ -24,7 +24,7 @@ from learning_curve import _minutes, _rate
 from zstl.sim.tasks import VALUE_CATEGORIES
 
 BASE = "lang-base"
-KEPT = "lang-numerals"  # the row whose params are committed
+KEPT = "lang-numerals"  # the row the later rows build on
 ROWS: dict[str, dict[str, str]] = {
     BASE: {"trajectory.numeral_tokens": "0", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.0"},
     "lang-numerals": {"trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.0"},

@@ -19,16 +19,18 @@ from typing import Any
 from ablation import _outcomes, _succeeded, _summary, paired_cells, queue_and_run
 from learning_curve import _minutes, _rate
 
-REFERENCE = "lang-numerals"  # the committed params' own run before these rows
+REFERENCE = "lang-numerals"  # the committed params before text noise: what the rows change
 PERCEPTION = ("approach", "follow_corridor", "go_around", "take_opening")
 ROWS: dict[str, dict[str, str]] = {
-    REFERENCE: {},
+    REFERENCE: {"trajectory.text_noise": "0.0"},
     # the committed config retrained on the same data with other draws: the spread of a retraining
-    "seed-1": {"trajectory.seed": "1"},
+    "seed-1": {"trajectory.text_noise": "0.0", "trajectory.seed": "1"},
     # has it converged? 20 trajectory epochs instead of 12
-    "perc-epochs20": {"trajectory.epochs": "20"},
+    "perc-epochs20": {"trajectory.text_noise": "0.0", "trajectory.epochs": "20"},
     # finer LiDAR sectors: 32 of 11.25 degrees instead of 8 of 45 (each scan's token keeps where things are)
-    "perc-sectors32": {"lidar.sectors": "32"},
+    "perc-sectors32": {"trajectory.text_noise": "0.0", "lidar.sectors": "32"},
+    # the committed params (text noise, chosen in benchmarks/language.py)
+    "lang-numerals-noise": {"trajectory.text_noise": "0.3"},
 }
 
 
@@ -56,7 +58,7 @@ def table() -> str:
         minutes = _minutes(name, "train-trajectory", "trajectory/seconds")
         cells = [
             name,
-            ", ".join(f"{k}={v}" for k, v in overrides.items()) or "(committed)",
+            ", ".join(f"{k}={v}" for k, v in overrides.items()),
             _rate(model["val"]["overall"]),
             *paired_cells(_outcomes(name, "val"), reference),
             _cell(model["val"]["perception"]),
@@ -74,7 +76,7 @@ def main(argv: list[str]) -> None:
     if not argv or argv[0] not in ("run", "table"):
         sys.exit("usage: python benchmarks/perception.py run [ROW ...] | table")
     if argv[0] == "run":
-        names = argv[1:] or [n for n in ROWS if n != REFERENCE]
+        names = argv[1:] or list(ROWS)
         unknown = [n for n in names if n not in ROWS]
         if unknown:
             sys.exit(f"error: unknown rows {unknown}; rows are {list(ROWS)}")

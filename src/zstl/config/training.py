@@ -133,7 +133,7 @@ class TrajectoryConfig(OptimConfig):
     film: bool = True
     numeral_tokens: Upto(8, 0) = 2
     sentence_token: bool = False
-    text_noise: NonNegative = 0.0
+    text_noise: NonNegative = 0.3
     nll_beta: Fraction = 0.5
     supervise_padding: bool = False
     stop_head: bool = True
