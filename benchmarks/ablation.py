@@ -38,7 +38,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -104,6 +104,20 @@ def queue_and_run(rows: dict[str, dict[str, str]], jobs: int) -> None:
             break
         time.sleep(30)
     print(status)
+
+
+def rows_main(argv: list[str], script: str, rows: dict[str, dict[str, str]], table: Callable[[], str]) -> None:
+    """``run [ROW ...]`` (queue the rows, all by default, and run them one at a time) or ``table``;
+    both print the table."""
+    if not argv or argv[0] not in ("run", "table"):
+        sys.exit(f"usage: python benchmarks/{script} run [ROW ...] | table")
+    if argv[0] == "run":
+        names = argv[1:] or list(rows)
+        unknown = [n for n in names if n not in rows]
+        if unknown:
+            sys.exit(f"error: unknown rows {unknown}; rows are {list(rows)}")
+        queue_and_run({n: rows[n] for n in names}, jobs=1)
+    print(table())
 
 
 def _succeeded() -> set[str]:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from ablation import _outcomes, _succeeded, _summary, paired_cells, queue_and_run
+from ablation import _outcomes, _succeeded, _summary, paired_cells, rows_main
 from learning_curve import _minutes, _rate
 
 REFERENCE = "lang-numerals"  # the committed params before text noise: what the rows change
@@ -73,15 +73,7 @@ def table() -> str:
 
 
 def main(argv: list[str]) -> None:
-    if not argv or argv[0] not in ("run", "table"):
-        sys.exit("usage: python benchmarks/perception.py run [ROW ...] | table")
-    if argv[0] == "run":
-        names = argv[1:] or list(ROWS)
-        unknown = [n for n in names if n not in ROWS]
-        if unknown:
-            sys.exit(f"error: unknown rows {unknown}; rows are {list(ROWS)}")
-        queue_and_run({n: ROWS[n] for n in names}, jobs=1)
-    print(table())
+    rows_main(argv, "perception.py", ROWS, table)
 
 
 if __name__ == "__main__":

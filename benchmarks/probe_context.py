@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from zstl.data.reader import load
-from zstl.inference.policy import stored_observation, to_tensor
+from zstl.inference.policy import model_batch, stored_observation
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys
 
@@ -104,13 +104,8 @@ def context_features(model: torch.nn.Module, data: dict, context: str, batch_siz
     n, lidar, depth, raw = len(data[keys.SAMPLE_ID]), [], [], []
     for a in range(0, n, batch_size):
         obs = stored_observation(data, np.arange(a, min(a + batch_size, n)), context)
-        batch = {
-            "instruction": obs.instruction,
-            "depth": to_tensor(obs.depth, torch.float32).unsqueeze(1),
-            "lidar": to_tensor(obs.lidar, torch.float32),
-        }
         with torch.inference_mode():
-            tokens = model.tokens(batch)
+            tokens = model.tokens(model_batch(obs))
         lidar.append(tokens["lidar"][:, -1].float().numpy())  # (b, d): the scan at the start pose
         depth.append(tokens["depth"].mean(dim=1).float().numpy())
         raw.append(np.asarray(obs.lidar, dtype=np.float64)[:, -1])  # (b, 360)

@@ -20,7 +20,7 @@ from zstl.models.checkpoint import load_model
 from zstl.data.reader import load
 from zstl.evaluation.trajectory import score
 from zstl.sim.execution import Plan, executed_commands, stop_from_running
-from zstl.inference.policy import stored_observation, to_tensor
+from zstl.inference.policy import model_batch, stored_observation, to_tensor
 
 
 def _decode(model: torch.nn.Module, data: dict, context: str, batch_size: int = 64) -> tuple[torch.Tensor, ...]:
@@ -28,13 +28,8 @@ def _decode(model: torch.nn.Module, data: dict, context: str, batch_size: int = 
     n, parts = len(data[keys.SAMPLE_ID]), []
     for a in range(0, n, batch_size):
         obs = stored_observation(data, np.arange(a, min(a + batch_size, n)), context)
-        batch = {
-            "instruction": obs.instruction,
-            "depth": to_tensor(obs.depth, torch.float32).unsqueeze(1),
-            "lidar": to_tensor(obs.lidar, torch.float32),
-        }
         with torch.inference_mode():
-            parts.append(model.decode(model.tokens(batch)))
+            parts.append(model.decode(model.tokens(model_batch(obs))))
     mu, log_var, running = (torch.cat(p) for p in zip(*parts))
     return mu.double(), log_var.double(), running
 

@@ -85,18 +85,22 @@ def sense(scene: Scene, trail: np.ndarray, camera: CameraConfig, lidar: LidarCon
     return depth_image(scene, trail[-1], camera), scans
 
 
+def model_batch(obs: Observation) -> dict[str, Any]:
+    """The trajectory model's input batch of ``obs``: instructions, depth (B, 1, H, W), LiDAR (B, 51, R)."""
+    return {
+        "instruction": obs.instruction,
+        "depth": to_tensor(obs.depth, torch.float32).unsqueeze(1),
+        "lidar": to_tensor(obs.lidar, torch.float32),
+    }
+
+
 def model_policy(model: torch.nn.Module) -> Policy:
     """The trajectory model as a policy: depth, LiDAR and text in, its plan out, on CPU."""
     model.eval()
 
     def plan(obs: Observation) -> Plan:
-        batch = {
-            "instruction": obs.instruction,
-            "depth": to_tensor(obs.depth, torch.float32).unsqueeze(1),  # (B, 1, H, W)
-            "lidar": to_tensor(obs.lidar, torch.float32),  # (B, 51, R)
-        }
         with torch.inference_mode():
-            mu, log_var, stop = model.plan(batch)
+            mu, log_var, stop = model.plan(model_batch(obs))
         return Plan(mu.double(), log_var.double(), stop)
 
     return plan
