@@ -22,15 +22,17 @@ from learning_curve import _minutes, _rate
 REFERENCE = "lang-numerals"  # the committed params before text noise: what the rows change
 PERCEPTION = ("approach", "follow_corridor", "go_around", "take_opening")
 ROWS: dict[str, dict[str, str]] = {
-    REFERENCE: {"trajectory.text_noise": "0.0"},
+    REFERENCE: {"trajectory.text_noise": "0.0", "trajectory.epochs": "12"},
     # the committed config retrained on the same data with other draws: the spread of a retraining
-    "seed-1": {"trajectory.text_noise": "0.0", "trajectory.seed": "1"},
+    "seed-1": {"trajectory.text_noise": "0.0", "trajectory.seed": "1", "trajectory.epochs": "12"},
     # has it converged? 20 trajectory epochs instead of 12
     "perc-epochs20": {"trajectory.text_noise": "0.0", "trajectory.epochs": "20"},
     # finer LiDAR sectors: 32 of 11.25 degrees instead of 8 of 45 (each scan's token keeps where things are)
-    "perc-sectors32": {"trajectory.text_noise": "0.0", "lidar.sectors": "32"},
-    # the committed params (text noise, chosen in benchmarks/language.py)
-    "lang-numerals-noise": {"trajectory.text_noise": "0.3"},
+    "perc-sectors32": {"trajectory.text_noise": "0.0", "trajectory.epochs": "12", "lidar.sectors": "32"},
+    # text noise (chosen in benchmarks/language.py), 12 epochs
+    "lang-numerals-noise": {"trajectory.text_noise": "0.3", "trajectory.epochs": "12"},
+    # text noise and the most trajectory epochs the 20-minute `dvc repro` budget allows
+    "noise-epochs16": {"trajectory.text_noise": "0.3", "trajectory.epochs": "16"},
 }
 
 
