@@ -110,7 +110,7 @@ class TrajectoryConfig(OptimConfig):
             decoder state.
     """
 
-    epochs: Upto(100_000) = 12
+    epochs: Upto(100_000) = 16
     batch_size: Upto(4_096) = 16
     lr: Positive = 5e-4
     weight_decay: NonNegative = 1e-5
