@@ -162,14 +162,13 @@ class TransformerDecoder(nn.Module):
         num_steps: int,
         ffn_dim: int = 2048,
         film: bool = False,
-        stop_head: nn.Module | None = None,
     ) -> None:
         super().__init__()
         self.queries = nn.Embedding(num_steps, dim)
         self.layers = nn.ModuleList(DecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(layers))
         self.film = nn.ModuleList(FiLM(dim) for _ in range(layers)) if film else None
         self.head = GaussianHead(dim)
-        self.running = stop_head
+        self.running: nn.Module | None = None  # the stop head, set by build_decoder
 
     def forward(self, context: Tensor, instruction: Tensor, quantities: Quantities | None = None) -> Decoded:
         """context (B, N, d), instruction (B, 1, d): the projected text token; ``quantities`` for a
@@ -220,7 +219,7 @@ class LSTMDecoder(nn.Module):
     """
 
     def __init__(
-        self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int, stop_head: nn.Module | None = None
+        self, *, dim: int, heads: int, layers: int, dropout: float, num_steps: int
     ) -> None:
         super().__init__()
         self.attend = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
@@ -228,7 +227,7 @@ class LSTMDecoder(nn.Module):
         self.lstm = nn.LSTM(dim, dim, num_layers=layers, batch_first=True, dropout=dropout if layers > 1 else 0.0)
         self.dropout = Dropout(dropout)
         self.head = GaussianHead(dim)
-        self.running = stop_head
+        self.running: nn.Module | None = None  # the stop head, set by build_decoder
         self.num_steps = num_steps
 
     def forward(self, context: Tensor, instruction: Tensor, quantities: Quantities | None = None) -> Decoded:
