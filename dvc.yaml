@@ -105,7 +105,13 @@ stages:
       - src/zstl/stages/__init__.py
       - src/zstl/stages/train_embedding.py
       - src/zstl/tracking
-      - src/zstl/training
+      - src/zstl/training/__init__.py
+      - src/zstl/training/batches.py
+      - src/zstl/training/distributed.py
+      - src/zstl/training/job.py
+      - src/zstl/training/loop.py
+      - src/zstl/training/losses.py
+      - src/zstl/training/objectives.py
     params:
       - seed
       - text
@@ -145,8 +151,10 @@ stages:
       - src/zstl/sim/__init__.py
       - src/zstl/sim/execution.py
       - src/zstl/sim/geometry.py
+      - src/zstl/sim/instructions.py
       - src/zstl/sim/kinematics.py
       - src/zstl/sim/scene.py
+      - src/zstl/sim/sensors.py
       - src/zstl/sim/stored.py
       - src/zstl/stages/__init__.py
       - src/zstl/stages/train_trajectory.py

@@ -33,6 +33,9 @@ ROWS: dict[str, dict[str, str]] = {
     "lang-numerals-noise": {"trajectory.text_noise": "0.3", "trajectory.epochs": "12"},
     # text noise and the most trajectory epochs the 20-minute `dvc repro` budget allows
     "noise-epochs16": {"trajectory.text_noise": "0.3", "trajectory.epochs": "16"},
+    # the committed config with mid-task views of the perception tasks (training/mid_task.py):
+    # half the time a perception sample is seen from part-way along its expert's path
+    "mid-task": {"trajectory.text_noise": "0.3", "trajectory.epochs": "16", "trajectory.mid_task": "0.5"},
 }
 
 

@@ -190,10 +190,22 @@ def test_a_training_stage_seed_defaults_to_the_top_level_one(params_dict):
 
 def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_trained(params_dict):
     old = yaml.safe_load(yaml.safe_dump(params_dict))
-    for key in ("numeral_tokens", "sentence_token", "text_noise", "stop_progress", "seed"):
+    for key in ("numeral_tokens", "sentence_token", "text_noise", "stop_progress", "seed", "mid_task"):
         del old["trajectory"][key]
     del old["embedding"]["seed"]
     params = params_from_checkpoint(old)
     assert params.trajectory.numeral_tokens == 0 and not params.trajectory.sentence_token
     assert params.trajectory.text_noise == 0.0 and not params.trajectory.stop_progress
     assert params.trajectory.seed is None and params.embedding.seed is None
+    assert params.trajectory.mid_task == 0.0
+
+
+def test_mid_task_views_need_the_history_lidar_and_a_probability(params_dict):
+    params_dict["trajectory"]["mid_task"] = 0.5
+    assert params_from_dict(params_dict).trajectory.mid_task == 0.5
+    params_dict["lidar"]["context"] = "future"
+    with pytest.raises(ConfigError, match="trajectory.mid_task needs lidar.context: history"):
+        params_from_dict(params_dict)
+    params_dict["lidar"]["context"], params_dict["trajectory"]["mid_task"] = "history", 1.5
+    with pytest.raises(ConfigError, match="trajectory.mid_task"):
+        params_from_dict(params_dict)

@@ -59,6 +59,12 @@ class Params:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     predict: PredictConfig = field(default_factory=PredictConfig)
 
+    def __post_init__(self) -> None:
+        require(
+            not self.trajectory.mid_task or self.lidar.context == "history",
+            f"trajectory.mid_task needs lidar.context: history (a mid-task view's scans are the ones before its pose), got {self.lidar.context}",
+        )
+
 
 def params_from_dict(raw: dict[str, Any]) -> Params:
     """Build and validate ``Params`` from a parsed params.yaml mapping."""
@@ -81,6 +87,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("trajectory", "sentence_token"): False,
     ("trajectory", "text_noise"): 0.0,
     ("trajectory", "stop_progress"): False,
+    ("trajectory", "mid_task"): 0.0,
     ("embedding", "seed"): None,
     ("trajectory", "seed"): None,
 }

@@ -108,6 +108,11 @@ class TrajectoryConfig(OptimConfig):
             change of its mean commands before each step) and the instruction's quantities
             from the numeral reader (``models/stop.py``); false: a linear read-out of the
             decoder state.
+        mid_task: the probability, per epoch, that a perception-task training sample is shown
+            from its mid-task view instead (``training/mid_task.py``: observed from the
+            expert's pose part-way along its path, its remaining steps the target), so that a
+            replanning robot continues its task; 0: start observations only. Needs
+            ``lidar.context: history``.
     """
 
     epochs: Upto(100_000) = 16
@@ -138,6 +143,7 @@ class TrajectoryConfig(OptimConfig):
     supervise_padding: bool = False
     stop_head: bool = True
     stop_progress: bool = False
+    mid_task: Fraction = 0.0
 
     def __post_init__(self) -> None:
         require(self.stop_head or not self.stop_progress, "trajectory.stop_progress needs trajectory.stop_head: true")

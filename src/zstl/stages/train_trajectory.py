@@ -23,6 +23,7 @@ from zstl.models import checkpoint
 from zstl.training.batches import with_depth_features
 from zstl.config import load_params
 from zstl.models import TrajectoryModel, build_trajectory_model, load_encoders_from_embedding
+from zstl.training.mid_task import with_mid_task_views
 from zstl.training.job import Job, TrainState, fingerprint, load_splits, prepare, run_job
 from zstl.training.objectives import build_trajectory_objective
 
@@ -47,10 +48,18 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, emb
     cfg = params.trajectory
     ctx = prepare(cfg, cfg.training_seed(params.seed))
     train_data, val_data = load_splits(train, val, params.lidar.context, ctx.device)
+    views = None
+    if cfg.mid_task:
+        mid = with_mid_task_views(train_data.to("cpu"), train, params.world, cfg.training_seed(params.seed))
+        train_data, views = mid.data.to(ctx.device), (mid.views.to(ctx.device), cfg.mid_task)
+        if ctx.is_main:
+            print(f"{STAGE}: {int((mid.views >= 0).sum())} mid-task views, each shown with probability {cfg.mid_task}")
     model = build_trajectory_model(params).to(ctx.device)
     source = init_from_embedding(model, embedding, verbose=ctx.is_main) if cfg.init_from_embedding else ""
     if cfg.freeze_vision:
         train_data, val_data = (with_depth_features(s, model.depth.feature_map, cfg.batch_size) for s in (train_data, val_data))
     run_id = fingerprint("trajectory", params, train_data, val_data, source)
     job = Job(STAGE, "trajectory", cfg, params, run_id, out, log_csv, amp=cfg.amp)
-    return run_job(job, model, build_trajectory_objective(params), train_data, val_data, ctx, tracked=tracking.stage_params(STAGE), datasets={"train": (train, "training"), "val": (val, "validation")})
+    datasets = {"train": (train, "training"), "val": (val, "validation")}
+    objective = build_trajectory_objective(params)
+    return run_job(job, model, objective, train_data, val_data, ctx, tracked=tracking.stage_params(STAGE), datasets=datasets, train_views=views)

@@ -160,6 +160,11 @@ class BatchLoader:
         rank / world_size: this process's share (torchrun); every rank gets the same
             number of rows, padded by repetition as in ``DistributedSampler``.
 
+        views / view_prob: (N0,) long, the row of an alternative view of each of the first
+            N0 rows, -1 where there is none (``training.mid_task``). The order then runs over
+            those N0 rows, and each row that has a view is replaced by it with probability
+            ``view_prob``, drawn per row and epoch from ``seed + epoch`` (the same on every rank).
+
     With ``shuffle``, call ``set_epoch(epoch)`` before each epoch, as with a
     ``DistributedSampler``. Without it (evaluation), batches follow the row order.
     """
@@ -173,18 +178,31 @@ class BatchLoader:
         seed: int = 0,
         rank: int = 0,
         world_size: int = 1,
+        views: Tensor | None = None,
+        view_prob: float = 0.0,
     ) -> None:
         self.data = data
         self.batch_size = batch_size
-        self.sampler = DistributedSampler(data, num_replicas=world_size, rank=rank, shuffle=shuffle, seed=seed)
+        self.views, self.view_prob, self.seed, self.epoch = views, view_prob, seed, 0
+        rows = range(len(data) if views is None else len(views))
+        self.sampler = DistributedSampler(rows, num_replicas=world_size, rank=rank, shuffle=shuffle, seed=seed)
 
     def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
         self.sampler.set_epoch(epoch)
+
+    def _with_views(self, order: Tensor) -> Tensor:
+        """``order`` (n,) of base rows with each row that has a view replaced by it with ``view_prob``."""
+        if self.views is None or self.view_prob <= 0.0:
+            return order
+        draw = torch.rand(len(self.views), generator=torch.Generator().manual_seed(self.seed + self.epoch))  # (N0,)
+        swap = (draw < self.view_prob) & (self.views >= 0)
+        return torch.where(swap[order], self.views[order], order)
 
     def __len__(self) -> int:
         return math.ceil(len(self.sampler) / self.batch_size)
 
     def __iter__(self) -> Iterator[Batch]:
-        order = torch.tensor(list(self.sampler), dtype=torch.long, device=self.data.lidar.device)
+        order = self._with_views(torch.tensor(list(self.sampler), dtype=torch.long)).to(self.data.lidar.device)
         for index in order.split(self.batch_size):
             yield self.data.batch(index)

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import torch
-from torch import nn
+from torch import Tensor, nn
 from tqdm import tqdm
 
 from zstl import tracking
@@ -227,6 +227,7 @@ def run_job(
     tracked: Sequence[str] | None,
     datasets: Mapping[str, tuple[Path, str]],
     find_unused: bool = False,
+    train_views: tuple[Tensor, float] | None = None,
 ) -> TrainState:
     """Cache text features, build loaders and trainer, train under an MLflow run, log the CSV.
 
@@ -234,16 +235,18 @@ def run_job(
     ``params:`` in dvc.yaml, ``tracking.stage_params``; None: every param; flattened, and the
     pipeline run gets them all); ``datasets`` (split -> path, context) are its inputs. The
     checkpoint is not copied into MLflow: DVC stores it, and the run's tags name it and its
-    SHA-256.
+    SHA-256. ``train_views`` (views, probability) swaps train rows for their alternative views
+    (``BatchLoader``; ``training.mid_task``).
     """
     warm_text_cache(model.text, unique_instructions(train, val))
     cfg = job.cfg
+    views, view_prob = train_views or (None, 0.0)
     loaders = [
         BatchLoader(
             split, cfg.batch_size, shuffle=shuffle, seed=cfg.training_seed(job.params.seed), rank=ctx.rank,
-            world_size=ctx.world_size,
+            world_size=ctx.world_size, **extra,
         )
-        for split, shuffle in ((train, True), (val, False))
+        for split, shuffle, extra in ((train, True, {"views": views, "view_prob": view_prob}), (val, False, {}))
     ]
     trainer = build_trainer(model, cfg, len(loaders[0]), ctx, amp=job.amp, find_unused=find_unused)
     every = tracking.flatten(to_dict(job.params))
