@@ -36,6 +36,7 @@ ROWS: dict[str, dict[str, str]] = {
     # the committed config with mid-task views of the perception tasks (training/mid_task.py):
     # half the time a perception sample is seen from part-way along its expert's path
     "mid-task": {"trajectory.text_noise": "0.3", "trajectory.epochs": "16", "trajectory.mid_task": "0.5"},
+    "mid-task-0.3": {"trajectory.text_noise": "0.3", "trajectory.epochs": "16", "trajectory.mid_task": "0.3"},
 }
 
 

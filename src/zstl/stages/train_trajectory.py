@@ -10,6 +10,10 @@ there, 256 here), the context embeddings and the decoder start from scratch.
 ``trajectory.freeze_vision`` freezes ResNet-18 after that initialisation and caches
 its (512, 7, 7) maps of every train and val image once, before the first epoch.
 
+``trajectory.mid_task`` adds one mid-task view of each perception-task training sample
+(``training.mid_task``: seen from part-way along its expert's path) and shows it instead of
+the sample with that probability each epoch.
+
 Outputs as for ``train-embedding``: ``best.pt``/``last.pt`` in ``--out``, the CSV
 at ``--log-csv``, one MLflow run; rerunning over the same ``--out`` resumes.
 """

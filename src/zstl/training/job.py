@@ -258,7 +258,7 @@ def run_job(
             run.log_params({"model.params_total": total, "model.params_trainable": trainable, "trainer.precision": trainer.precision})
             _say(
                 ctx,
-                f"{job.stage}: {total:,} parameters ({trainable:,} trainable), {len(train)} train / {len(val)} val "
+                f"{job.stage}: {total:,} parameters ({trainable:,} trainable), {len(train) if views is None else len(views)} train / {len(val)} val "
                 f"samples, on {ctx.device} in {trainer.precision} with {torch.get_num_threads()} threads x {ctx.world_size} processes",
             )
             state = fit(job, trainer, objective, *loaders, ctx, run)

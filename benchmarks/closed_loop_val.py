@@ -1,0 +1,97 @@
+"""Closed loop on val's perception tasks: for choosing a closed-loop change on val.
+
+    python benchmarks/closed_loop_val.py ALIAS [ALIAS ...]
+
+evaluate runs closed loop on test and the zero-shot sets, which are reported and never
+chosen on. This runs the same closed loop (``evaluation.closed_loop`` with evaluate's
+``replan_every``, ``max_steps`` and ``stop_speed``; no safety filter) on every val sample
+of the perception categories, for the registered planners ``models:/zstl-planner@ALIAS``
+(each ``dvc exp run`` registers its own as ``@<experiment name>``; the workspace's is
+``@candidate``), with the workspace's ``data/split/val``. It prints, per alias and perception
+category, closed-loop pose / intent success and mean FPE beside open loop on the same
+samples, and each alias's paired closed-loop difference from the first alias.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ablation import REPO
+from zstl.config import load_params
+from zstl.data.reader import load
+from zstl.evaluation import stats
+from zstl.evaluation.closed_loop import closed_loop
+from zstl.evaluation.trajectory import aggregate, plan_open_loop, score
+from zstl.inference.policy import model_policy, subset
+from zstl.models.checkpoint import load_model
+from zstl.schema import keys, names
+from zstl.sim.execution import executed_commands
+from zstl.sim.instructions import PERCEPTION_CATEGORIES
+
+MODEL = "zstl-planner"
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
+
+def _model(alias: str, where: Path) -> torch.nn.Module:
+    """The trajectory model of ``models:/zstl-planner@alias``, downloaded under ``where``."""
+    import mlflow
+
+    from zstl.tracking import tracking_uri
+
+    mlflow.set_tracking_uri(tracking_uri(REPO))
+    local = Path(mlflow.artifacts.download_artifacts(artifact_uri=f"models:/{MODEL}@{alias}", dst_path=str(where / alias)))
+    best = next(local.rglob("best.pt"))
+    return load_model(best.parent, "trajectory")[0]
+
+
+def _outcomes(alias: str, data: dict, where: Path) -> tuple[dict, dict, np.ndarray]:
+    """Open- and closed-loop aggregates on ``data`` and the closed loop's per-sample pose success."""
+    params = load_params(REPO / "params.yaml")
+    world, cfg, model = params.world, params.evaluate, _model(alias, where)
+    plan = plan_open_loop(model_policy(model), data, "history", cfg.batch_size)
+    open_loop = score(data, plan.mu, plan.log_var, executed_commands(plan), world, cfg)[0]
+    run = closed_loop(
+        model_policy(model), data, world, params.lidar, cfg.replan_every, cfg.batch_size,
+        max_steps=cfg.max_steps, stop_speed=cfg.stop_speed,
+    )  # fmt: skip
+    closed = score(data, run.mu, run.log_var, run.commands, world, cfg)[0]
+    categories = data[keys.CATEGORY]
+    return aggregate(open_loop, categories), aggregate(closed, categories), closed["pose_success"]
+
+
+def _cell(row: dict) -> str:
+    return f"{row['pose_success_pct']:.1f} / {row['intent_success_pct']:.1f} / {row['fpe_cm']:.1f}"
+
+
+def main(aliases: list[str]) -> None:
+    if not aliases:
+        sys.exit("usage: python benchmarks/closed_loop_val.py ALIAS [ALIAS ...]")
+    torch.set_num_threads(int(os.environ.get("ZSTL_THREADS", "2")))
+    val = load(REPO / "data" / "split" / "val")
+    data = subset(val, np.flatnonzero(np.isin(val[keys.CATEGORY], PERCEPTION_CATEGORIES)))
+    groups = (names.PERCEPTION, *PERCEPTION_CATEGORIES)
+    header = ["alias", "loop", *groups, "closed loop vs first, pts [95%]", "McNemar p"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    first = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for alias in aliases:
+            open_loop, closed, outcome = _outcomes(alias, data, Path(tmp))
+            first = outcome if first is None else first
+            difference = stats.paired_bootstrap(outcome, first)
+            paired = [f"{difference.difference_pts:+.1f} [{difference.low_pts:+.1f}, {difference.high_pts:+.1f}]"]
+            paired.append(f"{stats.mcnemar_exact(outcome, first):.3f}")
+            for loop, result, extra in (("open", open_loop, ["", ""]), ("closed", closed, paired)):
+                cells = [_cell(result[names.PERCEPTION]), *(_cell(result[names.PER_CATEGORY][c]) for c in PERCEPTION_CATEGORIES)]
+                lines.append("| " + " | ".join([alias, loop, *cells, *extra]) + " |")
+    print(f"val perception samples: {len(data[keys.SAMPLE_ID])}; cells: pose success % / intent success % / mean FPE cm")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
