@@ -37,6 +37,8 @@ ROWS: dict[str, dict[str, str]] = {
     # half the time a perception sample is seen from part-way along its expert's path
     "mid-task": {"trajectory.text_noise": "0.3", "trajectory.epochs": "16", "trajectory.mid_task": "0.5"},
     "mid-task-0.3": {"trajectory.text_noise": "0.3", "trajectory.epochs": "16", "trajectory.mid_task": "0.3"},
+    # mid-task views and finer LiDAR sectors: past the obstacle, only the LiDAR still sees it
+    "mid-task-sectors32": {"trajectory.text_noise": "0.3", "trajectory.epochs": "16", "trajectory.mid_task": "0.5", "lidar.sectors": "32"},
 }
 
 
