@@ -1,15 +1,15 @@
 """Closed loop on val's perception tasks: for choosing a closed-loop change on val.
 
-    python benchmarks/closed_loop_val.py ALIAS [ALIAS ...]
+    python benchmarks/closed_loop_val.py NAME [NAME ...]
 
 evaluate runs closed loop on test and the zero-shot sets, which are reported and never
 chosen on. This runs the same closed loop (``evaluation.closed_loop`` with evaluate's
 ``replan_every``, ``max_steps`` and ``stop_speed``; no safety filter) on every val sample
-of the perception categories, for the registered planners ``models:/zstl-planner@ALIAS``
-(each ``dvc exp run`` registers its own as ``@<experiment name>``; the workspace's is
-``@candidate``), with the workspace's ``data/split/val``. It prints, per alias and perception
-category, closed-loop pose / intent success and mean FPE beside open loop on the same
-samples, and each alias's paired closed-loop difference from the first alias.
+of the perception categories, for the planners each ``dvc exp run`` registered (NAME: the
+experiment's name, ``models:/zstl-planner@<its alias>``, ``registry.alias_for``; ``candidate``:
+the workspace's), with the workspace's ``data/split/val``. It prints, per planner and
+perception category, closed-loop pose / intent success and mean FPE beside open loop on the
+same samples, and each planner's paired closed-loop difference from the first.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from zstl.evaluation import stats
 from zstl.evaluation.closed_loop import closed_loop
 from zstl.evaluation.trajectory import aggregate, plan_open_loop, score
 from zstl.inference.policy import model_policy, subset
+from zstl.inference.registry import ALIAS, alias_for
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys, names
 from zstl.sim.execution import executed_commands
@@ -45,7 +46,8 @@ def _model(alias: str, where: Path) -> torch.nn.Module:
     from zstl.tracking import tracking_uri
 
     mlflow.set_tracking_uri(tracking_uri(REPO))
-    local = Path(mlflow.artifacts.download_artifacts(artifact_uri=f"models:/{MODEL}@{alias}", dst_path=str(where / alias)))
+    uri = f"models:/{MODEL}@{alias if alias == ALIAS else alias_for(alias)}"
+    local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(where / alias)))
     best = next(local.rglob("best.pt"))
     return load_model(best.parent, "trajectory")[0]
 
@@ -71,12 +73,12 @@ def _cell(row: dict) -> str:
 
 def main(aliases: list[str]) -> None:
     if not aliases:
-        sys.exit("usage: python benchmarks/closed_loop_val.py ALIAS [ALIAS ...]")
+        sys.exit("usage: python benchmarks/closed_loop_val.py NAME [NAME ...]")
     torch.set_num_threads(int(os.environ.get("ZSTL_THREADS", "2")))
     val = load(REPO / "data" / "split" / "val")
     data = subset(val, np.flatnonzero(np.isin(val[keys.CATEGORY], PERCEPTION_CATEGORIES)))
     groups = (names.PERCEPTION, *PERCEPTION_CATEGORIES)
-    header = ["alias", "loop", *groups, "closed loop vs first, pts [95%]", "McNemar p"]
+    header = ["planner", "loop", *groups, "closed loop vs first, pts [95%]", "McNemar p"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     first = None
     with tempfile.TemporaryDirectory() as tmp:
@@ -85,7 +87,8 @@ def main(aliases: list[str]) -> None:
             first = outcome if first is None else first
             difference = stats.paired_bootstrap(outcome, first)
             paired = [f"{difference.difference_pts:+.1f} [{difference.low_pts:+.1f}, {difference.high_pts:+.1f}]"]
-            paired.append(f"{stats.mcnemar_exact(outcome, first):.3f}")
+            p = stats.mcnemar_exact(outcome, first)
+            paired.append("<0.001" if p < 0.001 else f"{p:.3f}")
             for loop, result, extra in (("open", open_loop, ["", ""]), ("closed", closed, paired)):
                 cells = [_cell(result[names.PERCEPTION]), *(_cell(result[names.PER_CATEGORY][c]) for c in PERCEPTION_CATEGORIES)]
                 lines.append("| " + " | ".join([alias, loop, *cells, *extra]) + " |")
