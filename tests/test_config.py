@@ -22,6 +22,7 @@ def test_committed_params_load_with_the_paper_values_and_the_measured_departures
     assert (p.trajectory.nll_beta, p.w_pose) == (0.5, 1.0)
     # the text pathway's departures (README, Zero-shot language)
     assert (p.trajectory.numeral_tokens, p.trajectory.text_noise, p.trajectory.stop_progress) == (2, 0.3, False)
+    assert p.trajectory.mid_task == 0.5  # README, Mid-task views
     assert p.lidar.context == "history"
 
 

@@ -143,7 +143,7 @@ class TrajectoryConfig(OptimConfig):
     supervise_padding: bool = False
     stop_head: bool = True
     stop_progress: bool = False
-    mid_task: Fraction = 0.0
+    mid_task: Fraction = 0.5
 
     def __post_init__(self) -> None:
         require(self.stop_head or not self.stop_progress, "trajectory.stop_progress needs trajectory.stop_head: true")
