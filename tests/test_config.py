@@ -201,12 +201,9 @@ def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_
     assert params.trajectory.mid_task == 0.0
 
 
-def test_mid_task_views_need_the_history_lidar_and_a_probability(params_dict):
-    params_dict["trajectory"]["mid_task"] = 0.5
-    assert params_from_dict(params_dict).trajectory.mid_task == 0.5
-    params_dict["lidar"]["context"] = "future"
-    with pytest.raises(ConfigError, match="trajectory.mid_task needs lidar.context: history"):
-        params_from_dict(params_dict)
-    params_dict["lidar"]["context"], params_dict["trajectory"]["mid_task"] = "history", 1.5
+def test_mid_task_is_a_probability(params_dict):
+    params_dict["trajectory"]["mid_task"] = 0.25
+    assert params_from_dict(params_dict).trajectory.mid_task == 0.25
+    params_dict["trajectory"]["mid_task"] = 1.5
     with pytest.raises(ConfigError, match="trajectory.mid_task"):
         params_from_dict(params_dict)

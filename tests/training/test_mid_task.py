@@ -23,7 +23,7 @@ from zstl.training.mid_task import view_steps, with_mid_task_views
 def views(tiny_dataset):
     path = tiny_dataset["split"] / "train"
     params = params_from_dict(tiny_params_dict())
-    return load_split(path, "history"), with_mid_task_views(load_split(path, "history"), path, params.world, 0), load(path)
+    return load_split(path, "history"), with_mid_task_views(load_split(path, "history"), path, params.world, "history", 0), load(path)
 
 
 def test_view_steps_fall_inside_perception_tasks_only():
@@ -65,6 +65,21 @@ def test_each_view_continues_its_expert_from_the_pose_it_reached(views):
         points = torch.rand(1, 32, 2, generator=torch.Generator().manual_seed(int(i))) * 8.0
         assert torch.equal(sdf(mid.data.scene.index([j]), points), sdf(base.scene.index([int(i)]), points))
     assert torch.equal(mid.data.actions[:n], base.actions) and mid.data.sample_id[:n] == base.sample_id
+
+
+def test_a_future_lidar_view_holds_the_scans_along_the_rest_of_the_path(views, tiny_dataset):
+    path = tiny_dataset["split"] / "train"
+    base = load_split(path, "future")
+    mid = with_mid_task_views(base, path, params_from_dict(tiny_params_dict()).world, "future", 0)
+    history = views[1]
+    assert torch.equal(mid.views, history.views) and torch.equal(mid.data.depth, history.data.depth)
+    for i in np.flatnonzero(mid.views.numpy() >= 0):
+        j = int(mid.views[i])
+        k = int(mid.data.sample_id[j].rsplit("@", 1)[1])
+        assert torch.equal(mid.data.lidar[j, : keys.NUM_SCANS - k], base.lidar[i, k:])
+        assert torch.equal(mid.data.lidar[j, keys.NUM_SCANS - k :], base.lidar[i, -1].expand(k, -1))
+        # the history view's current scan is the future view's first: both are taken at the pose reached
+        assert torch.equal(history.data.lidar[j, -1], mid.data.lidar[j, 0])
 
 
 def test_the_loader_swaps_rows_for_their_views_with_the_given_probability(views):

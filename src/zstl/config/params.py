@@ -59,12 +59,6 @@ class Params:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     predict: PredictConfig = field(default_factory=PredictConfig)
 
-    def __post_init__(self) -> None:
-        require(
-            not self.trajectory.mid_task or self.lidar.context == "history",
-            f"trajectory.mid_task needs lidar.context: history (a mid-task view's scans are the ones before its pose), got {self.lidar.context}",
-        )
-
 
 def params_from_dict(raw: dict[str, Any]) -> Params:
     """Build and validate ``Params`` from a parsed params.yaml mapping."""

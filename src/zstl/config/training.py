@@ -111,8 +111,7 @@ class TrajectoryConfig(OptimConfig):
         mid_task: the probability, per epoch, that a perception-task training sample is shown
             from its mid-task view instead (``training/mid_task.py``: observed from the
             expert's pose part-way along its path, its remaining steps the target), so that a
-            replanning robot continues its task; 0: start observations only. Needs
-            ``lidar.context: history``.
+            replanning robot continues its task; 0: start observations only.
     """
 
     epochs: Upto(100_000) = 16

@@ -54,7 +54,7 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, emb
     train_data, val_data = load_splits(train, val, params.lidar.context, ctx.device)
     views = None
     if cfg.mid_task:
-        mid = with_mid_task_views(train_data.to("cpu"), train, params.world, cfg.training_seed(params.seed))
+        mid = with_mid_task_views(train_data.to("cpu"), train, params.world, params.lidar.context, cfg.training_seed(params.seed))
         train_data, views = mid.data.to(ctx.device), (mid.views.to(ctx.device), cfg.mid_task)
         if ctx.is_main:
             print(f"{STAGE}: {int((mid.views >= 0).sum())} mid-task views, each shown with probability {cfg.mid_task}")

@@ -8,8 +8,10 @@ its ``L`` steps (``1 <= k < L``, drawn once per sample from the seed), with the
 expert's remaining ``L - k`` steps as the target:
 
 * depth: rendered at that pose (``sim.sensors.depth_image``);
-* LiDAR history: the 51 scans that end there, from the stored approach and expert scans
-  (``lidar_history`` then ``lidar_future``), exactly those the robot would hold;
+* LiDAR: with ``lidar.context: history``, the 51 scans that end there, from the stored
+  approach and expert scans (``lidar_history`` then ``lidar_future``), exactly those the
+  robot would hold; with ``future``, the scans along the rest of the expert's path from
+  there, the last one repeated (the expert stays put after its end);
 * commands, mask and expert poses: shifted by ``k`` steps, padded as stored samples are
   (zero commands, mask 0, the last pose repeated); the start is the expert's pose ``k``.
 
@@ -66,14 +68,25 @@ def _shift(x: Tensor, k: int, fill: Tensor) -> Tensor:
     return torch.cat([x[k:], fill.expand(k, *x.shape[1:])])
 
 
-def _view_rows(data: SplitData, rows: np.ndarray, steps: np.ndarray, future: np.ndarray, scenes: dict, camera: CameraConfig, arena: float) -> dict:
-    """The view rows' tensors: source ``rows`` viewed after ``steps``; ``future`` (N, 51, 360)."""
+def _view_scans(lidar: Tensor, future: np.ndarray | None, k: int) -> Tensor:
+    """(51, 360) the context scans ``k`` steps on: ``lidar`` is the row's history scans and
+    ``future`` (51, 360) its expert-path scans, or ``lidar`` is the expert-path scans (``future`` None)."""
+    if future is None:
+        return _shift(lidar, k, lidar[-1])
+    scans = torch.cat([lidar, torch.tensor(future[1:])])  # (101, 360): approach, start, 50 expert steps
+    return scans[k : k + keys.NUM_SCANS]
+
+
+def _view_rows(
+    data: SplitData, rows: np.ndarray, steps: np.ndarray, future: np.ndarray | None, scenes: dict, camera: CameraConfig, arena: float
+) -> dict:
+    """The view rows' tensors: source ``rows`` viewed after ``steps``; ``future`` (N, 51, 360) the
+    expert-path scans when ``data.lidar`` holds the history scans, else None."""
     depth, lidar, actions, mask, start, poses = [], [], [], [], [], []
     for i, k in zip(rows.tolist(), steps.tolist()):
         pose = data.expert_poses[i, k]  # (3,)
         depth.append(torch.from_numpy(depth_image(scene_at(scenes, i, arena), pose.double().numpy(), camera)))
-        scans = torch.cat([data.lidar[i], torch.tensor(future[i, 1:])])  # (101, 360): approach, start, 50 expert steps
-        lidar.append(scans[k : k + keys.NUM_SCANS])
+        lidar.append(_view_scans(data.lidar[i], None if future is None else future[i], k))
         actions.append(_shift(data.actions[i], k, torch.zeros(3)))
         mask.append(_shift(data.mask[i], k, torch.zeros(())))
         start.append(pose)
@@ -88,16 +101,18 @@ def _view_rows(data: SplitData, rows: np.ndarray, steps: np.ndarray, future: np.
     }
 
 
-def with_mid_task_views(data: SplitData, path: Path, world: WorldConfig, seed: int) -> MidTaskViews:
-    """``data`` (a split read with ``lidar.context: history`` from ``path``) with one mid-task
-    view of each perception row appended (``view_steps``). Rendering is deterministic, so
-    the same split and seed give the same views."""
+def with_mid_task_views(data: SplitData, path: Path, world: WorldConfig, lidar_context: str, seed: int) -> MidTaskViews:
+    """``data`` (a split read from ``path`` with ``lidar_context``) with one mid-task view of each
+    perception row appended (``view_steps``). Rendering is deterministic, so the same split and
+    seed give the same views."""
     if data.depth is None:
         raise ValueError("mid-task views render depth images: add them before caching depth features")
-    raw = load(path, columns=[keys.CATEGORY, keys.LIDAR_FUTURE, *_SCENE_COLUMNS])
+    history = lidar_context == "history"
+    raw = load(path, columns=[keys.CATEGORY, *([keys.LIDAR_FUTURE] if history else []), *_SCENE_COLUMNS])
     steps = view_steps(data.mask.numpy(), [str(c) for c in raw[keys.CATEGORY]], seed)
     rows = np.flatnonzero(steps)
-    extra = _view_rows(data, rows, steps[rows], raw[keys.LIDAR_FUTURE], raw, world.camera, world.arena_size)
+    future = raw[keys.LIDAR_FUTURE] if history else None
+    extra = _view_rows(data, rows, steps[rows], future, raw, world.camera, world.arena_size)
     source = torch.from_numpy(rows)
     n = len(data)
     views = torch.full((n,), -1, dtype=torch.long)
