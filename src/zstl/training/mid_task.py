@@ -37,7 +37,7 @@ from torch import Tensor
 from zstl.config import CameraConfig, WorldConfig
 from zstl.data.reader import load
 from zstl.schema import keys
-from zstl.sim.instructions import PERCEPTION_CATEGORIES
+from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 from zstl.sim.sensors import depth_image
 from zstl.sim.stored import scene_at
 from zstl.training.batches import SplitData
@@ -108,8 +108,8 @@ def with_mid_task_views(data: SplitData, path: Path, world: WorldConfig, lidar_c
     if data.depth is None:
         raise ValueError("mid-task views render depth images: add them before caching depth features")
     history = lidar_context == "history"
-    raw = load(path, columns=[keys.CATEGORY, *([keys.LIDAR_FUTURE] if history else []), *_SCENE_COLUMNS])
-    steps = view_steps(data.mask.numpy(), [str(c) for c in raw[keys.CATEGORY]], seed)
+    raw = load(path, columns=[*([keys.LIDAR_FUTURE] if history else []), *_SCENE_COLUMNS])
+    steps = view_steps(data.mask.numpy(), [CATEGORIES[c] for c in data.category_id.tolist()], seed)
     rows = np.flatnonzero(steps)
     future = raw[keys.LIDAR_FUTURE] if history else None
     extra = _view_rows(data, rows, steps[rows], future, raw, world.camera, world.arena_size)
