@@ -241,12 +241,10 @@ def run_job(
     warm_text_cache(model.text, unique_instructions(train, val))
     cfg = job.cfg
     views, view_prob = train_views or (None, 0.0)
+    shard = {"seed": cfg.training_seed(job.params.seed), "rank": ctx.rank, "world_size": ctx.world_size}
     loaders = [
-        BatchLoader(
-            split, cfg.batch_size, shuffle=shuffle, seed=cfg.training_seed(job.params.seed), rank=ctx.rank,
-            world_size=ctx.world_size, **extra,
-        )
-        for split, shuffle, extra in ((train, True, {"views": views, "view_prob": view_prob}), (val, False, {}))
+        BatchLoader(train, cfg.batch_size, shuffle=True, views=views, view_prob=view_prob, **shard),
+        BatchLoader(val, cfg.batch_size, shuffle=False, **shard),
     ]
     trainer = build_trainer(model, cfg, len(loaders[0]), ctx, amp=job.amp, find_unused=find_unused)
     every = tracking.flatten(to_dict(job.params))
