@@ -37,6 +37,11 @@ ROWS: dict[str, dict[str, str]] = {
         "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.0",
         "trajectory.stop_progress": "true",
     },
+    # on the committed params (text noise, 16 epochs, mid-task views): the stop head reads one length per plan
+    "lang-length": {
+        "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
+        "trajectory.stop_progress": "false", "trajectory.stop_length": "true",
+    },
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")

@@ -1,5 +1,5 @@
-"""The stop heads: shapes, the progress features, gradients, and a progress head that learns to stop
-on the exact step of distances it never saw, where a read-out of the state alone cannot."""
+"""The stop heads: shapes, the progress features, gradients, and progress and length heads that learn
+to stop on the exact step of distances they never saw, where a read-out of the state alone cannot."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 from zstl.config import LidarConfig, Params, TextConfig, TrajectoryConfig
 from zstl.config import ConfigError
 from zstl.models.numerals import numeral_features
-from zstl.models.stop import LinearStopHead, ProgressStopHead, build_stop_head
+from zstl.models.stop import LengthStopHead, LinearStopHead, ProgressStopHead, build_stop_head
 from zstl.models.trajectory import build_trajectory_model
 
 B, T, D = 3, 50, 16
@@ -35,6 +35,7 @@ def test_build_stop_head_follows_the_switches():
     head = build_stop_head(D, enabled=True, progress=True, **kw)
     assert isinstance(head, ProgressStopHead)
     torch.testing.assert_close(head.step_scale, torch.tensor([0.1, 0.0, 0.1]))  # metres, -, right angles
+    assert type(build_stop_head(D, enabled=True, progress=False, length=True, **kw)) is LengthStopHead
 
 
 def test_progress_is_what_the_clamped_commands_executed_before_each_step():
@@ -140,3 +141,91 @@ def test_a_model_with_the_progress_head_reads_the_instructions_quantities(decode
 def test_stop_progress_needs_a_stop_head():
     with pytest.raises(ConfigError, match="stop_progress needs"):
         TrajectoryConfig(stop_head=False, stop_progress=True)
+
+
+def test_the_length_head_adds_its_length_minus_the_step():
+    torch.manual_seed(0)
+    head = LengthStopHead(D)
+    h = torch.randn(B, T, D)
+    length = head.steps(h)  # (B,)
+    assert length.shape == (B,)
+    expected = h @ head.step.weight[0] + head.step.bias + (length[:, None] - torch.arange(T)[None] - 0.5)
+    torch.testing.assert_close(head(h), expected)
+
+
+def test_without_its_step_term_the_length_head_runs_the_rounded_length():
+    head = LengthStopHead(D)
+    with torch.no_grad():
+        head.step.weight.zero_()
+        head.step.bias.zero_()
+        head.length.weight.zero_()
+        head.length.bias.copy_(torch.tensor([1.74]))  # 17.4 steps
+        head.log_slope.fill_(3.0)
+        below = head(torch.randn(B, T, D)) < 0
+    assert (below.int().argmax(1) == 17).all()  # the first step under 0.5 is round(17.4)
+
+
+def test_the_length_head_is_float32_under_bfloat16_autocast_and_trains_every_parameter():
+    head = LengthStopHead(D)
+    h = torch.randn(B, T, D, requires_grad=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        logits = head(h.to(torch.bfloat16))
+    assert logits.dtype == torch.float32 and logits.shape == (B, T)
+    logits.sum().backward()
+    assert h.grad is not None and h.grad.abs().sum() > 0
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in head.parameters())
+
+
+def _distance_states(distances: torch.Tensor) -> torch.Tensor:
+    """(N, T, D) states that carry the distance, the same at every step, as a decoder's pooled context does."""
+    h = torch.zeros(len(distances), T, D)
+    h[..., 0] = distances[:, None]
+    h[..., 1] = 1.0
+    return h
+
+
+def test_the_length_head_stops_on_the_exact_step_of_unseen_distances():
+    """From states that carry the distance, trained on 0.3-3.0 m without 0.7, 1.7 and 2.7 m, it stops on
+    their exact step; the linear head over the same states gives every step one logit and cannot."""
+    torch.manual_seed(0)
+    grid = torch.arange(3, 31).double() / 10
+    held_out = torch.tensor([0.7, 1.7, 2.7], dtype=torch.float64)
+    seen = grid[~torch.isclose(grid[:, None], held_out[None]).any(1)].float()
+
+    def exact(head: torch.nn.Module, distances: torch.Tensor, fit: bool) -> float:
+        h, steps = _distance_states(distances), torch.round(distances / 0.1).long()
+        running = (torch.arange(T)[None] < steps[:, None]).float()
+        optimiser = torch.optim.Adam(head.parameters(), lr=1e-2)
+        for _ in range(300 if fit else 0):
+            optimiser.zero_grad()
+            torch.nn.functional.binary_cross_entropy_with_logits(head(h), running).backward()
+            optimiser.step()
+        with torch.no_grad():
+            below = head(h) < 0
+        stop = torch.where(below.any(1), below.int().argmax(1), torch.full_like(steps, T))
+        return (stop == steps).float().mean().item()
+
+    head = LengthStopHead(D)
+    assert exact(head, seen, fit=True) == 1.0
+    assert exact(head, held_out.float(), fit=False) == 1.0
+    linear = LinearStopHead(D)
+    exact(linear, seen, fit=True)
+    assert exact(linear, held_out.float(), fit=False) < 0.5
+
+
+@pytest.mark.parametrize("decoder", ["transformer", "lstm"])
+def test_a_model_with_the_length_head_plans_its_stop_from_it(decoder):
+    torch.manual_seed(0)
+    model = build_trajectory_model(_params(decoder=decoder, stop_length=True)).eval()
+    assert isinstance(model.decoder.running, LengthStopHead)
+    batch = {"depth": torch.rand(2, 1, 224, 224), "lidar": torch.rand(2, 51, 360), "instruction": ["go 1.7 m", "stop"]}
+    with torch.no_grad():
+        plan = model.plan(batch)
+    assert plan.stop.shape == (2,) and plan.stop.dtype == torch.long
+
+
+def test_stop_length_needs_a_stop_head_and_excludes_progress():
+    with pytest.raises(ConfigError, match="stop_length needs"):
+        TrajectoryConfig(stop_head=False, stop_length=True)
+    with pytest.raises(ConfigError, match="exclusive"):
+        TrajectoryConfig(stop_progress=True, stop_length=True)

@@ -108,6 +108,9 @@ class TrajectoryConfig(OptimConfig):
             change of its mean commands before each step) and the instruction's quantities
             from the numeral reader (``models/stop.py``); false: a linear read-out of the
             decoder state.
+        stop_length: the stop head also reads one length per plan, a read-out of the mean
+            decoder state in steps, and adds ``slope * (length - t - 1/2)`` to step t's
+            logit (``models/stop.LengthStopHead``); the steps are counted, not learnt.
         mid_task: the probability, per epoch, that a perception-task training sample is shown
             from its mid-task view instead (``training/mid_task.py``: observed from the
             expert's pose part-way along its path, its remaining steps the target), so that a
@@ -142,10 +145,13 @@ class TrajectoryConfig(OptimConfig):
     supervise_padding: bool = False
     stop_head: bool = True
     stop_progress: bool = False
+    stop_length: bool = False
     mid_task: Fraction = 0.5
 
     def __post_init__(self) -> None:
         require(self.stop_head or not self.stop_progress, "trajectory.stop_progress needs trajectory.stop_head: true")
+        require(self.stop_head or not self.stop_length, "trajectory.stop_length needs trajectory.stop_head: true")
+        require(not (self.stop_progress and self.stop_length), "trajectory.stop_progress and stop_length are exclusive")
         require(
             self.text_pathway == "adapter" or self.text_tokens == 1,
             f"trajectory.text_tokens must be 1 with text_pathway 'cls', got {self.text_tokens}",

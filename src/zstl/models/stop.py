@@ -9,6 +9,13 @@ right angles as ``models/numerals.FEATURE_SCALE`` scales them. An MLP over both 
 "still running while the distance driven is short of the distance asked" for every
 wording at once. It reads no labels: the progress is the plan's own, the quantities the
 instruction's.
+
+``LengthStopHead`` reads one length per plan, ``L`` steps from a linear read-out of the
+mean decoder state, and adds ``slope * (L - t - 1/2)`` to the per-step read-out of step t:
+the count of the steps is given, and what is learnt is one number per plan, which every
+step's loss trains. With the per-step term at zero the plan runs ``round(L)`` steps; for
+"drive 1.7 m" at full speed that is a linear function of the quantity, which one read-out
+serves for every distance, seen or not.
 """
 
 from __future__ import annotations
@@ -83,12 +90,53 @@ class ProgressStopHead(nn.Module):
         return self.mlp(x).squeeze(-1)  # (B, T)
 
 
+LENGTH_UNIT = 10.0  # steps per unit of the length read-out: 1 m of full-speed driving
+LENGTH_INIT = 1.5  # the read-out's initial bias: a plan of 15 steps
+
+
+class LengthStopHead(nn.Module):
+    """(B, T, d) decoder states -> (B, T) running logits ``step(h_t) + slope * (L - t - 1/2)``.
+
+    ``L`` (B,) is ``LENGTH_UNIT * linear(mean_t h_t)`` steps; ``slope`` is learnt, positive,
+    and starts at one logit per step. Computed in float32 under autocast, so that a length
+    of 30 steps is not rounded to bfloat16's eighth of a step.
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.step = nn.Linear(dim, 1)
+        self.length = nn.Linear(dim, 1)
+        nn.init.constant_(self.length.bias, LENGTH_INIT)
+        self.log_slope = nn.Parameter(torch.zeros(()))
+
+    def steps(self, h: Tensor) -> Tensor:
+        """(B, T, d) -> (B,) the plan's length in steps."""
+        return LENGTH_UNIT * self.length(h.mean(dim=1)).squeeze(-1)
+
+    def forward(self, h: Tensor, mu: Tensor | None = None, quantities: tuple[Tensor, Tensor] | None = None) -> Tensor:
+        with torch.autocast(device_type=h.device.type, enabled=False):
+            h = h.float()
+            t = torch.arange(h.shape[1], device=h.device, dtype=h.dtype)  # (T,)
+            to_go = self.steps(h)[:, None] - t[None, :] - 0.5  # (B, T) steps left after step t's middle
+            return self.step(h).squeeze(-1) + self.log_slope.exp() * to_go
+
+
 def build_stop_head(
-    dim: int, *, enabled: bool, progress: bool, dt: float, v_max: float, w_max: float, max_numerals: int
+    dim: int,
+    *,
+    enabled: bool,
+    progress: bool,
+    dt: float,
+    v_max: float,
+    w_max: float,
+    max_numerals: int,
+    length: bool = False,
 ) -> nn.Module | None:
-    """The decoder's stop head: None, ``LinearStopHead`` or ``ProgressStopHead``."""
+    """The decoder's stop head: None, ``LinearStopHead``, ``ProgressStopHead`` or ``LengthStopHead``."""
     if not enabled:
         return None
+    if length:
+        return LengthStopHead(dim)
     if not progress:
         return LinearStopHead(dim)
     return ProgressStopHead(

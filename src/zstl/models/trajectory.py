@@ -22,8 +22,9 @@ instruction (the mean of its tokens) also modulates the queries after every laye
 (``FiLM``). The alternative is an autoregressive LSTM. Both end in ``GaussianHead``: linear mean
 and log-variance, the log-variance clamped to [-10, 2]. With ``stop_head``, a ``running``
 logit per step says whether the task is still running there (trained on the dataset's
-mask; ``models/stop.py``: a linear read-out, or with ``stop_progress`` one that also reads
-the plan's own progress and the instruction's quantities); the plan ends at its first step
+mask; ``models/stop.py``: a linear read-out, with ``stop_progress`` one that also reads
+the plan's own progress and the instruction's quantities, or with ``stop_length`` one that
+adds a per-plan length in steps minus the step's index); the plan ends at its first step
 under 0.5 (``zstl.sim.execution``).
 
 The mean is not squashed with tanh: expert commands sit exactly at the bounds +-1
@@ -267,7 +268,7 @@ def build_decoder(cfg: TrajectoryConfig, world: WorldConfig, num_steps: int = ke
         )
     decoder.running = build_stop_head(
         cfg.dim, enabled=cfg.stop_head, progress=cfg.stop_progress, dt=world.dt, v_max=world.v_max,
-        w_max=world.w_max, max_numerals=MAX_NUMERALS,
+        w_max=world.w_max, max_numerals=MAX_NUMERALS, length=cfg.stop_length,
     )  # fmt: skip
     return decoder
 
