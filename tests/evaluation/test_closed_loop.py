@@ -83,3 +83,31 @@ def test_a_plan_standing_still_ends_the_episode_at_once(zs: dict, params: Params
     still, calls = _constant(0.0)
     executed = _run(still, policy.subset(zs, [0]), params, replan_every=10)
     assert len(calls) == 1 and executed.steps[0] == 10 and torch.all(executed.commands == 0)
+
+
+def test_at_step_0_a_robot_senses_the_stored_sensors(zs: dict, params: Params) -> None:
+    """What lets the open-loop plan stand for the first closed-loop plan: the scan buffer's history is the
+    stored one, bit for bit, and the fresh depth image at the start pose the stored one to float32 rounding."""
+    plan, calls = _constant(0.0)
+    _run(plan, zs, params, replan_every=10)
+    steps, depth, lidar = calls[0]
+    assert np.all(steps == 0)
+    assert np.array_equal(lidar, zs[keys.LIDAR_HISTORY][:4])
+    np.testing.assert_allclose(depth, zs[keys.DEPTH][:4], rtol=0, atol=1e-6)
+
+
+def test_a_first_plan_given_is_executed_without_observing_or_planning(zs: dict, params: Params) -> None:
+    """Handing in the plans the policy makes at step 0 changes nothing it executes, and step 0 is not asked."""
+    plan, calls = _constant(0.5, stop=13)
+    without = _run(plan, zs, params, replan_every=10)
+    n = policy.num_samples(zs)
+    first = plan(policy.stored_observation(zs, np.arange(n), "history"))
+    calls.clear()
+    cfg = params.evaluate
+    given = closed_loop.closed_loop(
+        plan, zs, params.world, params.lidar, 10, 4, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed, first_plan=first
+    )
+    assert all(np.all(c[0] > 0) for c in calls)  # only the replans after step 0 observed and planned
+    assert torch.equal(given.commands, without.commands) and np.array_equal(given.steps, without.steps)
+    assert torch.equal(given.mu, without.mu) and given.replans == without.replans
+

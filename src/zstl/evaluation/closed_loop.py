@@ -8,6 +8,11 @@ step, within the steps about to be executed) or the step budget ``evaluate.max_s
 runs out. The expert's length is never used. With a guard, every plan is screened by
 the safety filter before its first steps are executed, against the scans the robot
 holds at that moment.
+
+At step 0 a robot senses what the dataset stored at its start pose (the stored LiDAR
+history, and a depth image equal to the stored one to float32 rounding, under 1e-6), so
+its first plan is the open-loop plan: ``evaluate_closed_loop`` hands the open-loop plans in as ``first_plan`` instead of
+rendering and planning them again for each of its model rows.
 """
 
 from __future__ import annotations
@@ -100,6 +105,7 @@ def closed_loop(
     *,
     max_steps: int,
     stop_speed: float,
+    first_plan: Plan | None = None,
 ) -> Executed:
     """Receding-horizon execution of N samples, with no ground-truth length.
 
@@ -110,6 +116,8 @@ def closed_loop(
     step ``execution.stop_steps`` at ``stop_speed``, fall inside the k steps: the planner
     is done), or when ``max_steps`` are executed. A ``guard`` screens each plan for
     the steps it will execute, against the scans the robot holds at that moment.
+    ``first_plan`` (N rows), where given, is what ``policy`` plans from the observations
+    at step 0 (the stored sensors): it is used there instead of observing and planning.
     """
     n, horizon = num_samples(data), keys.HORIZON
     robots = [
@@ -125,7 +133,10 @@ def closed_loop(
         active = np.flatnonzero(~halted)
         for a in range(0, len(active), batch_size):
             rows = active[a : a + batch_size]
-            plan = policy(_observe(robots, rows, t, data, world.camera))
+            if t == 0 and first_plan is not None:
+                plan = Plan(*(part[torch.as_tensor(rows)] for part in first_plan))
+            else:
+                plan = policy(_observe(robots, rows, t, data, world.camera))
             here = to_tensor(np.stack([robots[i].poses[-1] for i in rows]))
             commands = executed_commands(plan)
             if guard is not None:
@@ -166,17 +177,21 @@ def evaluate_closed_loop(
     desc: str = "evaluate: closed loop",
 ) -> dict[str, Any]:
     """The model (bare and through each guard, built for ``subset(data, rows)``) and, with ``expert``,
-    the replayed expert in closed loop on the rows ``rows``, beside the model's open loop there."""
+    the replayed expert in closed loop on the rows ``rows``, beside the model's open loop there.
+    The model rows start from the model's open-loop plans (``open_loop.plan``) of those rows."""
     part = subset(data, rows)
-    runs = {names.MODEL: (model_policy(model), None)}
+    index = torch.as_tensor(rows)
+    first = Plan(*(p[index] for p in open_loop.plan))
+    runs = {names.MODEL: (model_policy(model), None, first)}
     if expert:
-        runs[names.EXPERT] = (expert_policy(part), None)
-    runs.update({row: (model_policy(model), guard) for row, guard in guards.items()})
+        runs[names.EXPERT] = (expert_policy(part), None, None)
+    runs.update({row: (model_policy(model), guard, first) for row, guard in guards.items()})
     results = {}
-    for name, (policy, guard) in progress(runs.items(), len(rows) * len(runs), desc, "robots", lines=len(runs), size=lambda _: len(rows)):
+    for name, (policy, guard, first_plan) in progress(runs.items(), len(rows) * len(runs), desc, "robots", lines=len(runs), size=lambda _: len(rows)):
         executed = closed_loop(
-            policy, part, world, lidar, cfg.replan_every, cfg.batch_size, guard, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed
-        )
+            policy, part, world, lidar, cfg.replan_every, cfg.batch_size, guard,
+            max_steps=cfg.max_steps, stop_speed=cfg.stop_speed, first_plan=first_plan,
+        )  # fmt: skip
         per_sample = score(part, executed.mu, executed.log_var, executed.commands, world, cfg)[0]
         per_sample["executed_steps"] = executed.steps.astype(np.float64)
         if guard is not None:
