@@ -42,6 +42,11 @@ ROWS: dict[str, dict[str, str]] = {
         "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
         "trajectory.stop_progress": "false", "trajectory.stop_length": "true",
     },
+    # on the committed params: the stop head's loss weighted three times
+    "lang-stop-weight": {
+        "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
+        "trajectory.stop_progress": "false", "w_stop": "3.0",
+    },
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
