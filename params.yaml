@@ -117,6 +117,7 @@ trajectory:
   stop_head: true            # a per-step "still running" head; the plan ends at its first step under 0.5
   stop_progress: false       # the stop head also reads the plan's progress and the instruction's quantities (models/stop.py)
   stop_length: false         # the stop head adds one length per plan, in steps, minus each step's index (models/stop.py)
+  stop_count: false          # each step reads the task's length in steps; its logit is that length minus the step's index (models/stop.py)
   mid_task: 0.5              # probability per epoch of showing a perception sample from part-way along its expert path (training/mid_task.py)
 
 evaluate:

@@ -47,6 +47,11 @@ ROWS: dict[str, dict[str, str]] = {
         "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
         "trajectory.stop_progress": "false", "w_stop": "3.0",
     },
+    # on the committed params: each step reads the task's length and subtracts its own index
+    "lang-count": {
+        "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
+        "trajectory.stop_progress": "false", "trajectory.stop_count": "true",
+    },
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")

@@ -191,14 +191,15 @@ def test_a_training_stage_seed_defaults_to_the_top_level_one(params_dict):
 
 def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_trained(params_dict):
     old = yaml.safe_load(yaml.safe_dump(params_dict))
-    for key in ("numeral_tokens", "sentence_token", "text_noise", "stop_progress", "stop_length", "seed", "mid_task"):
+    added = ("numeral_tokens", "sentence_token", "text_noise", "stop_progress", "stop_length", "stop_count", "seed", "mid_task")
+    for key in added:
         del old["trajectory"][key]
     del old["embedding"]["seed"]
     params = params_from_checkpoint(old)
     assert params.trajectory.numeral_tokens == 0 and not params.trajectory.sentence_token
     assert params.trajectory.text_noise == 0.0 and not params.trajectory.stop_progress
     assert params.trajectory.seed is None and params.embedding.seed is None
-    assert params.trajectory.mid_task == 0.0 and not params.trajectory.stop_length
+    assert params.trajectory.mid_task == 0.0 and not params.trajectory.stop_length and not params.trajectory.stop_count
 
 
 def test_mid_task_is_a_probability(params_dict):

@@ -11,7 +11,7 @@ import torch
 from zstl.config import LidarConfig, Params, TextConfig, TrajectoryConfig
 from zstl.config import ConfigError
 from zstl.models.numerals import numeral_features
-from zstl.models.stop import LengthStopHead, LinearStopHead, ProgressStopHead, build_stop_head
+from zstl.models.stop import CountingStopHead, LengthStopHead, LinearStopHead, ProgressStopHead, build_stop_head
 from zstl.models.trajectory import build_trajectory_model
 
 B, T, D = 3, 50, 16
@@ -36,6 +36,7 @@ def test_build_stop_head_follows_the_switches():
     assert isinstance(head, ProgressStopHead)
     torch.testing.assert_close(head.step_scale, torch.tensor([0.1, 0.0, 0.1]))  # metres, -, right angles
     assert type(build_stop_head(D, enabled=True, progress=False, length=True, **kw)) is LengthStopHead
+    assert type(build_stop_head(D, enabled=True, progress=False, count=True, **kw)) is CountingStopHead
 
 
 def test_progress_is_what_the_clamped_commands_executed_before_each_step():
@@ -229,3 +230,42 @@ def test_stop_length_needs_a_stop_head_and_excludes_progress():
         TrajectoryConfig(stop_head=False, stop_length=True)
     with pytest.raises(ConfigError, match="exclusive"):
         TrajectoryConfig(stop_progress=True, stop_length=True)
+
+
+def test_the_counting_head_is_each_steps_length_minus_the_step():
+    torch.manual_seed(0)
+    head = CountingStopHead(D)
+    with torch.no_grad():
+        head.log_slope.fill_(math.log(2.0))
+    h = torch.randn(B, T, D, requires_grad=True)
+    logits = head(h)
+    length = 10.0 * (h @ head.length.weight[0] + head.length.bias)  # (B, T) steps
+    torch.testing.assert_close(logits, 2.0 * (length - torch.arange(T) - 0.5))
+    logits.sum().backward()
+    assert h.grad is not None and all(p.grad is not None and p.grad.abs().sum() > 0 for p in head.parameters())
+    with torch.no_grad():
+        head.length.weight.zero_()
+        assert ((head(h) < 0).int().argmax(1) == 15).all()  # the initial length: 15 steps
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert head(h.detach().to(torch.bfloat16)).dtype == torch.float32
+
+
+def test_the_counting_head_stops_on_the_exact_step_of_unseen_distances():
+    """From step states that carry the distance, trained on 0.3-3.0 m without 0.7, 1.7 and 2.7 m, it stops
+    on their exact step: the count is given, so the read-out need only grow with the distance."""
+    torch.manual_seed(0)
+    grid = torch.arange(3, 31).double() / 10
+    held_out = torch.tensor([0.7, 1.7, 2.7], dtype=torch.float64)
+    seen = grid[~torch.isclose(grid[:, None], held_out[None]).any(1)].float()
+    head = CountingStopHead(D)
+    h, steps = _distance_states(seen), torch.round(seen / 0.1).long()
+    running = (torch.arange(T)[None] < steps[:, None]).float()
+    optimiser = torch.optim.Adam(head.parameters(), lr=1e-2)
+    for _ in range(300):
+        optimiser.zero_grad()
+        torch.nn.functional.binary_cross_entropy_with_logits(head(h), running).backward()
+        optimiser.step()
+    for distances in (seen, held_out.float()):
+        with torch.no_grad():
+            below = head(_distance_states(distances)) < 0
+        assert torch.equal(below.int().argmax(1), torch.round(distances / 0.1).long())

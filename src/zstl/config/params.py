@@ -82,6 +82,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("trajectory", "text_noise"): 0.0,
     ("trajectory", "stop_progress"): False,
     ("trajectory", "stop_length"): False,
+    ("trajectory", "stop_count"): False,
     ("trajectory", "mid_task"): 0.0,
     ("embedding", "seed"): None,
     ("trajectory", "seed"): None,

@@ -111,6 +111,10 @@ class TrajectoryConfig(OptimConfig):
         stop_length: the stop head also reads one length per plan, a read-out of the mean
             decoder state in steps, and adds ``slope * (length - t - 1/2)`` to step t's
             logit (``models/stop.LengthStopHead``); the steps are counted, not learnt.
+        stop_count: each step's state reads the task's length in steps, and the logit is that
+            length minus the step's index, ``slope * (L_t - t - 1/2)``
+            (``models/stop.CountingStopHead``): a read-out that grows with the task's length,
+            the same at every step, stops every length on its step.
         mid_task: the probability, per epoch, that a perception-task training sample is shown
             from its mid-task view instead (``training/mid_task.py``: observed from the
             expert's pose part-way along its path, its remaining steps the target), so that a
@@ -146,12 +150,17 @@ class TrajectoryConfig(OptimConfig):
     stop_head: bool = True
     stop_progress: bool = False
     stop_length: bool = False
+    stop_count: bool = False
     mid_task: Fraction = 0.5
 
     def __post_init__(self) -> None:
         require(self.stop_head or not self.stop_progress, "trajectory.stop_progress needs trajectory.stop_head: true")
         require(self.stop_head or not self.stop_length, "trajectory.stop_length needs trajectory.stop_head: true")
-        require(not (self.stop_progress and self.stop_length), "trajectory.stop_progress and stop_length are exclusive")
+        require(self.stop_head or not self.stop_count, "trajectory.stop_count needs trajectory.stop_head: true")
+        require(
+            self.stop_progress + self.stop_length + self.stop_count <= 1,
+            "trajectory.stop_progress, stop_length and stop_count are exclusive",
+        )
         require(
             self.text_pathway == "adapter" or self.text_tokens == 1,
             f"trajectory.text_tokens must be 1 with text_pathway 'cls', got {self.text_tokens}",

@@ -16,6 +16,14 @@ the count of the steps is given, and what is learnt is one number per plan, whic
 step's loss trains. With the per-step term at zero the plan runs ``round(L)`` steps; for
 "drive 1.7 m" at full speed that is a linear function of the quantity, which one read-out
 serves for every distance, seen or not.
+
+``CountingStopHead`` is the per-step read-out of the task's length minus the step's index,
+``slope * (L_t - t - 1/2)`` with ``L_t`` a linear read-out of step t's state in steps.
+The step's index is otherwise known to the decoder only through its learned query, one
+vector per step with no order between them, so the linear head learns the threshold of
+every step apart, from the few tasks that end near it (steps 20-30 only end ``forward``
+drives of 2-3 m). With the count subtracted, a state whose read-out grows with the task's
+length, the same at every step, stops every length on its step.
 """
 
 from __future__ import annotations
@@ -121,6 +129,28 @@ class LengthStopHead(nn.Module):
             return self.step(h).squeeze(-1) + self.log_slope.exp() * to_go
 
 
+class CountingStopHead(nn.Module):
+    """(B, T, d) decoder states -> (B, T) running logits ``slope * (L_t - t - 1/2)``.
+
+    ``L_t = LENGTH_UNIT * (w.h_t + b)`` is the task's length in steps as step t's own state
+    reads it; ``b`` starts at ``LENGTH_INIT`` and ``slope`` is learnt, positive, starting at
+    one logit per step. It is the linear head with the step's index subtracted, in units
+    where one step is one logit. Computed in float32 under autocast.
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.length = nn.Linear(dim, 1)
+        nn.init.constant_(self.length.bias, LENGTH_INIT)
+        self.log_slope = nn.Parameter(torch.zeros(()))
+
+    def forward(self, h: Tensor, mu: Tensor | None = None, quantities: tuple[Tensor, Tensor] | None = None) -> Tensor:
+        with torch.autocast(device_type=h.device.type, enabled=False):
+            t = torch.arange(h.shape[1], device=h.device, dtype=torch.float32)  # (T,)
+            length = LENGTH_UNIT * self.length(h.float()).squeeze(-1)  # (B, T) steps
+            return self.log_slope.exp() * (length - t - 0.5)
+
+
 def build_stop_head(
     dim: int,
     *,
@@ -131,12 +161,16 @@ def build_stop_head(
     w_max: float,
     max_numerals: int,
     length: bool = False,
+    count: bool = False,
 ) -> nn.Module | None:
-    """The decoder's stop head: None, ``LinearStopHead``, ``ProgressStopHead`` or ``LengthStopHead``."""
+    """The decoder's stop head: None, ``LinearStopHead``, ``ProgressStopHead``, ``LengthStopHead``
+    or ``CountingStopHead``."""
     if not enabled:
         return None
     if length:
         return LengthStopHead(dim)
+    if count:
+        return CountingStopHead(dim)
     if not progress:
         return LinearStopHead(dim)
     return ProgressStopHead(

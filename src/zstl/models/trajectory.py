@@ -23,8 +23,9 @@ instruction (the mean of its tokens) also modulates the queries after every laye
 and log-variance, the log-variance clamped to [-10, 2]. With ``stop_head``, a ``running``
 logit per step says whether the task is still running there (trained on the dataset's
 mask; ``models/stop.py``: a linear read-out, with ``stop_progress`` one that also reads
-the plan's own progress and the instruction's quantities, or with ``stop_length`` one that
-adds a per-plan length in steps minus the step's index); the plan ends at its first step
+the plan's own progress and the instruction's quantities, with ``stop_length`` one that
+adds a per-plan length in steps minus the step's index, or with ``stop_count`` each step's
+own read-out of the length minus its index); the plan ends at its first step
 under 0.5 (``zstl.sim.execution``).
 
 The mean is not squashed with tanh: expert commands sit exactly at the bounds +-1
@@ -268,7 +269,7 @@ def build_decoder(cfg: TrajectoryConfig, world: WorldConfig, num_steps: int = ke
         )
     decoder.running = build_stop_head(
         cfg.dim, enabled=cfg.stop_head, progress=cfg.stop_progress, dt=world.dt, v_max=world.v_max,
-        w_max=world.w_max, max_numerals=MAX_NUMERALS, length=cfg.stop_length,
+        w_max=world.w_max, max_numerals=MAX_NUMERALS, length=cfg.stop_length, count=cfg.stop_count,
     )  # fmt: skip
     return decoder
 
