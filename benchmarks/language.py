@@ -52,6 +52,11 @@ ROWS: dict[str, dict[str, str]] = {
         "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
         "trajectory.stop_progress": "false", "trajectory.stop_count": "true",
     },
+    # lang-count retrained with another initialisation and batch order, on the same data
+    "lang-count-seed1": {
+        "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
+        "trajectory.stop_progress": "false", "trajectory.stop_count": "true", "trajectory.seed": "1",
+    },
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
