@@ -31,6 +31,7 @@ world:
   approach_clearance: 0.3    # m between robot and target when `approach` stops
   max_obstacles: 6
   collision_substeps: 5       # points per step where every collision check samples the swept path
+  uniform_values: false      # a value task keeps its drawn distance or angle until a scene fits it (false: redrawn per scene, long drives rarer)
   camera:
     image_size: 224          # fixed by the dataset schema (zstl.schema.keys)
     fov_deg: 90.0

@@ -57,6 +57,11 @@ ROWS: dict[str, dict[str, str]] = {
         "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
         "trajectory.stop_progress": "false", "trajectory.stop_count": "true", "trajectory.seed": "1",
     },
+    # on the committed params: every distance as common as every other (the whole pipeline reruns)
+    "lang-uniform-values": {
+        "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
+        "trajectory.stop_progress": "false", "world.uniform_values": "true",
+    },
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")

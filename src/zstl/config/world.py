@@ -52,6 +52,10 @@ class WorldConfig:
         max_obstacles: upper bound of random boxes and cylinders per scene.
         collision_substeps: points per control step at which every collision check samples
             the swept path: the experts' check, the evaluator, the safety filter, predict.
+        uniform_values: a task with a value (a distance or an angle) keeps the value it drew
+            until a scene and start pose fit it, so every value is as common as every other;
+            false: the value is drawn again with each scene, and the long drives that fit
+            fewer scenes are rarer (``sim.samples``).
     """
 
     num_samples: Upto(1_000_000) = 4000  # ~90 KB of disk per sample
@@ -71,6 +75,7 @@ class WorldConfig:
     approach_clearance: Positive = 0.3
     max_obstacles: Upto(64, 0) = 6
     collision_substeps: Upto(100) = 5
+    uniform_values: bool = False
     camera: CameraConfig = field(default_factory=CameraConfig)
 
 

@@ -17,7 +17,7 @@ from zstl.sim.instructions import CATEGORIES, phrasings, render
 from zstl.schema.families import main_families
 from zstl.sim.scene import Scene, make_scene
 from zstl.sim.sensors import depth_image, lidar_scans
-from zstl.sim.tasks import VALUE_CATEGORIES, Infeasible, approach_path, expert_poses, sample_task
+from zstl.sim.tasks import VALUE_CATEGORIES, Infeasible, approach_path, draw_value, expert_poses, sample_task
 
 DATASET_CODES = {keys.MAIN: 0, keys.ZS_INSTRUCTIONS: 1, keys.ZS_LAYOUTS: 2, keys.ZS_VALUES: 3, keys.ZS_VAL: 4}
 # the phrasing group of each dataset (``instructions.GROUPS``)
@@ -40,12 +40,16 @@ def sample_category(dataset: str, index: int) -> str:
 
 
 def _feasible_task(category: str, cfg: WorldConfig, lidar: LidarConfig, dataset: str, rng: np.random.Generator):
+    """A scene, start pose and expert of ``category``: new scenes until the expert's path is clear.
+    With ``world.uniform_values`` a value task draws its value once, before the first scene, so
+    that a long drive, which fewer scenes fit, is as common as a short one."""
     families = _families(cfg, dataset)
     held_out = dataset == keys.ZS_VALUES
+    value = draw_value(category, held_out, rng) if cfg.uniform_values and category in VALUE_CATEGORIES else None
     for _ in range(MAX_ATTEMPTS):
         scene = make_scene(families[int(rng.integers(len(families)))], cfg, rng)
         try:
-            return sample_task(category, scene, cfg, lidar.max_range, rng, held_out)
+            return sample_task(category, scene, cfg, lidar.max_range, rng, held_out, value)
         except Infeasible:
             continue
     raise RuntimeError(

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -241,15 +242,23 @@ def task_values(category: str, held_out: bool) -> list:
     return [v for v in grid if (v in unseen) == held_out]
 
 
-def _expert_open_loop(category: str, cfg: WorldConfig, rng: np.random.Generator, held_out: bool = False) -> Expert:
-    """The expert of a category that needs no perception; its value is drawn uniformly from
-    ``task_values(category, held_out)``, so every value is equally represented."""
+def draw_value(category: str, held_out: bool, rng: np.random.Generator) -> Any:
+    """One value of ``task_values(category, held_out)``, uniformly."""
+    values = task_values(category, held_out)
+    return values[int(rng.integers(len(values)))]
+
+
+def _expert_open_loop(
+    category: str, cfg: WorldConfig, rng: np.random.Generator, held_out: bool = False, value: Any = None
+) -> Expert:
+    """The expert of a category that needs no perception, for ``value`` or, when None, a value
+    drawn uniformly from ``task_values(category, held_out)`` (``draw_value``)."""
     if category == "turn_around":
         return Expert(_turn(180, cfg, 1.0), {})
     if category == "stop":
         return Expert(np.zeros((cfg.horizon, 3)), {})
-    values = task_values(category, held_out)
-    value = values[int(rng.integers(len(values)))]
+    if value is None:
+        value = draw_value(category, held_out, rng)
     if category == "forward":
         return Expert(_straight(value, cfg, 1.0), {"distance": value})
     if category == "backward":
@@ -363,10 +372,16 @@ def _expert_go_around(scene: Scene, cfg: WorldConfig, rng: np.random.Generator) 
 
 
 def sample_task(
-    category: str, scene: Scene, cfg: WorldConfig, max_range: float, rng: np.random.Generator, held_out: bool = False
+    category: str,
+    scene: Scene,
+    cfg: WorldConfig,
+    max_range: float,
+    rng: np.random.Generator,
+    held_out: bool = False,
+    value: Any = None,
 ) -> tuple[Scene, np.ndarray, Expert]:
-    """Sample a start pose and the expert for ``category``, its value from the held-out ones with
-    ``held_out`` (``task_values``); raise ``Infeasible`` if unsafe."""
+    """Sample a start pose and the expert for ``category``, for ``value`` where given, else its value
+    drawn from the held-out ones with ``held_out`` (``task_values``); raise ``Infeasible`` if unsafe."""
     if category == "follow_corridor":
         start, expert = _expert_follow(scene, cfg, rng)
     elif category == "take_opening":
@@ -378,7 +393,7 @@ def sample_task(
         expert = _expert_approach(scene, start, cfg, max_range)
     else:
         start = random_free_pose(scene, cfg, rng)
-        expert = _expert_open_loop(category, cfg, rng, held_out)
+        expert = _expert_open_loop(category, cfg, rng, held_out, value)
     actions = expert.actions[: cfg.horizon]
     if len(actions) == 0 or not is_clear(scene, expert_poses(actions, start, cfg), cfg):
         raise Infeasible("expert path collides")
