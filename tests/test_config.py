@@ -194,12 +194,14 @@ def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_
     added = ("numeral_tokens", "sentence_token", "text_noise", "stop_progress", "stop_length", "stop_count", "seed", "mid_task")
     for key in added:
         del old["trajectory"][key]
+    del old["world"]["uniform_values"]
     del old["embedding"]["seed"]
     params = params_from_checkpoint(old)
     assert params.trajectory.numeral_tokens == 0 and not params.trajectory.sentence_token
     assert params.trajectory.text_noise == 0.0 and not params.trajectory.stop_progress
     assert params.trajectory.seed is None and params.embedding.seed is None
     assert params.trajectory.mid_task == 0.0 and not params.trajectory.stop_length and not params.trajectory.stop_count
+    assert not params.world.uniform_values
 
 
 def test_mid_task_is_a_probability(params_dict):

@@ -84,6 +84,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("trajectory", "stop_length"): False,
     ("trajectory", "stop_count"): False,
     ("trajectory", "mid_task"): 0.0,
+    ("world", "uniform_values"): False,
     ("embedding", "seed"): None,
     ("trajectory", "seed"): None,
 }
