@@ -21,8 +21,8 @@ serves for every distance, seen or not.
 ``slope * (L_t - t - 1/2)`` with ``L_t`` a linear read-out of step t's state in steps.
 The step's index is otherwise known to the decoder only through its learned query, one
 vector per step with no order between them, so the linear head learns the threshold of
-every step apart, from the few tasks that end near it (steps 20-30 only end ``forward``
-drives of 2-3 m). With the count subtracted, a state whose read-out grows with the task's
+every step apart, from the few tasks that end near it (of the straight drives, only
+``forward``'s longest end at steps 21-30). With the count subtracted, a state whose read-out grows with the task's
 length, the same at every step, stops every length on its step.
 """
 
