@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from zstl.config import WorldConfig
@@ -10,6 +11,7 @@ from zstl.sim.execution import (
     execute_plan,
     executed_commands,
     full_length,
+    plan_rows,
     position_spread,
     steps_mask,
     stop_from_running,
@@ -65,3 +67,11 @@ def test_position_spread_is_zero_without_noise_and_grows_with_it() -> None:
     wide = position_spread(mu, torch.full_like(mu, -2.0), start, mask, WorldConfig())
     assert tight.abs().max() < 1e-8
     assert torch.all(wide[:, -1, 0, 0] > 1e-4) and torch.allclose(wide[:, 0], torch.zeros(2, 2, 2, dtype=torch.float64))
+
+
+def test_plan_rows_takes_the_rows_of_every_part():
+    mu = torch.arange(4 * 2 * 3, dtype=torch.float64).reshape(4, 2, 3)
+    plan = Plan(mu, -mu, torch.tensor([0, 1, 2, 2]))
+    picked = plan_rows(plan, np.array([3, 1]))
+    assert torch.equal(picked.mu, mu[[3, 1]]) and torch.equal(picked.log_var, -mu[[3, 1]])
+    assert picked.stop.tolist() == [2, 1]

@@ -11,8 +11,8 @@ holds at that moment.
 
 At step 0 a robot senses what the dataset stored at its start pose (the stored LiDAR
 history, and a depth image equal to the stored one to float32 rounding, under 1e-6), so
-its first plan is the open-loop plan: ``evaluate_closed_loop`` hands the open-loop plans in as ``first_plan`` instead of
-rendering and planning them again for each of its model rows.
+its first plan is the open-loop plan: ``evaluate_closed_loop`` hands the open-loop plans
+in as ``first_plan`` instead of rendering and planning them again for each model row.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from zstl.config import CameraConfig, WorldConfig, EvaluateConfig, LidarConfig
 from zstl.sim.stored import scene_at
 from zstl.evaluation.guards import Guard
 from zstl.evaluation.trajectory import Scored, aggregate, score
-from zstl.sim.execution import Plan, executed_commands, steps_mask, stop_steps
+from zstl.sim.execution import Plan, executed_commands, plan_rows, steps_mask, stop_steps
 from zstl.sim.kinematics import execute
 from zstl.core.progress import progress
 from zstl.inference.policy import Observation, Policy, expert_policy, model_policy, num_samples, subset, to_tensor
@@ -134,7 +134,7 @@ def closed_loop(
         for a in range(0, len(active), batch_size):
             rows = active[a : a + batch_size]
             if t == 0 and first_plan is not None:
-                plan = Plan(*(part[torch.as_tensor(rows)] for part in first_plan))
+                plan = plan_rows(first_plan, rows)
             else:
                 plan = policy(_observe(robots, rows, t, data, world.camera))
             here = to_tensor(np.stack([robots[i].poses[-1] for i in rows]))
@@ -180,8 +180,7 @@ def evaluate_closed_loop(
     the replayed expert in closed loop on the rows ``rows``, beside the model's open loop there.
     The model rows start from the model's open-loop plans (``open_loop.plan``) of those rows."""
     part = subset(data, rows)
-    index = torch.as_tensor(rows)
-    first = Plan(*(p[index] for p in open_loop.plan))
+    first = plan_rows(open_loop.plan, rows)
     runs = {names.MODEL: (model_policy(model), None, first)}
     if expert:
         runs[names.EXPERT] = (expert_policy(part), None, None)

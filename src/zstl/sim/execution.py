@@ -15,7 +15,7 @@ positions that commands sampled from the plan's Gaussian reach.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -33,6 +33,12 @@ class Plan(NamedTuple):
     mu: Tensor  # (B, T, 3) normalised commands
     log_var: Tensor  # (B, T, 3)
     stop: Tensor  # (B,) long in [0, T]: steps to execute
+
+
+def plan_rows(plan: Plan, rows: Any) -> Plan:
+    """The plans of ``rows`` (indices into the batch B) of ``plan``."""
+    index = torch.as_tensor(rows)
+    return Plan(plan.mu[index], plan.log_var[index], plan.stop[index])
 
 
 def full_length(mu: Tensor) -> Tensor:
