@@ -171,6 +171,7 @@ stages:
       - w_c
       - w_pose
       - w_stop
+      - w_mode
       - tau
       - world.robot_radius
       - world.dt

@@ -161,10 +161,22 @@ def _summary(name: str) -> dict[str, Any] | None:
         return json.loads(path.read_text()) if path.is_file() else None
     found = _latest_run(name, "evaluate")
     if found is None:
-        return None
+        return _saved_summary(name)
     client, run = found
     with tempfile.TemporaryDirectory() as scratch:
         return json.loads(Path(client.download_artifacts(run.info.run_id, "summary.json", scratch)).read_text())
+
+
+def _saved_summary(name: str) -> dict[str, Any] | None:
+    """``eval/summary.json`` of experiment ``name`` from DVC's cache (an experiment kept with
+    ``dvc exp save``, whose stages ran in the workspace with no MLflow tag), or None."""
+    import dvc.api
+
+    try:
+        with dvc.api.open("eval/summary.json", repo=str(REPO), rev=name) as f:
+            return json.load(f)
+    except Exception:  # no such experiment or output
+        return None
 
 
 PAIRED_SET, PAIRED_METRIC = "test", "pose_success"  # what the paired columns compare

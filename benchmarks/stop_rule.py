@@ -29,7 +29,7 @@ def _decode(model: torch.nn.Module, data: dict, context: str, batch_size: int = 
     for a in range(0, n, batch_size):
         obs = stored_observation(data, np.arange(a, min(a + batch_size, n)), context)
         with torch.inference_mode():
-            parts.append(model.decode(model.tokens(model_batch(obs))))
+            parts.append(model.decode(model.tokens(model_batch(obs)))[:3])
     mu, log_var, running = (torch.cat(p) for p in zip(*parts))
     return mu.double(), log_var.double(), running
 

@@ -258,3 +258,36 @@ def test_a_tiny_trained_model_turns_the_way_the_words_say():
     heading = rollout(mu.clamp(-1, 1), scene["start"], mask=scene["mask"], **kin)[:, -1, 2]
     left, right = torch.rad2deg(heading).tolist()
     assert left > 45 and right < -45, (left, right)
+
+
+def test_a_mixture_head_executes_its_highest_scoring_candidate():
+    """``trajectory.modes: 3``: three candidate plans and their scores; ``mu`` and ``plan`` are the
+    highest-scoring candidate's, whichever it is."""
+    torch.manual_seed(0)
+    model = build_trajectory_model(_params(modes=3, stop_head=True)).eval()
+    with torch.no_grad():
+        out = model(_batch())
+        mixture = out["mixture"]
+        assert mixture.mu.shape == (B, 3, 50, 3) and mixture.log_var.shape == (B, 3, 50, 3) and mixture.logits.shape == (B, 3)
+        assert not torch.allclose(mixture.mu[:, 0], mixture.mu[:, 1])
+        for mode in range(3):
+            model.decoder.head.score.bias.copy_(torch.nn.functional.one_hot(torch.tensor(mode), 3) * 100.0)
+            torch.testing.assert_close(model(_batch())["mu"], model(_batch())["mixture"].mu[:, mode])
+            torch.testing.assert_close(model.plan(_batch()).mu, model(_batch())["mixture"].mu[:, mode])
+
+
+def test_one_mode_is_the_single_gaussian_head():
+    """``modes: 1`` builds the same parameters, from the same draws, as before mixtures existed."""
+    torch.manual_seed(0)
+    model = build_trajectory_model(_params())
+    assert "mixture" not in model(_batch())
+    assert {n for n in model.state_dict() if n.startswith("decoder.head.")} == {
+        "decoder.head.mu.weight", "decoder.head.mu.bias", "decoder.head.log_var.weight", "decoder.head.log_var.bias",
+    }  # fmt: skip
+
+
+def test_mixtures_need_the_transformer_decoder():
+    from zstl.config.fields import ConfigError
+
+    with pytest.raises(ConfigError, match="modes"):
+        TrajectoryConfig(modes=2, decoder="lstm")

@@ -62,3 +62,54 @@ def test_supervised_padding_trains_the_steps_after_the_experts_end(stop_head):
     assert terms[True]["pose"] > terms[False]["pose"] + 0.5 and terms[True]["nll"] > terms[False]["nll"]
     if stop_head:
         assert terms[True]["stop"].item() == pytest.approx(math.log(2.0))
+
+
+def _mixture_objective(**overrides) -> objectives.TrajectoryObjective:
+    trajectory = dataclasses.replace(Params().trajectory, modes=2, contrastive_pairs={}, nll_beta=0.0, **overrides)
+    return objectives.build_trajectory_objective(dataclasses.replace(Params(), w_mode=1.0, trajectory=trajectory))
+
+
+def _two_candidates(expert_first: torch.Tensor) -> dict:
+    """Outputs whose candidates are the expert's commands and a turn on the spot, the expert's
+    first where ``expert_first`` (B,) is True; the scores favour candidate 1."""
+    from zstl.models.trajectory import Mixture
+
+    expert, turn = torch.zeros(2, 50, 3), torch.zeros(2, 50, 3)
+    expert[:, :10, 0], turn[..., 2] = 1.0, 1.0
+    first = expert_first[:, None, None]
+    mu = torch.stack([torch.where(first, expert, turn), torch.where(first, turn, expert)], dim=1)  # (B, 2, T, 3)
+    mixture = Mixture(mu, torch.zeros_like(mu), torch.tensor([[0.0, 2.0], [0.0, 2.0]]))
+    return {"mu": mu[:, 1], "log_var": torch.zeros(2, 50, 3), "embeddings": {}, "running_logit": torch.zeros(2, 50), "mixture": mixture}
+
+
+def test_a_mixture_is_trained_on_the_candidate_nearest_the_expert():
+    """Winner-takes-all: the candidate whose executed poses lie nearest the expert's is each sample's
+    winner, whichever the scores favour; the trajectory terms are the winner's, and ``mode`` is the
+    scores' cross-entropy against it."""
+    objective = _mixture_objective()
+    batch = _stop_batch()
+    outputs = _two_candidates(torch.tensor([True, False]))
+    assert objective.winners(outputs["mixture"], batch, batch["mask"]).tolist() == [0, 1]
+    total, terms = objective(outputs, batch, torch.tensor(1.0))
+    assert objective.terms == ("nll", "collision", "contrastive", "pose", "stop", "mode", "total")
+    assert terms["pose"].item() < 1e-6  # both winners are the expert itself
+    logits = outputs["mixture"].logits
+    expected = torch.nn.functional.cross_entropy(logits, torch.tensor([0, 1]))
+    assert terms["mode"].item() == pytest.approx(expected.item())
+    single = objectives.build_trajectory_objective(dataclasses.replace(Params(), trajectory=dataclasses.replace(
+        Params().trajectory, contrastive_pairs={}, nll_beta=0.0)))  # fmt: skip
+    losing = single({k: v for k, v in outputs.items() if k != "mixture"} | {"mu": outputs["mixture"].mu[:, 0]}, batch, torch.tensor(1.0))[1]
+    assert losing["pose"] > terms["pose"] + 0.5  # candidate 0 alone: sample 1 turns on the spot
+
+
+def test_only_the_winning_candidate_gets_the_trajectory_gradient():
+    objective = _mixture_objective(stop_head=False)
+    batch = _stop_batch()
+    outputs = _two_candidates(torch.tensor([True, True]))
+    mu = outputs["mixture"].mu.clone().requires_grad_(True)
+    logits = outputs["mixture"].logits.clone().requires_grad_(True)
+    outputs["mixture"] = outputs["mixture"]._replace(mu=mu + 0.01, logits=logits)
+    total, _ = objective(outputs, batch, torch.tensor(1.0))
+    total.backward()
+    assert mu.grad[:, 0].abs().sum() > 0 and mu.grad[:, 1].abs().sum() == 0
+    assert logits.grad[:, 0].sum() < 0 < logits.grad[:, 1].sum()  # towards the winner

@@ -46,6 +46,7 @@ class Params:
     w_c: NonNegative = 0.1
     w_pose: NonNegative = 1.0
     w_stop: NonNegative = 1.0
+    w_mode: NonNegative = 1.0
     tau: Positive = 0.07
     world: WorldConfig = field(default_factory=WorldConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
@@ -87,6 +88,8 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("world", "uniform_values"): False,
     ("embedding", "seed"): None,
     ("trajectory", "seed"): None,
+    ("trajectory", "modes"): 1,
+    ("w_mode",): 1.0,
 }
 
 

@@ -119,6 +119,10 @@ class TrajectoryConfig(OptimConfig):
             from its mid-task view instead (``training/mid_task.py``: observed from the
             expert's pose part-way along its path, its remaining steps the target), so that a
             replanning robot continues its task; 0: start observations only.
+        modes: candidate plans per sample (transformer decoder only). 1: one Gaussian plan, as
+            in the paper; K > 1: a mixture head (``models.trajectory.MixtureHead``), trained
+            winner-takes-all with weight ``w_mode`` on the scores' cross-entropy, that
+            executes its highest-scoring candidate.
     """
 
     epochs: Upto(100_000) = 16
@@ -152,8 +156,10 @@ class TrajectoryConfig(OptimConfig):
     stop_length: bool = False
     stop_count: bool = False
     mid_task: Fraction = 0.5
+    modes: Upto(8) = 1
 
     def __post_init__(self) -> None:
+        require(self.modes == 1 or self.decoder == "transformer", "trajectory.modes > 1 needs trajectory.decoder: transformer")
         require(self.stop_head or not self.stop_progress, "trajectory.stop_progress needs trajectory.stop_head: true")
         require(self.stop_head or not self.stop_length, "trajectory.stop_length needs trajectory.stop_head: true")
         require(self.stop_head or not self.stop_count, "trajectory.stop_count needs trajectory.stop_head: true")

@@ -26,7 +26,9 @@ mask; ``models/stop.py``: a linear read-out, with ``stop_progress`` one that als
 the plan's own progress and the instruction's quantities, with ``stop_length`` one that
 adds a per-plan length in steps minus the step's index, or with ``stop_count`` each step's
 own read-out of the length minus its index); the plan ends at its first step
-under 0.5 (``zstl.sim.execution``).
+under 0.5 (``zstl.sim.execution``). With ``modes`` K > 1 the Gaussian head is a
+``MixtureHead``: K candidate plans and a score for each, the highest-scoring one executed
+(MultiPath), trained winner-takes-all (``training.objectives``).
 
 The mean is not squashed with tanh: expert commands sit exactly at the bounds +-1
 (full speed), which a tanh only reaches at infinite pre-activation, and the NLL stays
@@ -40,7 +42,7 @@ tokens, and the projected ``ActionEncoder`` output for the ground-truth actions.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -71,6 +73,51 @@ class GaussianHead(nn.Module):
 
     def forward(self, h: Tensor) -> tuple[Tensor, Tensor]:
         return self.mu(h), self.log_var(h).clamp(LOG_VAR_MIN, LOG_VAR_MAX)
+
+
+class Mixture(NamedTuple):
+    """K candidate plans of B samples and their scores (``trajectory.modes``)."""
+
+    mu: Tensor  # (B, K, T, 3)
+    log_var: Tensor  # (B, K, T, 3)
+    logits: Tensor  # (B, K): which candidate the planner executes (the highest)
+
+
+class MixtureHead(nn.Module):
+    """Step states (B, T, d) -> K Gaussian plans and a score per plan (MultiPath-style).
+
+    Each step's state is read out by K linear Gaussian heads; the scores are a linear
+    read-out of the mean step state. Trained winner-takes-all (``training.objectives``):
+    the candidate whose executed poses lie nearest the expert's takes the trajectory
+    losses and is the scores' cross-entropy target, so where demonstrations differ (the
+    side ``go_around`` passes on) each candidate can keep one of them instead of their
+    average.
+    """
+
+    def __init__(self, dim: int, modes: int) -> None:
+        super().__init__()
+        self.modes = modes
+        self.mu = nn.Linear(dim, 3 * modes)
+        self.log_var = nn.Linear(dim, 3 * modes)
+        self.score = nn.Linear(dim, modes)
+
+    def forward(self, h: Tensor) -> Mixture:
+        b, t, _ = h.shape
+        mu = self.mu(h).view(b, t, self.modes, 3).transpose(1, 2)  # (B, K, T, 3)
+        log_var = self.log_var(h).view(b, t, self.modes, 3).transpose(1, 2).clamp(LOG_VAR_MIN, LOG_VAR_MAX)
+        return Mixture(mu, log_var, self.score(h.mean(dim=1)))  # logits (B, K)
+
+
+def select_mode(mixture: Mixture, mode: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """The candidate ``mode`` (B,) of each sample, the highest-scoring one by default: mu, log_var (B, T, 3)."""
+    mode = mixture.logits.argmax(dim=1) if mode is None else mode
+    rows = torch.arange(len(mode), device=mode.device)
+    return mixture.mu[rows, mode], mixture.log_var[rows, mode]
+
+
+def build_head(dim: int, modes: int) -> nn.Module:
+    """``GaussianHead`` for one plan, ``MixtureHead`` for ``modes`` > 1."""
+    return GaussianHead(dim) if modes == 1 else MixtureHead(dim, modes)
 
 
 class GridPositionEmbedding(nn.Module):
@@ -138,7 +185,8 @@ class FiLM(nn.Module):
         return x * (1.0 + gamma) + beta
 
 
-Decoded = tuple[Tensor, Tensor, Tensor | None]  # mu, log_var (B, T, 3); running logit (B, T) or None
+Decoded = tuple[Tensor, Tensor, Tensor | None, Mixture | None]  # mu, log_var (B, T, 3); running logit (B, T) or
+# None; the candidates with a mixture head (mu and log_var are then the highest-scoring one's), else None
 
 
 Quantities = tuple[Tensor, Tensor]  # the numeral reader's units (B, N) and scaled values (B, N)
@@ -146,6 +194,14 @@ Quantities = tuple[Tensor, Tensor]  # the numeral reader's units (B, N) and scal
 
 def _running(head: nn.Module | None, h: Tensor, mu: Tensor, quantities: Quantities | None) -> Tensor | None:
     return None if head is None else head(h, mu, quantities)  # (B, T)
+
+
+def _read_out(head: nn.Module, running: nn.Module | None, h: Tensor, quantities: Quantities | None) -> Decoded:
+    """Step states (B, T, d) -> the plan, its running logits and, with a mixture head, its candidates."""
+    out = head(h)
+    mixture = out if isinstance(out, Mixture) else None
+    mu, log_var = select_mode(mixture) if mixture is not None else out
+    return mu, log_var, _running(running, h, mu, quantities), mixture
 
 
 class TransformerDecoder(nn.Module):
@@ -164,12 +220,13 @@ class TransformerDecoder(nn.Module):
         num_steps: int,
         ffn_dim: int = 2048,
         film: bool = False,
+        modes: int = 1,
     ) -> None:
         super().__init__()
         self.queries = nn.Embedding(num_steps, dim)
         self.layers = nn.ModuleList(DecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(layers))
         self.film = nn.ModuleList(FiLM(dim) for _ in range(layers)) if film else None
-        self.head = GaussianHead(dim)
+        self.head = build_head(dim, modes)
         self.running: nn.Module | None = None  # the stop head, set by build_decoder
 
     def forward(self, context: Tensor, instruction: Tensor, quantities: Quantities | None = None) -> Decoded:
@@ -181,8 +238,7 @@ class TransformerDecoder(nn.Module):
             tgt = layer(tgt, query_pos, context)
             if self.film is not None:
                 tgt = self.film[i](tgt, instruction)
-        mu, log_var = self.head(tgt)
-        return mu, log_var, _running(self.running, tgt, mu, quantities)
+        return _read_out(self.head, self.running, tgt, quantities)
 
 
 class TextAdapter(nn.Module):
@@ -248,7 +304,7 @@ class LSTMDecoder(nn.Module):
             mus.append(prev_mu)
             log_vars.append(log_var)
         mu = torch.cat(mus, dim=1)
-        return mu, torch.cat(log_vars, dim=1), _running(self.running, torch.cat(outputs, dim=1), mu, quantities)
+        return mu, torch.cat(log_vars, dim=1), _running(self.running, torch.cat(outputs, dim=1), mu, quantities), None
 
 
 def build_decoder(cfg: TrajectoryConfig, world: WorldConfig, num_steps: int = keys.HORIZON) -> nn.Module:
@@ -262,6 +318,7 @@ def build_decoder(cfg: TrajectoryConfig, world: WorldConfig, num_steps: int = ke
             num_steps=num_steps,
             ffn_dim=cfg.ffn_dim,
             film=cfg.film,
+            modes=cfg.modes,
         )
     else:
         decoder = LSTMDecoder(
@@ -368,20 +425,22 @@ class TrajectoryModel(nn.Module):
         return out
 
     def decode(self, tokens: Mapping[str, Tensor]) -> Decoded:
-        """Projected tokens -> mu, log_var (B, T, 3) and the running logit (B, T), None without a stop head."""
+        """Projected tokens -> mu, log_var (B, T, 3), the running logit (B, T) (None without a stop head)
+        and the candidates (None without a mixture head)."""
         context = self.context(tokens["depth"], tokens["lidar"], tokens["text"])  # (B, 100 + K, d)
         quantities = (tokens["numeral_units"], tokens["numeral_values"]) if "numeral_units" in tokens else None
         return self.decoder(context, tokens["text"].mean(dim=1, keepdim=True), quantities)
 
     def plan(self, batch: Mapping[str, Any]) -> Plan:
         """The plan alone, with its stop step: no contrastive embeddings, so no expert actions needed."""
-        mu, log_var, running = self.decode(self.tokens(batch))
+        mu, log_var, running, _ = self.decode(self.tokens(batch))
         return Plan(mu, log_var, full_length(mu) if running is None else stop_from_running(running))
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         tokens = self.tokens(batch)
-        mu, log_var, running = self.decode(tokens)
-        return {"mu": mu, "log_var": log_var, "running_logit": running, "embeddings": self.embeddings(tokens, batch)}
+        mu, log_var, running, mixture = self.decode(tokens)
+        out = {"mu": mu, "log_var": log_var, "running_logit": running, "embeddings": self.embeddings(tokens, batch)}
+        return out if mixture is None else {**out, "mixture": mixture}
 
 
 def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -> TrajectoryModel:

@@ -113,6 +113,22 @@ def pose_loss(
         mu: (B, T, 3) normalised commands. start: (B, 3). expert_poses: (B, T + 1, 3).
         mask: (B, T) 0/1 valid steps, a prefix.
     """
+    return _weighted_mean(*_pose_errors(mu, start, expert_poses, mask, dt=dt, v_max=v_max, w_max=w_max))
+
+
+def sample_pose_errors(
+    mu: Tensor, start: Tensor, expert_poses: Tensor, mask: Tensor, *, dt: float, v_max: float, w_max: float
+) -> Tensor:
+    """``pose_loss`` of each sample on its own: (B,), the weighted mean of its pose errors (0 for a
+    sample without valid steps). Arguments as ``pose_loss``."""
+    error, weights = _pose_errors(mu, start, expert_poses, mask, dt=dt, v_max=v_max, w_max=w_max)
+    return (error * weights).sum(1) / weights.sum(1).clamp_min(1.0)
+
+
+def _pose_errors(
+    mu: Tensor, start: Tensor, expert_poses: Tensor, mask: Tensor, *, dt: float, v_max: float, w_max: float
+) -> tuple[Tensor, Tensor]:
+    """The error of the pose after each step (B, T) and its weight (B, T): the mask, the last valid step twice."""
     poses = rollout(mu.float(), start.float(), dt=dt, v_max=v_max, w_max=w_max, mask=mask)  # (B, T+1, 3)
     expert = expert_poses.float()
     position = ((poses[..., :2] - expert[..., :2]).square().sum(-1) + 1e-4).sqrt() - 1e-2  # (B, T+1)
@@ -120,7 +136,12 @@ def pose_loss(
     error = (position + heading)[:, 1:]  # (B, T): the pose after each step
     m = mask.to(error.dtype)
     last = F.one_hot(m.sum(1).round().long().clamp_min(1) - 1, m.shape[1]).to(error.dtype)  # (B, T)
-    return _weighted_mean(error, m + last * (m.sum(1, keepdim=True) > 0))
+    return error, m + last * (m.sum(1, keepdim=True) > 0)
+
+
+def mode_loss(logits: Tensor, winner: Tensor) -> Tensor:
+    """Cross-entropy of the candidates' scores (B, K) against the winning candidate (B,) long."""
+    return F.cross_entropy(logits.float(), winner)
 
 
 def stop_loss(running_logit: Tensor, mask: Tensor) -> Tensor:
@@ -173,15 +194,17 @@ def total_loss(
     contrastive: Tensor,
     pose: Tensor | None = None,
     stop: Tensor | None = None,
+    mode: Tensor | None = None,
     *,
     w_t: float,
     w_coll: float,
     w_c: float,
     w_pose: float = 0.0,
     w_stop: float = 0.0,
+    w_mode: float = 0.0,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """``w_t * nll + w_coll * collision + w_c * contrastive + w_pose * pose + w_stop * stop``, and the
-    terms, detached, for logging (``pose`` and ``stop`` only when given).
+    """``w_t * nll + w_coll * collision + w_c * contrastive + w_pose * pose + w_stop * stop + w_mode * mode``,
+    and the terms, detached, for logging (``pose``, ``stop`` and ``mode`` only when given).
 
     The logged terms stay tensors (unweighted, on the device), so logging forces no sync.
     """
@@ -193,5 +216,8 @@ def total_loss(
     if stop is not None:
         total = total + w_stop * stop
         terms["stop"] = stop
+    if mode is not None:
+        total = total + w_mode * mode
+        terms["mode"] = mode
     terms["total"] = total
     return total, {k: v.detach() for k, v in terms.items()}

@@ -2,7 +2,10 @@
 
 * **Embedding.** The weighted sum of symmetric InfoNCE over ``embedding.pairs``.
 * **Trajectory.** ``w_t * NLL + w_coll * collision + w_c * contrastive + w_pose * pose``,
-  plus ``w_stop * stop`` with a stop head (``losses.total_loss``).
+  plus ``w_stop * stop`` with a stop head (``losses.total_loss``). With a mixture head
+  (``trajectory.modes`` > 1) the trajectory terms are the winning candidate's, the one
+  whose executed poses lie nearest the expert's (winner-takes-all), plus ``w_mode`` times
+  the scores' cross-entropy against it.
 
 Contrastive features are gathered across ranks.
 """
@@ -19,7 +22,9 @@ from zstl.config import Params
 from zstl.schema.modalities import split_pair
 from zstl.training import distributed
 from zstl.training.batches import Batch
-from zstl.training.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, stop_loss, total_loss
+from zstl.models.trajectory import Mixture, select_mode
+from zstl.training.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, mode_loss, pose_loss
+from zstl.training.losses import sample_pose_errors, stop_loss, total_loss
 
 
 class Objective(Protocol):
@@ -76,23 +81,44 @@ class TrajectoryObjective:
     stop_head: bool
     pairs: Mapping[str, float]
     collision: Mapping[str, float]  # keyword arguments of ``losses.collision_loss``
+    modes: int = 1
+    w_mode: float = 0.0
 
     @property
     def terms(self) -> tuple[str, ...]:
-        return ("nll", "collision", "contrastive", "pose", *(("stop",) if self.stop_head else ()), "total")
+        optional = (*(("stop",) if self.stop_head else ()), *(("mode",) if self.modes > 1 else ()))
+        return ("nll", "collision", "contrastive", "pose", *optional, "total")
+
+    @property
+    def kinematic(self) -> dict[str, float]:
+        return {k: self.collision[k] for k in ("dt", "v_max", "w_max")}
+
+    def winners(self, mixture: Mixture, batch: Batch, steps: Tensor) -> Tensor:
+        """(B,) long: each sample's candidate whose executed poses lie nearest the expert's."""
+        b, k = mixture.logits.shape
+        with torch.no_grad():
+            flat = mixture.mu.float().flatten(0, 1)  # (B*K, T, 3)
+            repeat = lambda x: x.repeat_interleave(k, dim=0)  # noqa: E731
+            errors = sample_pose_errors(flat, repeat(batch["start"]), repeat(batch["expert_poses"]), repeat(steps), **self.kinematic)
+        return errors.view(b, k).argmin(dim=1)
 
     def __call__(self, outputs: Mapping[str, Any], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        mu, log_var = outputs["mu"].float(), outputs["log_var"].float()  # (B, T, 3)
         steps = torch.ones_like(batch["mask"]) if self.supervise_padding else batch["mask"]  # (B, T)
+        mixture, mode = outputs.get("mixture"), None
+        if mixture is None:
+            mu, log_var = outputs["mu"].float(), outputs["log_var"].float()  # (B, T, 3)
+        else:
+            winner = self.winners(mixture, batch, steps)
+            mu, log_var = (x.float() for x in select_mode(mixture, winner))  # (B, T, 3)
+            mode = mode_loss(mixture.logits, winner)
         nll = gaussian_nll(mu, log_var, batch["actions"], steps, beta=self.nll_beta)
         collision = collision_loss(mu, batch["start"], batch["scene"], steps, **self.collision)
         embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs["embeddings"].items()}
         contrastive = contrastive_loss(embeddings, self.pairs, logit_scale, distributed.gather(batch["group"]))
-        kinematic = {k: self.collision[k] for k in ("dt", "v_max", "w_max")}
-        pose = pose_loss(mu, batch["start"], batch["expert_poses"], steps, **kinematic) if self.w_pose else mu.new_zeros(())
+        pose = pose_loss(mu, batch["start"], batch["expert_poses"], steps, **self.kinematic) if self.w_pose else mu.new_zeros(())
         stop = stop_loss(outputs["running_logit"], batch["mask"]) if self.stop_head else None
         weights = {"w_t": self.w_t, "w_coll": self.w_coll, "w_c": self.w_c, "w_pose": self.w_pose, "w_stop": self.w_stop}
-        return total_loss(nll, collision, contrastive, pose, stop, **weights)
+        return total_loss(nll, collision, contrastive, pose, stop, mode, **weights, w_mode=self.w_mode)
 
 
 def build_embedding_objective(params: Params) -> EmbeddingObjective:
@@ -120,4 +146,6 @@ def build_trajectory_objective(params: Params) -> TrajectoryObjective:
         stop_head=cfg.stop_head,
         pairs=dict(cfg.contrastive_pairs),
         collision=collision,
+        modes=cfg.modes,
+        w_mode=params.w_mode,
     )
