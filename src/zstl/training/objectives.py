@@ -96,10 +96,10 @@ class TrajectoryObjective:
     def winners(self, mixture: Mixture, batch: Batch, steps: Tensor) -> Tensor:
         """(B,) long: each sample's candidate whose executed poses lie nearest the expert's."""
         b, k = mixture.logits.shape
+        rows = torch.arange(b, device=steps.device).repeat_interleave(k)  # (B*K,): the sample of each candidate
         with torch.no_grad():
             flat = mixture.mu.float().flatten(0, 1)  # (B*K, T, 3)
-            repeat = lambda x: x.repeat_interleave(k, dim=0)  # noqa: E731
-            errors = sample_pose_errors(flat, repeat(batch["start"]), repeat(batch["expert_poses"]), repeat(steps), **self.kinematic)
+            errors = sample_pose_errors(flat, batch["start"][rows], batch["expert_poses"][rows], steps[rows], **self.kinematic)
         return errors.view(b, k).argmin(dim=1)
 
     def __call__(self, outputs: Mapping[str, Any], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
