@@ -277,7 +277,7 @@ def test_a_mixture_head_executes_its_highest_scoring_candidate():
 
 
 def test_one_mode_is_the_single_gaussian_head():
-    """``modes: 1`` builds the same parameters, from the same draws, as before mixtures existed."""
+    """``modes: 1`` is the single Gaussian head: no candidates in the output, and its four parameters."""
     torch.manual_seed(0)
     model = build_trajectory_model(_params())
     assert "mixture" not in model(_batch())
