@@ -259,11 +259,15 @@ def test_a_tiny_model_trained_to_turn_left_90_degrees_stops_on_time_in_predict(
         fmap = model.depth.feature_map(torch.as_tensor(sample["depth"], dtype=torch.float32)[None, None])
     batch, objective = _turn_left_batch(sample, fmap, 8), build_trajectory_objective(params)
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=3e-3)
+    # the rate decays to 0, so the last steps settle the plan (at a constant rate, its standing-still
+    # commands wander around the 0.05 threshold from step to step, by how the CPU rounds)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: 1.0 - step / 150)
     for _ in range(150):
         loss, _ = objective(model.train()(batch), batch, model.logit_scale())
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+        scheduler.step()
     state = {"kind": "trajectory", "params": checkpoint.params_json(params), "model": model.state_dict()}
     checkpoint.save(tmp_path / "model" / checkpoint.BEST, state)
     rc, out, err = _predict(
