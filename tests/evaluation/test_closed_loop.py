@@ -111,3 +111,38 @@ def test_a_first_plan_given_is_executed_without_observing_or_planning(zs: dict, 
     assert torch.equal(given.commands, without.commands) and np.array_equal(given.steps, without.steps)
     assert torch.equal(given.mu, without.mu) and given.replans == without.replans
 
+
+
+def test_shared_plans_plan_each_observation_once(zs: dict, params: Params) -> None:
+    """Two closed-loop runs through one ``SharedPlans`` execute what the bare policy executes, and the
+    second asks the policy nothing: every robot is where it was and senses what it sensed."""
+    plan, calls = _constant(0.5, stop=13)
+    bare = _run(plan, zs, params, replan_every=10)
+    asked = len(calls)
+    calls.clear()
+    shared = closed_loop.SharedPlans(plan)
+    first, second = (_run(shared, zs, params, replan_every=10) for _ in range(2))
+    assert len(calls) == asked and shared.planned == sum(len(c[0]) for c in calls)
+    for run in (first, second):
+        assert torch.equal(run.commands, bare.commands) and torch.equal(run.mu, bare.mu)
+        assert np.array_equal(run.steps, bare.steps) and run.replans == bare.replans
+
+
+def test_shared_plans_replan_an_observation_that_differs_in_one_value(zs: dict, params: Params) -> None:
+    """A changed depth pixel, LiDAR ray, step or instruction is a new observation; the rest are served
+    from what was planned, in their order."""
+    plan, calls = _constant(0.5, stop=13)
+    shared = closed_loop.SharedPlans(plan)
+    obs = policy.stored_observation(zs, np.arange(3), "history")
+    shared(obs)
+    depth, lidar = obs.depth.copy(), obs.lidar.copy()
+    depth[0, 5, 5] += 1e-3
+    lidar[1, 0, 0] += 1e-3
+    changed = policy.Observation(obs.rows, obs.steps + np.array([0, 0, 1]), list(obs.instruction), depth, lidar)
+    out = shared(changed)
+    assert shared.planned == 6 and len(calls[-1][0]) == 3  # all three new, planned together
+    instruction = policy.Observation(obs.rows[::-1], obs.steps[::-1], ["stop", *obs.instruction[1::-1]], obs.depth[::-1], obs.lidar[::-1])
+    again = shared(instruction)
+    assert shared.planned == 7 and len(calls[-1][0]) == 1  # only the renamed instruction is new
+    assert torch.equal(out.stop, torch.tensor([13, 13, 12]))  # the third was planned one step later
+    assert torch.equal(again.mu, out.mu) and torch.equal(again.stop, torch.tensor([13, 13, 13]))

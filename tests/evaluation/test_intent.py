@@ -274,3 +274,38 @@ def test_intent_rates_of_the_stored_experts(tiny_dataset: dict[str, Path]) -> No
     np.testing.assert_array_equal(intent.intent_rates(flat, expert, CFG), rates)
     still = np.repeat(data[keys.START][:, None], expert.shape[1], axis=1)
     assert np.all(intent.intent_rates(data, still, CFG)[perception] == 0.0)
+
+
+def test_grid_cells_are_grid_cell_point_by_point(samples: dict[str, list[Sample]]) -> None:
+    """The vectorised cell lookup agrees with ``grid_cell`` everywhere, edges and off-grid points included."""
+    scene = samples["follow_corridor"][0].scene
+    half = scene.arena_size / 2
+    rng = np.random.default_rng(0)
+    edges = np.array([[-half, -half], [half, 0.0], [0.0, half - 1e-12], [-half - 1e-9, 0.0], [half * 0.999, -half]])
+    xy = np.concatenate([rng.uniform(-1.2 * half, 1.2 * half, size=(500, 2)), edges])
+    cells, on_grid = intent.grid_cells(scene, xy)
+    for point, cell, on in zip(xy, cells, on_grid):
+        expected = intent.grid_cell(scene, point)
+        assert (expected is not None) == bool(on)
+        if on:
+            assert tuple(int(c) for c in cell) == expected
+    assert on_grid.sum() < len(xy) and on_grid.any()  # both kinds were drawn
+
+
+def test_intent_rates_with_known_clearance_match_the_check_it_replaces(tiny_dataset: dict[str, Path]) -> None:
+    """``clear`` given by the caller (the evaluator's collision-free) gives the rates intent computes itself;
+    a path called unclear fails whatever it does."""
+    data = load(tiny_dataset["generated"] / keys.MAIN)
+    expert = data[keys.EXPERT_POSES]
+    perception = np.isin(data[keys.CATEGORY], PERCEPTION_CATEGORIES)
+    scenes = [scene_of(data, i) for i in range(len(expert))]
+    clear = np.array([intent.path_collision_free(s, np.array(p), CFG) for s, p in zip(scenes, expert)])
+    np.testing.assert_array_equal(intent.intent_rates(data, expert, CFG, clear), intent.intent_rates(data, expert, CFG))
+    blocked = intent.intent_rates(data, expert, CFG, np.zeros(len(expert), dtype=bool))
+    assert np.all(blocked[perception] == 0.0) and np.all(np.isnan(blocked[~perception]))
+
+
+def scene_of(data: dict, i: int) -> Scene:
+    from zstl.sim.stored import scene_at
+
+    return scene_at(data, i, CFG.arena_size)

@@ -13,10 +13,14 @@ At step 0 a robot senses what the dataset stored at its start pose (the stored L
 history, and a depth image equal to the stored one to float32 rounding, under 1e-6), so
 its first plan is the open-loop plan: ``evaluate_closed_loop`` hands the open-loop plans
 in as ``first_plan`` instead of rendering and planning them again for each model row.
+Later, a guarded robot whose plans the guard passed unchanged is where the bare robot
+is and senses what it sensed, so the model rows share their plans (``SharedPlans``):
+each observation is planned once.
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -72,6 +76,43 @@ class Executed:
     fallback: np.ndarray  # (N,) float 0/1: the filter's fallback fired at some replan
     fallback_replans: int  # replans at which it fired, over all robots
     replans: int  # plans made, over all robots
+
+
+class SharedPlans:
+    """A deterministic policy that plans each distinct observation once, for the closed-loop rows
+    of one set: an observation already planned (the same sample, step, instruction, depth
+    image and LiDAR history, byte for byte) gets the plan made then; the others are planned
+    together, in one call of ``policy``."""
+
+    def __init__(self, policy: Policy) -> None:
+        self.policy = policy
+        self.plans: dict[bytes, tuple[Tensor, Tensor, Tensor]] = {}  # key -> mu, log_var (T, 3), stop ()
+        self.planned = 0  # observations planned by ``policy``
+
+    @staticmethod
+    def key(obs: Observation, j: int) -> bytes:
+        """What identifies observation ``j`` of ``obs``: a digest of everything a policy reads."""
+        digest = hashlib.blake2b(digest_size=20)
+        digest.update(np.asarray([obs.rows[j], obs.steps[j]], dtype=np.int64).tobytes())
+        digest.update(obs.instruction[j].encode())
+        digest.update(np.ascontiguousarray(obs.depth[j]).tobytes())
+        digest.update(np.ascontiguousarray(obs.lidar[j]).tobytes())
+        return digest.digest()
+
+    def __call__(self, obs: Observation) -> Plan:
+        keys_ = [self.key(obs, j) for j in range(len(obs.rows))]
+        new = [j for j, k in enumerate(keys_) if k not in self.plans]
+        if new:
+            part = Observation(
+                rows=obs.rows[new], steps=obs.steps[new], instruction=[obs.instruction[j] for j in new],
+                depth=obs.depth[new], lidar=obs.lidar[new],
+            )  # fmt: skip
+            plan = self.policy(part)
+            for i, j in enumerate(new):
+                self.plans[keys_[j]] = (plan.mu[i], plan.log_var[i], plan.stop[i])
+            self.planned += len(new)
+        mu, log_var, stop = zip(*(self.plans[k] for k in keys_))
+        return Plan(torch.stack(mu), torch.stack(log_var), torch.stack(stop))
 
 
 def _observe(robots: list[_Robot], rows: np.ndarray, t: int, data: Mapping[str, Any], camera: CameraConfig) -> Observation:
@@ -180,11 +221,11 @@ def evaluate_closed_loop(
     the replayed expert in closed loop on the rows ``rows``, beside the model's open loop there.
     The model rows start from the model's open-loop plans (``open_loop.plan``) of those rows."""
     part = subset(data, rows)
-    first = plan_rows(open_loop.plan, rows)
-    runs = {names.MODEL: (model_policy(model), None, first)}
+    first, planner = plan_rows(open_loop.plan, rows), SharedPlans(model_policy(model))
+    runs = {names.MODEL: (planner, None, first)}
     if expert:
         runs[names.EXPERT] = (expert_policy(part), None, None)
-    runs.update({row: (model_policy(model), guard, first) for row, guard in guards.items()})
+    runs.update({row: (planner, guard, first) for row, guard in guards.items()})
     results = {}
     for name, (policy, guard, first_plan) in progress(runs.items(), len(rows) * len(runs), desc, "robots", lines=len(runs), size=lambda _: len(rows)):
         executed = closed_loop(

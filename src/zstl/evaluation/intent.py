@@ -106,6 +106,15 @@ def grid_cell(scene: Scene, xy: np.ndarray) -> Cell | None:
     return scene.cell_of(xy) if np.all((-half <= np.asarray(xy)) & (np.asarray(xy) < half)) else None
 
 
+def grid_cells(scene: Scene, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (row, col) cells (P, 2) of positions ``xy`` (P, 2), as ``grid_cell`` finds each, and
+    whether each position lies on the grid (P,) bool."""
+    xy, half, n = np.asarray(xy), scene.arena_size / 2, scene.free.shape[0]
+    on_grid = np.all((-half <= xy) & (xy < half), axis=-1)
+    col, row = np.floor((xy + half) / scene.cell_size).astype(int).T
+    return np.stack([np.clip(row, 0, n - 1), np.clip(col, 0, n - 1)], axis=-1), on_grid
+
+
 def grid_direction(theta: float) -> Cell:
     """The grid direction (d_row, d_col) of ``_DIRS`` nearest to heading ``theta``."""
     return max(_DIRS, key=lambda d: math.cos(theta - _DIR_HEADING[d]))
@@ -153,9 +162,9 @@ def _follow_corridor(
 ) -> bool:
     path = torch.as_tensor(poses, dtype=torch.float64)
     positions = interpolate_positions(path, world.collision_substeps).numpy()  # (M * substeps + 1, 2)
-    cells = [grid_cell(scene, xy) for xy in positions]
-    in_free = all(cell is not None and scene.free[cell] for cell in cells)
-    return in_free and moved(start, poses) and cells[-1] == grid_cell(scene, expert[-1, :2])
+    cells, on_grid = grid_cells(scene, positions)  # (M * substeps + 1, 2), (M * substeps + 1,)
+    in_free = bool(on_grid.all() and scene.free[cells[:, 0], cells[:, 1]].all())
+    return in_free and moved(start, poses) and tuple(int(c) for c in cells[-1]) == grid_cell(scene, expert[-1, :2])
 
 
 def _approach(
@@ -188,12 +197,14 @@ def intent_success(
     poses: np.ndarray,
     expert_poses: np.ndarray,
     world: WorldConfig,
+    clear: bool | None = None,
 ) -> bool:
     """Whether executed ``poses`` (M + 1, 3) from ``start`` (3,) do the task of a perception category.
 
     Args:
         task: the sample's task parameters (``keys.TASK_PARAMS``, decoded).
         expert_poses: (K + 1, 3) the expert's rollout from ``start``; its last pose is where it ends.
+        clear: ``path_collision_free(scene, poses, world)`` where the caller has it already.
 
     Raises:
         ValueError: ``category`` is not one of ``PERCEPTION_CATEGORIES``.
@@ -202,16 +213,21 @@ def intent_success(
         raise ValueError(f"intent is defined only for {PERCEPTION_CATEGORIES}, not {category!r}")
     start, poses, expert_poses = (np.asarray(a, dtype=np.float64) for a in (start, poses, expert_poses))
     check = _CHECKS[category]
-    return path_collision_free(scene, poses, world) and check(scene, start, task, poses, expert_poses, world)
+    clear = path_collision_free(scene, poses, world) if clear is None else clear
+    return bool(clear) and check(scene, start, task, poses, expert_poses, world)
 
 
-def intent_rates(data: Mapping[str, Any], poses: np.ndarray, world: WorldConfig) -> np.ndarray:
+def intent_rates(
+    data: Mapping[str, Any], poses: np.ndarray, world: WorldConfig, clear: np.ndarray | None = None
+) -> np.ndarray:
     """Per-sample intent success (N,): 1.0 / 0.0 for perception samples, NaN for the others.
 
     Args:
         data: loaded columns (``zstl.data.reader.load``): category, task parameters (JSON),
             start, expert poses ((N, K + 1, 3) or flattened (N, 3 (K + 1))) and the scenes.
         poses: (N, M + 1, 3) executed poses.
+        clear: (N,) bool, whether each path is collision-free (``path_collision_free``), where
+            the caller has scored it already; computed per sample otherwise.
     """
     categories = np.asarray(data[keys.CATEGORY])
     expert = np.asarray(data[keys.EXPERT_POSES]).reshape(len(categories), -1, 3)  # (N, K + 1, 3)
@@ -221,6 +237,7 @@ def intent_rates(data: Mapping[str, Any], poses: np.ndarray, world: WorldConfig)
     for i in np.flatnonzero(np.isin(categories, PERCEPTION_CATEGORIES)):
         scene = scene_at(columns, int(i), world.arena_size)
         task = json.loads(data[keys.TASK_PARAMS][i])
-        success = intent_success(str(categories[i]), scene, data[keys.START][i], task, poses[i], expert[i], world)
+        known = None if clear is None else bool(clear[i])
+        success = intent_success(str(categories[i]), scene, data[keys.START][i], task, poses[i], expert[i], world, known)
         rates[i] = float(success)
     return rates

@@ -161,7 +161,8 @@ def score(
         **stopping,
     }
     out = {k: v.double().numpy() for k, v in per_sample.items()}
-    intent = intent_rates(data, poses.double().numpy(), world)  # (N,), NaN outside the perception categories
+    clear = out["collision_free"].astype(bool)  # the same check intent asks first
+    intent = intent_rates(data, poses.double().numpy(), world, clear)  # (N,), NaN outside the perception categories
     out["intent_success"] = np.where(np.isnan(intent), intent, intent * out["stopped"])  # and come to rest there
     return out, poses
 
