@@ -51,6 +51,9 @@ MIXTURE_REFERENCE = "cpu-fp32"
 MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # two candidate plans, trained winner-takes-all: one can keep each side go_around passes on
     "modes-2": {"trajectory.modes": "2"},
+    # relaxed winner-takes-all: a tenth of each sample's trajectory terms go to the losing candidate,
+    # so a candidate the scores pick for a task it did not win still plans it
+    "modes-2-spread": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2"},
 }
 
 

@@ -113,3 +113,31 @@ def test_only_the_winning_candidate_gets_the_trajectory_gradient():
     total.backward()
     assert mu.grad[:, 0].abs().sum() > 0 and mu.grad[:, 1].abs().sum() == 0
     assert logits.grad[:, 0].sum() < 0 < logits.grad[:, 1].sum()  # towards the winner
+
+
+def test_a_spread_mixture_weighs_the_winner_and_every_candidate():
+    """``mode_spread`` e: each trajectory term is ``(1 - e)`` times the winners' plus ``e`` times the mean
+    of the terms of candidate 0 alone and candidate 1 alone; ``mode`` is unchanged."""
+    batch = _stop_batch()
+    outputs = _two_candidates(torch.tensor([True, False]))
+    wta = _mixture_objective()(outputs, batch, torch.tensor(1.0))[1]
+    objective = _mixture_objective(mode_spread=0.2)
+    spread = objective(outputs, batch, torch.tensor(1.0))[1]
+    mixture = outputs["mixture"]
+    alone = [objective.plan_terms(mixture.mu[:, j], mixture.log_var[:, j], batch, batch["mask"]) for j in range(2)]
+    for i, name in enumerate(("nll", "collision", "pose")):
+        expected = 0.8 * wta[name] + 0.2 * (alone[0][i] + alone[1][i]) / 2
+        assert spread[name].item() == pytest.approx(expected.item(), rel=1e-6, abs=1e-7)
+    assert spread["pose"] > wta["pose"] + 0.05  # the losers' turns on the spot now count
+    assert spread["mode"].item() == pytest.approx(wta["mode"].item())
+
+
+def test_with_a_spread_the_losing_candidate_learns_too():
+    """Both candidates get the trajectory gradient, the loser through its share of the spread."""
+    objective = _mixture_objective(stop_head=False, mode_spread=0.1)
+    batch = _stop_batch()
+    outputs = _two_candidates(torch.tensor([True, True]))
+    mu = outputs["mixture"].mu.clone().requires_grad_(True)
+    outputs["mixture"] = outputs["mixture"]._replace(mu=mu + 0.01)
+    objective(outputs, batch, torch.tensor(1.0))[0].backward()
+    assert 0 < mu.grad[:, 1].abs().sum() and mu.grad[:, 0].abs().sum() > 0

@@ -89,6 +89,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("embedding", "seed"): None,
     ("trajectory", "seed"): None,
     ("trajectory", "modes"): 1,
+    ("trajectory", "mode_spread"): 0.0,
     ("w_mode",): 1.0,
 }
 

@@ -123,6 +123,11 @@ class TrajectoryConfig(OptimConfig):
             in the paper; K > 1: a mixture head (``models.trajectory.MixtureHead``), trained
             winner-takes-all with weight ``w_mode`` on the scores' cross-entropy, that
             executes its highest-scoring candidate.
+        mode_spread: with ``modes`` > 1, the share of the NLL, collision and pose terms spread
+            evenly over every candidate (relaxed winner-takes-all): the winner's terms weigh
+            ``1 - mode_spread`` and each candidate's, the winner's included, ``mode_spread / K``,
+            so a candidate the scores pick for a task it did not win still learns it; 0: the
+            winner takes all.
     """
 
     epochs: Upto(100_000) = 16
@@ -157,6 +162,7 @@ class TrajectoryConfig(OptimConfig):
     stop_count: bool = False
     mid_task: Fraction = 0.5
     modes: Upto(8) = 1
+    mode_spread: Fraction = 0.0
 
     def __post_init__(self) -> None:
         require(self.modes == 1 or self.decoder == "transformer", "trajectory.modes > 1 needs trajectory.decoder: transformer")

@@ -5,7 +5,8 @@
   plus ``w_stop * stop`` with a stop head (``losses.total_loss``). With a mixture head
   (``trajectory.modes`` > 1) the trajectory terms are the winning candidate's, the one
   whose executed poses lie nearest the expert's (winner-takes-all), plus ``w_mode`` times
-  the scores' cross-entropy against it.
+  the scores' cross-entropy against it. With ``trajectory.mode_spread`` = e > 0 they are
+  ``(1 - e)`` times the winner's plus ``e`` times their mean over the candidates.
 
 Contrastive features are gathered across ranks.
 """
@@ -83,6 +84,7 @@ class TrajectoryObjective:
     collision: Mapping[str, float]  # keyword arguments of ``losses.collision_loss``
     modes: int = 1
     w_mode: float = 0.0
+    mode_spread: float = 0.0
 
     @property
     def terms(self) -> tuple[str, ...]:
@@ -102,6 +104,30 @@ class TrajectoryObjective:
             errors = sample_pose_errors(flat, batch["start"][rows], batch["expert_poses"][rows], steps[rows], **self.kinematic)
         return errors.view(b, k).argmin(dim=1)
 
+    def plan_terms(self, mu: Tensor, log_var: Tensor, batch: Batch, steps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The NLL, collision and pose terms of plans mu, log_var (B, T, 3) over ``steps`` (B, T)."""
+        mu, log_var = mu.float(), log_var.float()
+        nll = gaussian_nll(mu, log_var, batch["actions"], steps, beta=self.nll_beta)
+        collision = collision_loss(mu, batch["start"], batch["scene"], steps, **self.collision)
+        pose = pose_loss(mu, batch["start"], batch["expert_poses"], steps, **self.kinematic) if self.w_pose else mu.new_zeros(())
+        return nll, collision, pose
+
+    def spread(
+        self, mixture: Mixture, winners: tuple[Tensor, Tensor, Tensor], batch: Batch, steps: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """``(1 - e) * winners' terms + e * their mean over the K candidates``, e = ``mode_spread``.
+        Each term is a mean over the batch, so the mean of candidate j's terms over j gives every
+        candidate of every sample the weight ``e / K``."""
+        k = mixture.logits.shape[1]
+        every = [
+            self.plan_terms(*select_mode(mixture, torch.full_like(mixture.logits[:, 0], j, dtype=torch.long)), batch, steps)
+            for j in range(k)
+        ]
+        return tuple(
+            (1.0 - self.mode_spread) * won + self.mode_spread * torch.stack([terms[i] for terms in every]).mean()
+            for i, won in enumerate(winners)
+        )  # type: ignore[return-value]
+
     def __call__(self, outputs: Mapping[str, Any], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         steps = torch.ones_like(batch["mask"]) if self.supervise_padding else batch["mask"]  # (B, T)
         mixture, mode = outputs.get("mixture"), None
@@ -116,6 +142,8 @@ class TrajectoryObjective:
         embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs["embeddings"].items()}
         contrastive = contrastive_loss(embeddings, self.pairs, logit_scale, distributed.gather(batch["group"]))
         pose = pose_loss(mu, batch["start"], batch["expert_poses"], steps, **self.kinematic) if self.w_pose else mu.new_zeros(())
+        if mixture is not None and self.mode_spread > 0:
+            nll, collision, pose = self.spread(mixture, (nll, collision, pose), batch, steps)
         stop = stop_loss(outputs["running_logit"], batch["mask"]) if self.stop_head else None
         weights = {"w_t": self.w_t, "w_coll": self.w_coll, "w_c": self.w_c, "w_pose": self.w_pose, "w_stop": self.w_stop}
         return total_loss(nll, collision, contrastive, pose, stop, mode, **weights, w_mode=self.w_mode)
@@ -148,4 +176,5 @@ def build_trajectory_objective(params: Params) -> TrajectoryObjective:
         collision=collision,
         modes=cfg.modes,
         w_mode=params.w_mode,
+        mode_spread=cfg.mode_spread,
     )
