@@ -1,12 +1,20 @@
-"""Seconds of evaluate's closed loop on test, with and without the open-loop first plans.
+"""Seconds of evaluate's closed loop on test: as it runs, without its shared plans, and without
+the open-loop first plans either.
 
     python benchmarks/bench_closed_loop.py [REPEATS]    # default 2
 
 Runs ``evaluation.closed_loop.evaluate_closed_loop`` exactly as evaluate does on test (the
 committed ``models/trajectory``, ``evaluate.closed_loop_samples`` rows, the model, expert and
-both safety rows), alternately as it is (the model rows start from their open-loop plans)
-and with ``first_plan`` withheld (every robot observes and plans at step 0 too), and prints
-each run's seconds with its pose success per row, then the median of each.
+both safety rows), alternately:
+
+* as it is: the model rows start from their open-loop plans and share their plans
+  (``closed_loop.SharedPlans``: an observation already planned for one row is not planned
+  again for another);
+* ``no shared plans``: every row plans each of its observations itself;
+* ``no shared or first plans``: and every robot observes and plans at step 0 too.
+
+It prints each run's seconds, the observations planned, and its pose success per row, then
+the median of each.
 """
 
 from __future__ import annotations
@@ -36,6 +44,17 @@ def _without_first_plan(run: Any) -> Any:
     return call
 
 
+class _Unshared(closed_loop.SharedPlans):
+    """Plans every observation it is given, as if it had seen none before."""
+
+    def __call__(self, obs: Any) -> Any:
+        self.planned += len(obs.rows)
+        return self.policy(obs)
+
+
+MODES = ("as it is", "no shared plans", "no shared or first plans")
+
+
 def main(repeats: int) -> None:
     params = load_params(REPO / "params.yaml")
     model, _ = load_model(REPO / "models" / "trajectory", "trajectory")
@@ -45,12 +64,15 @@ def main(repeats: int) -> None:
     per_sample, poses = score(data, plan.mu, plan.log_var, commands, params.world, params.evaluate)
     open_loop = Scored(per_sample, plan, commands, poses)
     rows = closed_loop.closed_loop_rows(len(data["sample_id"]), params.evaluate.closed_loop_samples)
-    as_is = closed_loop.closed_loop
-    seconds: dict[str, list[float]] = {"first plans": [], "no first plans": []}
+    as_is, shared = closed_loop.closed_loop, closed_loop.SharedPlans
+    seconds: dict[str, list[float]] = {mode: [] for mode in MODES}
     print(f"{len(rows)} test samples, {torch.get_num_threads()} threads")
     for _ in range(repeats):
-        for mode in seconds:
-            closed_loop.closed_loop = as_is if mode == "first plans" else _without_first_plan(as_is)
+        for mode in MODES:
+            planners: list[Any] = []
+            kind = shared if mode == "as it is" else _Unshared
+            closed_loop.SharedPlans = lambda policy, kind=kind: planners.append(kind(policy)) or planners[-1]
+            closed_loop.closed_loop = _without_first_plan(as_is) if mode == "no shared or first plans" else as_is
             guards = _guards(params, subset(data, rows))
             start = time.perf_counter()
             out = closed_loop.evaluate_closed_loop(
@@ -58,10 +80,10 @@ def main(repeats: int) -> None:
             )
             seconds[mode].append(time.perf_counter() - start)
             rates = {row: round(r["overall"]["pose_success_pct"], 1) for row, r in out.items()}
-            print(f"{mode}: {seconds[mode][-1]:.1f} s, pose success % {rates}", flush=True)
-    closed_loop.closed_loop = as_is
-    medians = {mode: float(np.median(s)) for mode, s in seconds.items()}
-    print(f"median: {medians['first plans']:.1f} s with first plans, {medians['no first plans']:.1f} s without")
+            planned = sum(p.planned for p in planners)
+            print(f"{mode}: {seconds[mode][-1]:.1f} s, {planned} observations planned, pose success % {rates}", flush=True)
+    closed_loop.closed_loop, closed_loop.SharedPlans = as_is, shared
+    print("median: " + ", ".join(f"{mode} {np.median(s):.1f} s" for mode, s in seconds.items()))
 
 
 if __name__ == "__main__":
