@@ -206,6 +206,14 @@ def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_
     assert params.trajectory.modes == 1 and params.trajectory.mode_spread == 0.0
 
 
+def test_mode_spread_is_a_share(params_dict):
+    params_dict["trajectory"]["mode_spread"] = 0.2
+    assert params_from_dict(params_dict).trajectory.mode_spread == 0.2
+    params_dict["trajectory"]["mode_spread"] = -0.1
+    with pytest.raises(ConfigError, match="trajectory.mode_spread"):
+        params_from_dict(params_dict)
+
+
 def test_mid_task_is_a_probability(params_dict):
     params_dict["trajectory"]["mid_task"] = 0.25
     assert params_from_dict(params_dict).trajectory.mid_task == 0.25
