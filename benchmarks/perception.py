@@ -54,6 +54,7 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # relaxed winner-takes-all: a tenth of each sample's trajectory terms go to the losing candidate,
     # so a candidate the scores pick for a task it did not win still plans it
     "modes-2-spread": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2"},
+    "modes-2-spread-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "trajectory.seed": "1"},
 }
 
 
