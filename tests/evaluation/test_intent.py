@@ -17,6 +17,7 @@ from zstl.schema import keys
 from zstl.schema.families import main_families
 from zstl.sim.instructions import PERCEPTION_CATEGORIES
 from zstl.sim.scene import Scene, make_scene
+from zstl.sim.stored import scene_at
 from zstl.sim.tasks import _DIR_HEADING, _DIRS, _is_free, _left_of, _range_ahead, _right_of
 from zstl.sim.tasks import Expert, Infeasible, constant_steps, expert_poses, is_clear, sample_task, track_path
 
@@ -298,14 +299,9 @@ def test_intent_rates_with_known_clearance_match_the_check_it_replaces(tiny_data
     data = load(tiny_dataset["generated"] / keys.MAIN)
     expert = data[keys.EXPERT_POSES]
     perception = np.isin(data[keys.CATEGORY], PERCEPTION_CATEGORIES)
-    scenes = [scene_of(data, i) for i in range(len(expert))]
+    scenes = [scene_at(data, i, CFG.arena_size) for i in range(len(expert))]
     clear = np.array([intent.path_collision_free(s, np.array(p), CFG) for s, p in zip(scenes, expert)])
     np.testing.assert_array_equal(intent.intent_rates(data, expert, CFG, clear), intent.intent_rates(data, expert, CFG))
     blocked = intent.intent_rates(data, expert, CFG, np.zeros(len(expert), dtype=bool))
     assert np.all(blocked[perception] == 0.0) and np.all(np.isnan(blocked[~perception]))
 
-
-def scene_of(data: dict, i: int) -> Scene:
-    from zstl.sim.stored import scene_at
-
-    return scene_at(data, i, CFG.arena_size)
