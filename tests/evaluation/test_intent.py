@@ -304,4 +304,3 @@ def test_intent_rates_with_known_clearance_match_the_check_it_replaces(tiny_data
     np.testing.assert_array_equal(intent.intent_rates(data, expert, CFG, clear), intent.intent_rates(data, expert, CFG))
     blocked = intent.intent_rates(data, expert, CFG, np.zeros(len(expert), dtype=bool))
     assert np.all(blocked[perception] == 0.0) and np.all(np.isnan(blocked[~perception]))
-
