@@ -277,8 +277,9 @@ def test_intent_rates_of_the_stored_experts(tiny_dataset: dict[str, Path]) -> No
     assert np.all(intent.intent_rates(data, still, CFG)[perception] == 0.0)
 
 
-def test_grid_cells_are_grid_cell_point_by_point(samples: dict[str, list[Sample]]) -> None:
-    """The vectorised cell lookup agrees with ``grid_cell`` everywhere, edges and off-grid points included."""
+def test_grid_cells_are_the_scenes_cells_point_by_point(samples: dict[str, list[Sample]]) -> None:
+    """The vectorised cell lookup agrees with ``Scene.cell_of`` on the grid and finds every point off
+    it, edges included; ``grid_cell`` gives the same."""
     scene = samples["follow_corridor"][0].scene
     half = scene.arena_size / 2
     rng = np.random.default_rng(0)
@@ -286,9 +287,11 @@ def test_grid_cells_are_grid_cell_point_by_point(samples: dict[str, list[Sample]
     xy = np.concatenate([rng.uniform(-1.2 * half, 1.2 * half, size=(500, 2)), edges])
     cells, on_grid = intent.grid_cells(scene, xy)
     for point, cell, on in zip(xy, cells, on_grid):
-        expected = intent.grid_cell(scene, point)
-        assert (expected is not None) == bool(on)
-        if on:
+        inside = bool(np.all((-half <= point) & (point < half)))
+        assert inside == bool(on)
+        expected = scene.cell_of(point) if inside else None
+        assert intent.grid_cell(scene, point) == expected
+        if inside:
             assert tuple(int(c) for c in cell) == expected
     assert on_grid.sum() < len(xy) and on_grid.any()  # both kinds were drawn
 

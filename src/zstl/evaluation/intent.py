@@ -100,19 +100,19 @@ def moved(start: np.ndarray, poses: np.ndarray) -> bool:
     return bool(np.linalg.norm(poses[-1, :2] - start[:2]) >= MIN_DISPLACEMENT_M)
 
 
-def grid_cell(scene: Scene, xy: np.ndarray) -> Cell | None:
-    """The (row, col) cell holding ``xy`` (2,), None off the grid (``Scene.cell_of`` clips instead)."""
-    half = scene.arena_size / 2
-    return scene.cell_of(xy) if np.all((-half <= np.asarray(xy)) & (np.asarray(xy) < half)) else None
-
-
 def grid_cells(scene: Scene, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The (row, col) cells (P, 2) of positions ``xy`` (P, 2), as ``grid_cell`` finds each, and
-    whether each position lies on the grid (P,) bool."""
+    """The (row, col) cells (P, 2) of positions ``xy`` (P, 2), as ``Scene.cell_of`` finds each,
+    and whether each position lies on the grid (P,) bool."""
     xy, half, n = np.asarray(xy), scene.arena_size / 2, scene.free.shape[0]
     on_grid = np.all((-half <= xy) & (xy < half), axis=-1)
     col, row = np.floor((xy + half) / scene.cell_size).astype(int).T
     return np.stack([np.clip(row, 0, n - 1), np.clip(col, 0, n - 1)], axis=-1), on_grid
+
+
+def grid_cell(scene: Scene, xy: np.ndarray) -> Cell | None:
+    """The (row, col) cell holding ``xy`` (2,), None off the grid (``Scene.cell_of`` clips instead)."""
+    cells, on_grid = grid_cells(scene, np.asarray(xy)[None])
+    return (int(cells[0, 0]), int(cells[0, 1])) if on_grid[0] else None
 
 
 def grid_direction(theta: float) -> Cell:
