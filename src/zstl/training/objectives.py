@@ -137,6 +137,8 @@ class TrajectoryObjective:
             winner = self.winners(mixture, batch, steps)
             mu, log_var = (x.float() for x in select_mode(mixture, winner))  # (B, T, 3)
             mode = mode_loss(mixture.logits, winner)
+        # the terms of ``plan_terms``, inline around the contrastive term: the order the losses
+        # were always built in, so that one mode trains bit for bit as before
         nll = gaussian_nll(mu, log_var, batch["actions"], steps, beta=self.nll_beta)
         collision = collision_loss(mu, batch["start"], batch["scene"], steps, **self.collision)
         embeddings = {m: distributed.gather_with_grad(e.float()) for m, e in outputs["embeddings"].items()}
