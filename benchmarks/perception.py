@@ -55,6 +55,8 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # so a candidate the scores pick for a task it did not win still plans it
     "modes-2-spread": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2"},
     "modes-2-spread-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "trajectory.seed": "1"},
+    # the relaxed mixture with the stop head's BCE weighed 3x: the distance tasks miss by one or two stop steps
+    "modes-2-spread-stop3": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0"},
 }
 
 
