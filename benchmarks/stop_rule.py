@@ -1,10 +1,12 @@
-"""Where a stop-head plan ends: the first step under 0.5 (``zstl.sim.execution``) against the rounded
-expected number of running steps, scored on a split with no length given.
+"""Where a stop-head plan ends: the first step under a running probability of 0.5
+(``zstl.sim.execution``), under other thresholds, and at the rounded expected number of running
+steps, scored on a split with no length given.
 
     python benchmarks/stop_rule.py [--checkpoint models/trajectory] [--data data/split/val]
 
-Prints each rule's pose success and stop-on-time rate through the evaluator's ``score``, and
-how often its stop step equals the expert's number of valid steps. Choose on ``val``.
+Prints each rule's pose success (overall and for the categories whose misses are the stop step)
+and stop-on-time rate through the evaluator's ``score``, and how often its stop step equals the
+expert's number of valid steps. Choose on ``val``.
 """
 
 from __future__ import annotations
@@ -21,6 +23,12 @@ from zstl.data.reader import load
 from zstl.evaluation.trajectory import score
 from zstl.sim.execution import Plan, executed_commands, stop_from_running
 from zstl.inference.policy import model_batch, stored_observation, to_tensor
+
+
+# running-probability thresholds scored; 0.5 is the rule plans are executed with
+THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7)
+# the categories whose misses are the stop step
+STOP_CATEGORIES = ("forward", "backward", "approach")
 
 
 def _decode(model: torch.nn.Module, data: dict, context: str, batch_size: int = 64) -> tuple[torch.Tensor, ...]:
@@ -45,16 +53,20 @@ def main() -> None:
     data = load(args.data)
     mu, log_var, running = _decode(model, data, params.lidar.context)
     rules = {
-        "first step under 0.5": stop_from_running(running),
+        **{f"first step under {t}": stop_from_running(running, t) for t in THRESHOLDS},
         "round(sum of p)": torch.sigmoid(running).sum(1).round().long(),
     }
     expert = to_tensor(data[keys.MASK]).sum(1).round().long()
+    categories = np.asarray(data[keys.CATEGORY])
     for name, stop in rules.items():
         per_sample = score(data, mu, log_var, executed_commands(Plan(mu, log_var, stop)), params.world, params.evaluate)[0]
+        pose = per_sample["pose_success"].numpy() if torch.is_tensor(per_sample["pose_success"]) else np.asarray(per_sample["pose_success"])
+        by_category = ", ".join(f"{c} {100 * pose[categories == c].mean():.1f}" for c in STOP_CATEGORIES)
         print(
-            f"{name:22s} pose success {100 * per_sample['pose_success'].mean():.1f}%, "
-            f"stop on time {100 * per_sample['stop_on_time'].mean():.1f}%, "
-            f"stop step = the expert's length {100 * (stop == expert).double().mean():.1f}% of {len(stop)} ({args.data})"
+            f"{name:22s} pose success {100 * pose.mean():.1f}%, "
+            f"stop on time {100 * np.asarray(per_sample['stop_on_time']).mean():.1f}%, "
+            f"stop step = the expert's length {100 * (stop == expert).double().mean():.1f}% of {len(stop)} ({args.data}); "
+            f"{by_category}"
         )
 
 

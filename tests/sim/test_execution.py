@@ -26,6 +26,13 @@ def test_the_plan_ends_at_the_first_step_under_one_half():
     assert stop_from_running(logits).tolist() == [2, 4, 0]  # a later "running" step does not resume it
 
 
+def test_a_threshold_moves_the_stop_to_the_first_step_under_it():
+    p = torch.tensor([[0.9, 0.65, 0.45, 0.2, 0.9]])  # running probabilities
+    logits = torch.log(p / (1 - p))
+    assert [stop_from_running(logits, t).item() for t in (0.3, 0.5, 0.7, 0.95)] == [3, 2, 1, 0]
+    assert stop_from_running(logits, 0.1).item() == 5  # never under it: the whole horizon
+
+
 def test_executed_commands_are_clamped_and_zero_from_the_stop():
     mu = torch.full((2, 5, 3), 2.0, dtype=torch.float64)
     commands = executed_commands(Plan(mu, torch.zeros_like(mu), torch.tensor([3, 5])))

@@ -15,6 +15,7 @@ positions that commands sampled from the plan's Gaussian reach.
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import torch
@@ -46,13 +47,14 @@ def full_length(mu: Tensor) -> Tensor:
     return torch.full(mu.shape[:1], mu.shape[1], dtype=torch.long)
 
 
-def stop_from_running(running_logit: Tensor) -> Tensor:
-    """The first step (B,) whose running probability sigmoid(logit) is under 0.5, T when none.
+def stop_from_running(running_logit: Tensor, threshold: float = 0.5) -> Tensor:
+    """The first step (B,) whose running probability sigmoid(logit) is under ``threshold``, T when none.
 
     Args:
         running_logit: (B, T) logits of "the task is still running at step t".
+        threshold: a probability in (0, 1); 0.5 is the rule every plan is executed with.
     """
-    below = running_logit < 0.0  # sigmoid(x) < 0.5
+    below = running_logit < math.log(threshold / (1.0 - threshold))  # sigmoid(x) < threshold
     horizon = running_logit.shape[1]
     first = below.to(torch.int8).argmax(dim=1)
     return torch.where(below.any(dim=1), first, torch.full_like(first, horizon)).long()
