@@ -15,6 +15,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from zstl.evaluation.stats import mcnemar_exact, paired_bootstrap
 from zstl.sim.instructions import CATEGORIES
 
 ZERO_SHOT = (
@@ -115,10 +118,26 @@ def bullets(summary: dict[str, Any]) -> list[str]:
     ]  # fmt: skip
 
 
+def against_blind(eval_dir: Path) -> list[str]:
+    """The model against the blind row on the same samples (``<set>.npz`` beside the summary):
+    the paired difference in points with its bootstrap interval and the exact McNemar p."""
+    lines = []
+    for split in ("test", "val", "zs_values"):
+        if not (eval_dir / f"{split}.npz").exists():
+            continue
+        z = np.load(eval_dir / f"{split}.npz", allow_pickle=False)
+        for metric in ("pose_success", "collision_free"):
+            d = paired_bootstrap(z[metric], z[f"blind_{metric}"])
+            p = mcnemar_exact(z[metric], z[f"blind_{metric}"])
+            lines.append(f"{split} {metric} against blind: {d.difference_pts:+.1f} [{d.low_pts:+.1f}, {d.high_pts:+.1f}], McNemar p = {p:.3g}")
+    return lines
+
+
 def main(argv: list[str]) -> None:
     path = Path(argv[0] if argv else "eval/summary.json")
     summary = json.loads(path.read_text())
-    print("\n".join([*headline(summary), "", *per_category(summary), "", *(f"* {b}" for b in bullets(summary))]))
+    notes = [*bullets(summary), *against_blind(path.parent)]
+    print("\n".join([*headline(summary), "", *per_category(summary), "", *(f"* {b}" for b in notes)]))
 
 
 if __name__ == "__main__":
