@@ -57,6 +57,7 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     "modes-2-spread-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "trajectory.seed": "1"},
     # the relaxed mixture with the stop head's BCE weighed 3x: the distance tasks miss by one or two stop steps
     "modes-2-spread-stop3": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0"},
+    "modes-2-spread-stop3-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.seed": "1"},
 }
 
 
