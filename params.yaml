@@ -10,7 +10,7 @@ w_t: 1.0
 w_coll: 2.1
 w_c: 0.1
 w_pose: 1.0        # pose loss: executed poses against the expert's, through the differentiable rollout
-w_stop: 1.0        # stop head: BCE of the per-step "still running" probability against the mask
+w_stop: 3.0        # stop head: BCE of the per-step "still running" probability against the mask
 w_mode: 1.0        # mixture head (trajectory.modes > 1): cross-entropy of the candidates' scores against the winner
 tau: 0.07
 
@@ -121,8 +121,8 @@ trajectory:
   stop_length: false         # the stop head adds one length per plan, in steps, minus each step's index (models/stop.py)
   stop_count: false          # each step reads the task's length in steps; its logit is that length minus the step's index (models/stop.py)
   mid_task: 0.5              # probability per epoch of showing a perception sample from part-way along its expert path (training/mid_task.py)
-  modes: 1                   # candidate plans; > 1: a mixture head trained winner-takes-all, executing its best-scoring candidate
-  mode_spread: 0.0            # modes > 1: share of the trajectory terms spread over every candidate (relaxed winner-takes-all); 0: the winner takes all
+  modes: 2                   # candidate plans; > 1: a mixture head trained winner-takes-all, executing its best-scoring candidate
+  mode_spread: 0.2            # modes > 1: share of the trajectory terms spread over every candidate (relaxed winner-takes-all); 0: the winner takes all
 
 evaluate:
   success_threshold_cm: 10.0

@@ -246,11 +246,12 @@ def test_a_tiny_model_trained_to_turn_left_90_degrees_stops_on_time_in_predict(
     params = Params(
         w_coll=0.0,
         w_pose=0.0,
+        w_stop=1.0,
         text=TextConfig(model="tiny-random-bert"),
         lidar=LidarConfig(channels=4),
         trajectory=TrajectoryConfig(
             dim=32, heads=2, layers=2, ffn_dim=64, dropout=0.0, text_pathway="adapter", text_tokens=2, film=True,
-            contrastive_pairs={}, freeze_vision=True, nll_beta=0.5, numeral_tokens=0, text_noise=0.0, **stopping,
+            contrastive_pairs={}, freeze_vision=True, nll_beta=0.5, numeral_tokens=0, text_noise=0.0, modes=1, **stopping,
         ),
     )  # fmt: skip
     model = build_trajectory_model(params)

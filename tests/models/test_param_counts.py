@@ -10,7 +10,7 @@ from zstl.models.embedding import build_embedding_model
 from zstl.models.trajectory import build_trajectory_model
 
 # the paper's trajectory model: one [CLS] text token, no FiLM, a trainable ResNet-18, no stop head
-PAPER_MODEL = TrajectoryConfig(text_pathway="cls", text_tokens=1, film=False, freeze_vision=False, stop_head=False)
+PAPER_MODEL = TrajectoryConfig(text_pathway="cls", text_tokens=1, film=False, freeze_vision=False, stop_head=False, modes=1)
 TINY = Params(text=TextConfig(model="tiny-random-bert"), lidar=LidarConfig(channels=8), trajectory=PAPER_MODEL)
 
 

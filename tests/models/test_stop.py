@@ -115,7 +115,7 @@ def _params(**trajectory) -> Params:
     return Params(
         text=TextConfig(model="tiny-random-bert"),
         lidar=LidarConfig(channels=4),
-        trajectory=TrajectoryConfig(dim=D, heads=2, layers=1, freeze_vision=False, **trajectory),
+        trajectory=TrajectoryConfig(dim=D, heads=2, layers=1, freeze_vision=False, **({"modes": 1} | trajectory)),
     )
 
 

@@ -18,6 +18,7 @@ DIM = 16
 INSTRUCTIONS = ["turn left 30 degrees", "go forward 1.5 m, then turn right forty-five degrees"]
 SMALL = {
     "dim": DIM, "heads": 2, "layers": 2, "contrastive_pairs": {}, "freeze_vision": False, "stop_head": False, "numeral_tokens": 0,
+    "modes": 1,
 }  # fmt: skip
 
 

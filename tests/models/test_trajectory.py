@@ -18,6 +18,7 @@ B = 2
 # the paper's model: one [CLS] text token, no FiLM, a trainable ResNet-18, no stop head
 PAPER_MODEL = {
     "text_pathway": "cls", "text_tokens": 1, "numeral_tokens": 0, "film": False, "freeze_vision": False, "stop_head": False,
+    "modes": 1,
 }  # fmt: skip
 
 

@@ -63,7 +63,8 @@ def test_both_stages_train_log_and_load(trained):
         assert all(torch.equal(v, best["model"][k]) for k, v in saved.items())
     with open(trained["trajectory_csv"]) as f:
         header = next(csv.reader(f))
-    terms = ["nll", "collision", "contrastive", "pose", "stop", "total"]  # the committed params have a stop head
+    # the committed params have a stop head and a mixture head, whose scores are the "mode" term
+    terms = ["nll", "collision", "contrastive", "pose", "stop", "mode", "total"]
     assert header == ["epoch", "lr", *[f"train_{t}" for t in terms], *[f"val_{t}" for t in terms]]
 
 

@@ -53,7 +53,7 @@ def test_supervised_padding_trains_the_steps_after_the_experts_end(stop_head):
     terms = {}
     for padded in (False, True):
         trajectory = dataclasses.replace(
-            Params().trajectory, supervise_padding=padded, stop_head=stop_head, contrastive_pairs={}, nll_beta=0.0
+            Params().trajectory, modes=1, supervise_padding=padded, stop_head=stop_head, contrastive_pairs={}, nll_beta=0.0
         )
         params = dataclasses.replace(Params(), w_pose=1.0, trajectory=trajectory)
         objective = objectives.build_trajectory_objective(params)
@@ -65,7 +65,9 @@ def test_supervised_padding_trains_the_steps_after_the_experts_end(stop_head):
 
 
 def _mixture_objective(**overrides) -> objectives.TrajectoryObjective:
-    trajectory = dataclasses.replace(Params().trajectory, modes=2, contrastive_pairs={}, nll_beta=0.0, **overrides)
+    """Two candidates, plain winner-takes-all unless ``overrides`` set ``mode_spread``."""
+    settings = {"modes": 2, "mode_spread": 0.0, "contrastive_pairs": {}, "nll_beta": 0.0} | overrides
+    trajectory = dataclasses.replace(Params().trajectory, **settings)
     return objectives.build_trajectory_objective(dataclasses.replace(Params(), w_mode=1.0, trajectory=trajectory))
 
 
@@ -97,7 +99,7 @@ def test_a_mixture_is_trained_on_the_candidate_nearest_the_expert():
     expected = torch.nn.functional.cross_entropy(logits, torch.tensor([0, 1]))
     assert terms["mode"].item() == pytest.approx(expected.item())
     single = objectives.build_trajectory_objective(dataclasses.replace(Params(), trajectory=dataclasses.replace(
-        Params().trajectory, contrastive_pairs={}, nll_beta=0.0)))  # fmt: skip
+        Params().trajectory, modes=1, mode_spread=0.0, contrastive_pairs={}, nll_beta=0.0)))  # fmt: skip
     losing = single({k: v for k, v in outputs.items() if k != "mixture"} | {"mu": outputs["mixture"].mu[:, 0]}, batch, torch.tensor(1.0))[1]
     assert losing["pose"] > terms["pose"] + 0.5  # candidate 0 alone: sample 1 turns on the spot
 

@@ -45,7 +45,7 @@ class Params:
     w_coll: NonNegative = 2.1
     w_c: NonNegative = 0.1
     w_pose: NonNegative = 1.0
-    w_stop: NonNegative = 1.0
+    w_stop: NonNegative = 3.0
     w_mode: NonNegative = 1.0
     tau: Positive = 0.07
     world: WorldConfig = field(default_factory=WorldConfig)

@@ -161,8 +161,8 @@ class TrajectoryConfig(OptimConfig):
     stop_length: bool = False
     stop_count: bool = False
     mid_task: Fraction = 0.5
-    modes: Upto(8) = 1
-    mode_spread: Fraction = 0.0
+    modes: Upto(8) = 2
+    mode_spread: Fraction = 0.2
 
     def __post_init__(self) -> None:
         require(self.modes == 1 or self.decoder == "transformer", "trajectory.modes > 1 needs trajectory.decoder: transformer")
