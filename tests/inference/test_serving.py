@@ -54,7 +54,12 @@ def _readme_scene() -> dict:
 
 README_SCENE = _readme_scene()
 INSTRUCTION = "take the next left"
-WALL_AHEAD = {"walls": [[0.75, 0.0, 0.05, 2.0, 0.0]], "start": [0.0, 0.0, 0.0]}  # the untrained plan drives into it
+WALL_AHEAD = {"walls": [[0.75, 0.0, 0.05, 2.0, 0.0]], "start": [0.0, 0.0, 0.0]}
+# a pen whose walls stand 0.1 m beyond the robot disc: a plan that moves at all runs into one
+PEN = {
+    "walls": [[0.35, 0.0, 0.05, 0.4, 0.0], [-0.35, 0.0, 0.05, 0.4, 0.0], [0.0, 0.35, 0.4, 0.05, 0.0], [0.0, -0.35, 0.4, 0.05, 0.0]],
+    "start": [0.0, 0.0, 0.0],
+}
 URI = "models:/zstl-planner@candidate"
 SERVER_START_S = 120
 SIGTERM_S = 10  # the server and its worker are gone this soon after SIGTERM to the mlflow process
@@ -125,7 +130,7 @@ def test_the_signature_names_the_plan_fields_and_the_safety_param(store: dict) -
     executed = np.clip(off["mu"], -1, 1)
     executed[off["plan_steps"] :] = 0.0  # what the robot executes: nothing after the plan's end
     assert off["commands"] == executed.tolist()
-    walled = _frame((WALL_AHEAD, "go around the obstacle ahead"))
+    walled = _frame((PEN, "go around the obstacle ahead"))
     on, off = model.predict(walled)[0], model.predict(walled, params={"safety": False})[0]
     assert on["collision_free"] and on["filtered"] and not off["collision_free"]
 
