@@ -60,11 +60,11 @@ def main() -> None:
     categories = np.asarray(data[keys.CATEGORY])
     for name, stop in rules.items():
         per_sample = score(data, mu, log_var, executed_commands(Plan(mu, log_var, stop)), params.world, params.evaluate)[0]
-        pose = per_sample["pose_success"].numpy() if torch.is_tensor(per_sample["pose_success"]) else np.asarray(per_sample["pose_success"])
+        pose = np.asarray(per_sample["pose_success"])  # (N,) 0/1
         by_category = ", ".join(f"{c} {100 * pose[categories == c].mean():.1f}" for c in STOP_CATEGORIES)
         print(
             f"{name:22s} pose success {100 * pose.mean():.1f}%, "
-            f"stop on time {100 * np.asarray(per_sample['stop_on_time']).mean():.1f}%, "
+            f"stop on time {100 * per_sample['stop_on_time'].mean():.1f}%, "
             f"stop step = the expert's length {100 * (stop == expert).double().mean():.1f}% of {len(stop)} ({args.data}); "
             f"{by_category}"
         )
