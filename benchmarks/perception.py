@@ -58,6 +58,8 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # the relaxed mixture with the stop head's BCE weighed 3x: the distance tasks miss by one or two stop steps
     "modes-2-spread-stop3": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0"},
     "modes-2-spread-stop3-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.seed": "1"},
+    # the committed config with the stop BCE weighed 5x
+    "modes-2-spread-stop5": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "5.0"},
 }
 
 
