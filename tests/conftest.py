@@ -6,6 +6,7 @@ import copy
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 
 from zstl.config import params_from_dict
@@ -50,3 +51,13 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     generate(params_from_dict(tiny_params_dict()), root / "generated")
     split_stage.run(params_path, root / "generated" / "main", root / "split", root / "split.json")
     return {"params": params_path, "generated": root / "generated", "split": root / "split", "root": root}
+
+
+@pytest.fixture
+def one_thread():
+    """Torch on one thread for the test: a tiny model's small kernels gain nothing from more,
+    and lose much to thread contention when the machine's other cores are busy."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -110,14 +110,6 @@ def test_text_noise_perturbs_the_valid_token_states_in_training_only():
 
 
 
-@pytest.fixture
-def one_thread():
-    """Torch on one thread for the test: a tiny model's small kernels gain nothing from more,
-    and lose much to thread contention when the machine's other cores are busy."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _left_turns(angles: list[int], scene: dict, g: torch.Generator) -> dict:

@@ -5,7 +5,6 @@ side, reading the side from its LiDAR scans alone."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 
 from models.test_text_pathway import _params  # tests/ is on the path: pyproject.toml's pythonpath
@@ -69,13 +68,6 @@ def _samples(distances: list[float], world: WorldConfig) -> tuple[list[Scene], d
     return scenes, batch
 
 
-@pytest.fixture
-def one_thread():
-    """Torch on one thread: a tiny model's small kernels gain nothing from more."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def test_a_tiny_model_passes_an_offset_obstacle_on_the_free_side(one_thread):
