@@ -62,6 +62,11 @@ ROWS: dict[str, dict[str, str]] = {
         "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
         "trajectory.stop_progress": "false", "world.uniform_values": "true",
     },
+    # the committed params (the relaxed mixture head, w_stop 3) with the larger training grammar of
+    # sim/instructions.py (more verbs, directions, orders and stop and turn-around phrasings): the code
+    # change, no override; the whole pipeline reruns. Its reference is MIXTURE_REFERENCE's successor,
+    # the experiment modes-2-spread-stop3 (the same scenes, tasks and zero-shot instructions)
+    "lang-grammar": {},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
