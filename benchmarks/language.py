@@ -2,6 +2,7 @@
 
     python benchmarks/language.py run [ROW ...]    # queue the rows and run them one at a time
     python benchmarks/language.py table            # print the Markdown table of what ran
+    python benchmarks/language.py grammar-table    # the training grammar's rows, against the committed run
 
 Each row is the committed ``params.yaml`` with the text pathway's params of ``ROWS`` set,
 queued as ``dvc exp run --queue -n <row> -S ...`` and run by ``dvc queue start`` in a
@@ -67,6 +68,7 @@ ROWS: dict[str, dict[str, str]] = {
     # change, no override; the whole pipeline reruns. Its reference is MIXTURE_REFERENCE's successor,
     # the experiment modes-2-spread-stop3 (the same scenes, tasks and zero-shot instructions)
     "lang-grammar": {},
+    "lang-grammar-seed1": {"trajectory.seed": "1"},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
@@ -126,7 +128,58 @@ def table() -> str:
     return "\n".join(["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER), *lines])
 
 
+# The training grammar's rows and the committed config's two trainings on the grammar before it:
+# the same scenes, tasks and expert paths, the same zs_val, zs_instructions and zs_values instructions
+# (only the main set's phrasings change), so every set is paired by sample id.
+GRAMMAR_REFERENCE = "modes-2-spread-stop3"
+GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar", "lang-grammar-seed1")
+WORD_CATEGORIES = ("forward", "backward", "turn_around", "forward_then_turn")
+GRAMMAR_HEADER = (
+    "row", f"{SELECTION} pose %", f"{SELECTION} vs {GRAMMAR_REFERENCE}, pts [95%]", "McNemar p",
+    "val pose %", f"val vs {GRAMMAR_REFERENCE}, pts [95%]", "McNemar p", "val collision-free %",
+    "zs_instructions pose %", f"zs_instructions vs {GRAMMAR_REFERENCE}, pts [95%]",
+    *(f"zs_instructions {c} %" for c in WORD_CATEGORIES), "zs_values pose %", "test pose %",
+    "train-trajectory min",
+)  # fmt: skip
+
+
+def _category_rate(summary: dict[str, Any], split: str, category: str) -> str:
+    value = summary["trajectory"]["model"][split]["per_category"][category]["pose_success_pct"]
+    return f"{value:.1f}"
+
+
+def grammar_table() -> str:
+    done = _succeeded()
+    reference = {split: _outcomes(GRAMMAR_REFERENCE, split) for split in (SELECTION, "val", "zs_instructions")}
+    lines = []
+    for name in GRAMMAR_ROWS:
+        summary = _summary(name) if name in done else None
+        if not summary:
+            continue
+        paired = {split: paired_cells(_outcomes(name, split), reference[split]) for split in reference}
+        minutes = _minutes(name, "train-trajectory", "trajectory/seconds")
+        cells = [
+            name,
+            _rate(_overall(summary, SELECTION)),
+            *paired[SELECTION],
+            _rate(_overall(summary, "val")),
+            *paired["val"],
+            _rate(_overall(summary, "val"), "collision_free_pct"),
+            _rate(_overall(summary, "zs_instructions")),
+            paired["zs_instructions"][0],
+            *(_category_rate(summary, "zs_instructions", c) for c in WORD_CATEGORIES),
+            _rate(_overall(summary, "zs_values")),
+            _rate(_overall(summary, "test")),
+            "-" if minutes is None else f"{minutes:.1f}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(["| " + " | ".join(GRAMMAR_HEADER) + " |", "|" + "---|" * len(GRAMMAR_HEADER), *lines])
+
+
 def main(argv: list[str]) -> None:
+    if argv[:1] == ["grammar-table"]:
+        print(grammar_table())
+        return
     rows_main(argv, "language.py", ROWS, table)
 
 
