@@ -114,6 +114,7 @@ trajectory:
   numeral_tokens: 2          # tokens of the quantities read from the instruction (value x learned vector); 0: none (see README, Zero-shot language)
   sentence_token: false      # the mean-pooled sentence embedding as one more context token
   text_noise: 0.3            # std of Gaussian noise on the text token states in training (NEFTune); 0: none
+  token_dropout: 0.0         # probability of dropping each text token state but [CLS] in training (word dropout); 0: none
   nll_beta: 0.5              # beta-NLL (0: the paper's NLL)
   supervise_padding: false   # the steps after the expert's end trained as standing still (false: the paper's masked losses)
   stop_head: true            # a per-step "still running" head; the plan ends at its first step under 0.5

@@ -108,6 +108,28 @@ def test_text_noise_perturbs_the_valid_token_states_in_training_only():
     torch.testing.assert_close(quiet.noisy_token_states(instructions)[0], quiet.text.token_states(instructions)[0])
 
 
+def test_token_dropout_drops_tokens_but_cls_in_training_only():
+    """In training, each valid token but the first leaves the mask with probability
+    ``token_dropout`` and its state becomes zero; in evaluation nothing is dropped, and the
+    adapter's gradient still flows through the kept tokens."""
+    torch.manual_seed(0)
+    instructions = ["go forward 1.5 m, then turn right forty-five degrees"] * 64
+    model = build_trajectory_model(_params(text_noise=0.0, token_dropout=0.4))
+    clean, mask = model.text.token_states(instructions)
+    model.train()
+    states, kept = model.noisy_token_states(instructions)
+    assert kept[:, 0].all() and (kept <= mask).all()
+    assert (states[~kept] == 0).all() and torch.equal(states[kept], clean[kept])
+    dropped = (mask & ~kept)[:, 1:].sum().item() / mask[:, 1:].sum().item()
+    assert dropped == pytest.approx(0.4, abs=0.05)
+    tokens = model.text_adapter(states, kept)  # (B, K, d)
+    tokens.sum().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.text_adapter.parameters() if p.requires_grad)
+    model.eval()
+    states, kept = model.noisy_token_states(instructions)
+    assert torch.equal(kept, mask) and torch.equal(states, clean)
+
+
 
 
 

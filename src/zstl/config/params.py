@@ -81,6 +81,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("trajectory", "numeral_tokens"): 0,
     ("trajectory", "sentence_token"): False,
     ("trajectory", "text_noise"): 0.0,
+    ("trajectory", "token_dropout"): 0.0,
     ("trajectory", "stop_progress"): False,
     ("trajectory", "stop_length"): False,
     ("trajectory", "stop_count"): False,

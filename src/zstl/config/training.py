@@ -96,6 +96,8 @@ class TrajectoryConfig(OptimConfig):
             (the sentence embedding of all-MiniLM-L6-v2's own pooling), beside the adapter's.
         text_noise: standard deviation of the Gaussian noise added to the text token states
             in training (NEFTune); 0: none.
+        token_dropout: probability of dropping each text token state but the first ([CLS]) in
+            training, from the adapter's attention and the sentence token (word dropout); 0: none.
         nll_beta: beta of the beta-NLL (0: the paper's plain NLL); each step's NLL is
             weighted by its detached predicted variance to the power beta, so a large
             learned variance does not stall the mean.
@@ -154,6 +156,7 @@ class TrajectoryConfig(OptimConfig):
     numeral_tokens: Upto(8, 0) = 2
     sentence_token: bool = False
     text_noise: NonNegative = 0.3
+    token_dropout: Annotated[float, Bound(ge=0.0, lt=1.0)] = 0.0
     nll_beta: Fraction = 0.5
     supervise_padding: bool = False
     stop_head: bool = True

@@ -355,6 +355,7 @@ class TrajectoryModel(nn.Module):
         sentence: Projection | None = None,
         numerals: NumeralTokens | None = None,
         text_noise: float = 0.0,
+        token_dropout: float = 0.0,
         image_size: int = keys.IMAGE_SIZE,
         num_scans: int = keys.NUM_SCANS,
     ) -> None:
@@ -363,6 +364,7 @@ class TrajectoryModel(nn.Module):
             raise ValueError("an ActionEncoder is needed for an 'action' contrastive modality")
         self.text, self.depth, self.lidar, self.action = text, depth, lidar, action
         self.text_adapter, self.sentence, self.numerals, self.text_noise = text_adapter, sentence, numerals, text_noise
+        self.token_dropout = token_dropout
         in_dims = {"depth": depth.out_dim, "lidar": lidar.out_dim}
         if text_adapter is None:
             in_dims["text"] = text.out_dim
@@ -407,10 +409,16 @@ class TrajectoryModel(nn.Module):
         return torch.cat(parts, dim=1)
 
     def noisy_token_states(self, instructions: Sequence[str]) -> tuple[Tensor, Tensor]:
-        """The backbone's token states (B, L, H) and mask (B, L), with ``text_noise`` in training."""
+        """The backbone's token states (B, L, H) and mask (B, L), in training with ``text_noise``
+        and with each token but the first ([CLS]) dropped with probability ``token_dropout``."""
         states, mask = self.text.token_states(instructions)
         if self.training and self.text_noise > 0:
             states = states + self.text_noise * torch.randn_like(states) * mask.unsqueeze(-1)
+        if self.training and self.token_dropout > 0:
+            keep = torch.rand(mask.shape, device=mask.device) >= self.token_dropout  # (B, L)
+            keep[:, 0] = True  # every instruction keeps a token
+            mask = mask & keep
+            states = states * mask.unsqueeze(-1)
         return states, mask
 
     def embeddings(self, tokens: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
@@ -465,6 +473,7 @@ def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -
         sentence=Projection(text.out_dim, cfg.dim, cfg.dropout) if cfg.sentence_token else None,
         numerals=NumeralTokens(cfg.dim, cfg.numeral_tokens, cfg.dropout) if cfg.numeral_tokens else None,
         text_noise=cfg.text_noise,
+        token_dropout=cfg.token_dropout,
     )
 
 
