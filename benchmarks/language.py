@@ -69,6 +69,8 @@ ROWS: dict[str, dict[str, str]] = {
     # the experiment modes-2-spread-stop3 (the same scenes, tasks and zero-shot instructions)
     "lang-grammar": {},
     "lang-grammar-seed1": {"trajectory.seed": "1"},
+    # on the committed params: each text token state but [CLS] dropped with probability 0.2 in training
+    "lang-token-dropout": {"trajectory.token_dropout": "0.2"},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
