@@ -63,12 +63,6 @@ ROWS: dict[str, dict[str, str]] = {
         "trajectory.numeral_tokens": "2", "trajectory.sentence_token": "false", "trajectory.text_noise": "0.3",
         "trajectory.stop_progress": "false", "world.uniform_values": "true",
     },
-    # the committed params (the relaxed mixture head, w_stop 3) with the larger training grammar of
-    # sim/instructions.py (more verbs, directions, orders and stop and turn-around phrasings): the code
-    # change, no override; the whole pipeline reruns. Its reference is MIXTURE_REFERENCE's successor,
-    # the experiment modes-2-spread-stop3 (the same scenes, tasks and zero-shot instructions)
-    "lang-grammar": {},
-    "lang-grammar-seed1": {"trajectory.seed": "1"},
     # on the committed params: each text token state but [CLS] dropped with probability 0.2 in training
     "lang-token-dropout": {"trajectory.token_dropout": "0.2"},
 }  # fmt: skip
@@ -130,6 +124,9 @@ def table() -> str:
     return "\n".join(["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER), *lines])
 
 
+# The larger training grammar (more verbs, directions, orders, stop and turn-around phrasings) was
+# the code of commit ce66eab, not a param, and is not kept; its rows ran from that commit with no
+# override (`git checkout ce66eab && dvc exp run --queue -n lang-grammar [-S trajectory.seed=1]`).
 # The training grammar's rows and the committed config's two trainings on the grammar before it:
 # the same scenes, tasks and expert paths, the same zs_val, zs_instructions and zs_values instructions
 # (only the main set's phrasings change), so every set is paired by sample id.
