@@ -2,7 +2,7 @@
 
     python benchmarks/language.py run [ROW ...]    # queue the rows and run them one at a time
     python benchmarks/language.py table            # print the Markdown table of what ran
-    python benchmarks/language.py grammar-table    # the training grammar's rows, against the committed run
+    python benchmarks/language.py grammar-table    # the rows on the committed config, against its run
 
 Each row is the committed ``params.yaml`` with the text pathway's params of ``ROWS`` set,
 queued as ``dvc exp run --queue -n <row> -S ...`` and run by ``dvc queue start`` in a
@@ -127,11 +127,10 @@ def table() -> str:
 # The larger training grammar (more verbs, directions, orders, stop and turn-around phrasings) was
 # the code of commit ce66eab, not a param, and is not kept; its rows ran from that commit with no
 # override (`git checkout ce66eab && dvc exp run --queue -n lang-grammar [-S trajectory.seed=1]`).
-# The training grammar's rows and the committed config's two trainings on the grammar before it:
-# the same scenes, tasks and expert paths, the same zs_val, zs_instructions and zs_values instructions
+# These rows, lang-token-dropout and the committed config's two trainings share the same scenes, tasks and expert paths, the same zs_val, zs_instructions and zs_values instructions
 # (only the main set's phrasings change), so every set is paired by sample id.
 GRAMMAR_REFERENCE = "modes-2-spread-stop3"
-GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar", "lang-grammar-seed1")
+GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar", "lang-grammar-seed1", "lang-token-dropout")
 WORD_CATEGORIES = ("forward", "backward", "turn_around", "forward_then_turn")
 GRAMMAR_HEADER = (
     "row", f"{SELECTION} pose %", f"{SELECTION} vs {GRAMMAR_REFERENCE}, pts [95%]", "McNemar p",
