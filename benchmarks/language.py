@@ -127,8 +127,9 @@ def table() -> str:
 # The larger training grammar (more verbs, directions, orders, stop and turn-around phrasings) was
 # the code of commit ce66eab, not a param, and is not kept; its rows ran from that commit with no
 # override (`git checkout ce66eab && dvc exp run --queue -n lang-grammar [-S trajectory.seed=1]`).
-# These rows, lang-token-dropout and the committed config's two trainings share the same scenes, tasks and expert paths, the same zs_val, zs_instructions and zs_values instructions
-# (only the main set's phrasings change), so every set is paired by sample id.
+# Its rows, lang-token-dropout and the committed config's two trainings share the same scenes,
+# tasks and expert paths and the same zs_val, zs_instructions and zs_values instructions (the
+# grammar changes only the main set's phrasings), so every set is paired by sample id.
 GRAMMAR_REFERENCE = "modes-2-spread-stop3"
 GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar", "lang-grammar-seed1", "lang-token-dropout")
 WORD_CATEGORIES = ("forward", "backward", "turn_around", "forward_then_turn")
