@@ -65,6 +65,7 @@ ROWS: dict[str, dict[str, str]] = {
     },
     # on the committed params: each text token state but [CLS] dropped with probability 0.2 in training
     "lang-token-dropout": {"trajectory.token_dropout": "0.2"},
+    "lang-token-dropout-seed1": {"trajectory.token_dropout": "0.2", "trajectory.seed": "1"},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
@@ -131,7 +132,9 @@ def table() -> str:
 # tasks and expert paths and the same zs_val, zs_instructions and zs_values instructions (the
 # grammar changes only the main set's phrasings), so every set is paired by sample id.
 GRAMMAR_REFERENCE = "modes-2-spread-stop3"
-GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar", "lang-grammar-seed1", "lang-token-dropout")
+GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar", "lang-grammar-seed1", "lang-token-dropout",
+    "lang-token-dropout-seed1",
+)
 WORD_CATEGORIES = ("forward", "backward", "turn_around", "forward_then_turn")
 GRAMMAR_HEADER = (
     "row", f"{SELECTION} pose %", f"{SELECTION} vs {GRAMMAR_REFERENCE}, pts [95%]", "McNemar p",
