@@ -60,6 +60,8 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     "modes-2-spread-stop3-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.seed": "1"},
     # the committed config with the stop BCE weighed 5x
     "modes-2-spread-stop5": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "5.0"},
+    # has the committed config converged? 20 trajectory epochs instead of 16
+    "modes-2-spread-stop3-epochs20": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20"},
 }
 
 
