@@ -62,6 +62,7 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     "modes-2-spread-stop5": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "5.0"},
     # has the committed config converged? 20 trajectory epochs instead of 16
     "modes-2-spread-stop3-epochs20": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20"},
+    "modes-2-spread-stop3-epochs20-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20", "trajectory.seed": "1"},
 }
 
 
