@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval_fixtures import params, zs  # noqa: F401  (fixtures)
+from eval_fixtures import params, tiny_models, zs  # noqa: F401  (fixtures)
 from zstl.schema import keys
 from zstl.evaluation import embedding
 from zstl.schema.modalities import MODALITIES
@@ -24,6 +24,28 @@ def test_retrieval_is_perfect_for_identical_embeddings(zs: dict) -> None:
     for level in ("sample", "category"):
         assert all(r["recall_at_1_pct"] == 100.0 and r["median_rank"] == 1.0 for r in result[level].values())
     assert result["cosine"]["text_depth"]["positive"] == pytest.approx(1.0)
+
+
+def test_embeddings_from_shared_depth_features_are_the_same_bits(
+    tiny_dataset: dict[str, Path], tiny_models: dict[str, Path]
+) -> None:
+    """The embedding phase takes the trajectory model's open-loop feature maps only where its own
+    backbone would compute the same bits, and then embeds exactly as from the images."""
+    from zstl.evaluation import pipeline, trajectory
+    from zstl.models.checkpoint import load_model
+    from zstl.schema import names
+
+    model, _ = load_model(tiny_models["embedding"], "embedding")
+    planner, _ = load_model(tiny_models["trajectory"], "trajectory")
+    data = load(tiny_dataset["split"] / "test")
+    features = trajectory.depth_feature_maps(model.depth, data, batch_size=4)
+    direct, reused = (embedding.embed(model, data, "history", 4, f) for f in (None, features))
+    assert all(np.array_equal(direct[m], reused[m]) for m in MODALITIES)
+    scored = {s: {names.MODEL: trajectory.Scored({}, None, None, None, depth_features=features)} for s in pipeline.EMBEDDING_SETS}
+    planner.depth.load_state_dict(model.depth.state_dict())
+    assert pipeline.shared_depth_features(model, planner, scored).keys() == set(pipeline.EMBEDDING_SETS)
+    planner.depth.backbone.conv1.weight.data.mul_(2.0)
+    assert pipeline.shared_depth_features(model, planner, scored) == {}
 
 
 def test_zero_shot_prompts_never_use_held_out_phrasings(tiny_dataset: dict[str, Path], params: Params) -> None:

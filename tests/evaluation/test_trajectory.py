@@ -111,6 +111,24 @@ def test_the_no_label_rows_never_read_the_mask(tiny_dataset: dict[str, Path], ti
     assert results[names.masked(names.EXPERT)]["test"] != corrupt_results[names.masked(names.EXPERT)]["test"]
 
 
+def test_plans_from_precomputed_depth_features_are_the_same_bits(
+    tiny_dataset: dict[str, Path], tiny_models: dict[str, Path]
+) -> None:
+    """The open loop plans from ``depth_feature_maps`` exactly what the model plans from the images."""
+    from zstl.models.checkpoint import load_model
+
+    model, _ = load_model(tiny_models["trajectory"], "trajectory")
+    data = load(tiny_dataset["split"] / "test")
+    features = trajectory.depth_feature_maps(model.depth, data, batch_size=3)
+    assert features.shape == (len(data[keys.SAMPLE_ID]), 512, 7, 7)
+    direct = trajectory.plan_open_loop(policy.model_policy(model), data, "history", 3)
+    reused = trajectory.plan_open_loop(policy.model_policy(model), data, "history", 3, features)
+    for a, b in zip(direct, reused):
+        assert torch.equal(a, b)
+    shifted = trajectory.plan_open_loop(policy.model_policy(model), data, "history", 3, features + 1.0)
+    assert not torch.equal(shifted.mu, direct.mu)  # the plans read the features, not the images
+
+
 def test_a_known_collision_is_detected(zs: dict, params: Params) -> None:
     """A cylinder placed on the middle of the forward expert's path: same plan, now a collision."""
     i = CATEGORIES.index("forward")

@@ -37,6 +37,23 @@ def test_depth_features_replace_the_image(depth_encoder):
         torch.testing.assert_close(depth_encoder.batch_feature_map({"depth": depth}), depth_encoder.feature_map(depth))
 
 
+def test_same_features_needs_equal_backbones_and_autocast(depth_encoder):
+    copy = DepthEncoder().eval()
+    copy.load_state_dict(depth_encoder.state_dict())
+    copy.norm.weight.data += 1.0  # after the backbone: its feature maps are unaffected
+    assert depth_encoder.same_features(copy) and copy.same_features(depth_encoder)
+    bf16 = DepthEncoder(cpu_bf16=True).eval()
+    bf16.load_state_dict(depth_encoder.state_dict())
+    assert not depth_encoder.same_features(bf16)
+    other = DepthEncoder().eval()
+    other.load_state_dict(depth_encoder.state_dict())
+    other.backbone.conv1.weight.data[0, 0, 0, 0] += 1e-6
+    assert not depth_encoder.same_features(other)
+    other.load_state_dict(depth_encoder.state_dict())
+    other.backbone.bn1.running_mean[0] += 1e-6  # a BatchNorm buffer
+    assert not depth_encoder.same_features(other)
+
+
 def test_rgb_weights_are_summed_into_one_channel(tmp_path):
     torch.manual_seed(1)
     resnet = torchvision.models.resnet18(weights=None)

@@ -7,6 +7,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from zstl.schema import keys
 
@@ -19,20 +20,25 @@ PAIRS = (("text", "depth"), ("text", "lidar"), ("text", "action"), ("depth", "li
 
 
 def embed(
-    model: torch.nn.Module, data: Mapping[str, Any], lidar_context: str, batch_size: int
+    model: torch.nn.Module, data: Mapping[str, Any], lidar_context: str, batch_size: int,
+    depth_features: Tensor | None = None,
 ) -> dict[str, np.ndarray]:
-    """Unit embeddings (N, D) of the four modalities from the embedding model."""
+    """Unit embeddings (N, D) of the four modalities from the embedding model; ``depth_features``
+    (N, 512, 7, 7), where given, are its depth backbone's feature maps of the set, already computed."""
     model.eval()
     n, parts = num_samples(data), []
     for a in range(0, n, batch_size):
         rows = np.arange(a, min(a + batch_size, n))
         batch = {
             "instruction": [str(s) for s in data[keys.INSTRUCTION][rows]],
-            "depth": to_tensor(data[keys.DEPTH][rows], torch.float32).unsqueeze(1),  # (B, 1, H, W)
             "lidar": to_tensor(data[keys.LIDAR_COLUMN[lidar_context]][rows], torch.float32),
             "actions": to_tensor(data[keys.ACTIONS][rows], torch.float32),
             "mask": to_tensor(data[keys.MASK][rows], torch.float32),
         }
+        if depth_features is None:
+            batch["depth"] = to_tensor(data[keys.DEPTH][rows], torch.float32).unsqueeze(1)  # (B, 1, H, W)
+        else:
+            batch["depth_features"] = depth_features[a : a + len(rows)]
         with torch.inference_mode():
             parts.append({m: e.double().numpy() for m, e in model(batch).items()})
     return {m: np.concatenate([p[m] for p in parts]) for m in MODALITIES}
@@ -123,13 +129,15 @@ def evaluate_embedding(
     train: Mapping[str, Any],
     seed: int,
     batch_size: int,
+    depth_features: Mapping[str, Tensor] | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Retrieval, cosine and zero-shot classification per set, and the category similarity matrices."""
+    """Retrieval, cosine and zero-shot classification per set, and the category similarity matrices.
+    ``depth_features``: set -> the embedding model's depth feature maps of it (``embed``), where already computed."""
     texts, labels = category_prompts(train, seed)
     prototypes = metrics.class_prototypes(embed_texts(model, texts, batch_size), labels, len(CATEGORIES))
     results, similarity = {}, {}
     for split, data in sets.items():
-        emb = embed(model, data, lidar_context, batch_size)
+        emb = embed(model, data, lidar_context, batch_size, (depth_features or {}).get(split))
         categories = np.asarray(data[keys.CATEGORY_ID])
         results[split] = {"n": num_samples(data), **retrieval_metrics(emb, data)}
         results[split]["zero_shot_accuracy_pct"] = zero_shot_accuracy(emb, categories, prototypes)

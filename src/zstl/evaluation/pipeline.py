@@ -49,6 +49,17 @@ def _closed_loop(model: Any, data: dict[str, Any], open_loop: Any, params: Param
     return closed_loop.evaluate_closed_loop(model, data, rows, open_loop, guards, world, params.lidar, cfg, expert, desc)
 
 
+def shared_depth_features(
+    embedding_model: torch.nn.Module, model: torch.nn.Module, scored: dict[str, dict[str, Any]]
+) -> dict[str, torch.Tensor]:
+    """The model row's open-loop depth feature maps of ``EMBEDDING_SETS``, where the embedding model's
+    backbone computes the same bits (``DepthEncoder.same_features``: the trajectory model's frozen
+    backbone is the embedding model's), so the embedding phase need not encode those images again."""
+    if not embedding_model.depth.same_features(model.depth):
+        return {}
+    return {s: scored[s][names.MODEL].depth_features for s in EMBEDDING_SETS}
+
+
 def evaluate(
     params: Params,
     sets: dict[str, dict[str, Any]],
@@ -81,7 +92,8 @@ def evaluate(
                 zero_shot[split] = _closed_loop(model, sets[split], scored[split][names.MODEL], params, False, split)
     with phases("embedding"):
         embedding_results, similarity = embedding.evaluate_embedding(
-            *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, params.seed, cfg.batch_size
+            *embedding_model, {s: sets[s] for s in EMBEDDING_SETS}, train, params.seed, cfg.batch_size,
+            shared_depth_features(embedding_model[0], model, scored),
         )
     result = {
         "meta": summary.meta(params, {k: c for k, (_, c) in models.items()}, note),

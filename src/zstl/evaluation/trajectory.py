@@ -49,14 +49,28 @@ RATES = (
 FRACTIONAL = ("within_1sigma", "within_2sigma")  # a fraction of each plan's steps, not 0/1: bootstrap intervals
 
 
-def plan_open_loop(policy: Policy, data: Mapping[str, Any], lidar_context: str, batch_size: int) -> Plan:
-    """Plans (N, T, 3), with their stop steps (N,), made at the start poses from the stored sensors."""
+def plan_open_loop(
+    policy: Policy, data: Mapping[str, Any], lidar_context: str, batch_size: int, depth_features: Tensor | None = None
+) -> Plan:
+    """Plans (N, T, 3), with their stop steps (N,), made at the start poses from the stored sensors
+    (and, where given, the depth feature maps (N, 512, 7, 7) of ``depth_feature_maps``)."""
     n = num_samples(data)
     plans = [
-        policy(stored_observation(data, np.arange(a, min(a + batch_size, n)), lidar_context))
+        policy(stored_observation(data, np.arange(a, min(a + batch_size, n)), lidar_context, depth_features))
         for a in range(0, n, batch_size)
     ]
     return Plan(*(torch.cat(part) for part in zip(*plans)))
+
+
+def depth_feature_maps(encoder: torch.nn.Module, data: Mapping[str, Any], batch_size: int) -> Tensor:
+    """(N, 512, 7, 7) the depth backbone's feature maps of the set's stored depth images, in the
+    batches ``plan_open_loop`` plans in: the bits the model's own forward computes from them."""
+    n, parts = num_samples(data), []
+    for a in range(0, n, batch_size):
+        depth = to_tensor(data[keys.DEPTH][a : a + batch_size], torch.float32).unsqueeze(1)  # (B, 1, H, W)
+        with torch.inference_mode():
+            parts.append(encoder.feature_map(depth))
+    return torch.cat(parts)
 
 
 def _extend(values: Tensor, length: int, dim: int = 1) -> Tensor:
@@ -258,6 +272,7 @@ class Scored:
     commands: Tensor  # (N, T, 3) executed
     poses: Tensor  # (N, T + 1, 3)
     example: dict[str, np.ndarray] | None = None  # a guarded row's example candidates
+    depth_features: Tensor | None = None  # a model row's depth feature maps (N, 512, 7, 7), which it planned from
 
 
 def _policies(
@@ -304,10 +319,11 @@ def evaluate_open_loop(
         policies = _policies(models, data, train)
         n = num_samples(data)
         for row, (policy, context) in progress(policies.items(), n * len(policies), f"evaluate: open loop, {split}", "plans", lines=2, size=lambda _: n):
-            plan = plan_open_loop(policy, data, context, cfg.batch_size)
+            features = depth_feature_maps(models[row][0].depth, data, cfg.batch_size) if row in models else None
+            plan = plan_open_loop(policy, data, context, cfg.batch_size, features)
             commands = executed_commands(plan)
             per_sample, poses = score(data, plan.mu, plan.log_var, commands, world, cfg)
-            scored[split][row] = Scored(per_sample, plan, commands, poses)
+            scored[split][row] = Scored(per_sample, plan, commands, poses, depth_features=features)
             masked[names.masked(row)] = score_masked(data, plan.mu, plan.log_var, world, cfg)
         scored[split].update(_guarded_rows(scored[split][names.MODEL], guards.get(split, {}), data, world, cfg))
         rows = {**{row: s.per_sample for row, s in scored[split].items()}, **masked}

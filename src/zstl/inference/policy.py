@@ -49,19 +49,24 @@ class Observation:
     instruction: list[str]
     depth: np.ndarray  # (B, H, W) in [0, 1]
     lidar: np.ndarray  # (B, 51, R) in [-1, 1]
+    depth_features: Tensor | None = None  # (B, 512, 7, 7) the depth backbone's feature maps of ``depth``, when already computed
 
 
 Policy = Callable[[Observation], Plan]  # mu, log_var float64
 
 
-def stored_observation(data: Mapping[str, Any], rows: np.ndarray, lidar_context: str) -> Observation:
-    """The dataset's own sensors at the start pose; ``lidar_context`` picks the history or future scans."""
+def stored_observation(
+    data: Mapping[str, Any], rows: np.ndarray, lidar_context: str, depth_features: Tensor | None = None
+) -> Observation:
+    """The dataset's own sensors at the start pose; ``lidar_context`` picks the history or future scans.
+    ``depth_features`` (N, 512, 7, 7), where given, are the depth backbone's feature maps of the set's rows."""
     return Observation(
         rows=rows,
         steps=np.zeros(len(rows), dtype=int),
         instruction=[str(s) for s in data[keys.INSTRUCTION][rows]],
         depth=data[keys.DEPTH][rows],
         lidar=data[keys.LIDAR_COLUMN[lidar_context]][rows],
+        depth_features=None if depth_features is None else depth_features[torch.as_tensor(rows)],
     )
 
 
@@ -86,12 +91,16 @@ def sense(scene: Scene, trail: np.ndarray, camera: CameraConfig, lidar: LidarCon
 
 
 def model_batch(obs: Observation) -> dict[str, Any]:
-    """The trajectory model's input batch of ``obs``: instructions, depth (B, 1, H, W), LiDAR (B, 51, R)."""
-    return {
+    """The trajectory model's input batch of ``obs``: instructions, depth (B, 1, H, W), LiDAR (B, 51, R),
+    and the depth feature maps where ``obs`` has them (the model then skips its backbone)."""
+    batch = {
         "instruction": obs.instruction,
         "depth": to_tensor(obs.depth, torch.float32).unsqueeze(1),
         "lidar": to_tensor(obs.lidar, torch.float32),
     }
+    if obs.depth_features is not None:
+        batch["depth_features"] = obs.depth_features
+    return batch
 
 
 def model_policy(model: torch.nn.Module) -> Policy:

@@ -133,6 +133,17 @@ class DepthEncoder(nn.Module):
             if isinstance(conv, nn.Conv2d):
                 conv.weight = nn.Parameter(conv.weight.detach().to(torch.bfloat16), requires_grad=False)
 
+    def same_features(self, other: "DepthEncoder") -> bool:
+        """Whether ``other.feature_map`` gives this encoder's feature maps bit for bit: the same
+        backbone weights and buffers, and the same autocast (a trajectory model whose frozen
+        backbone came from the embedding model shares it)."""
+        mine, theirs = self.backbone.state_dict(), other.backbone.state_dict()
+        return (
+            self.cpu_bf16 == other.cpu_bf16
+            and mine.keys() == theirs.keys()
+            and all(a.dtype == theirs[k].dtype and torch.equal(a, theirs[k]) for k, a in mine.items())
+        )
+
     def batch_feature_map(self, batch: Mapping[str, Any]) -> Tensor:
         if "depth_features" in batch:
             return batch["depth_features"]
