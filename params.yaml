@@ -93,7 +93,7 @@ trajectory:
   batch_size: 16
   lr: 0.0005                 # paper: 1e-4; 40 epochs at 1e-4 underfit (see README, the ablation)
   weight_decay: 0.00001
-  epochs: 16                 # paper: 50 (CPU budget; see README, Scale)
+  epochs: 20                 # paper: 50 (CPU budget; see README, Scale)
   warmup_epochs: 2
   grad_clip: 1.0
   early_stopping_patience:

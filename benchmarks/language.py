@@ -64,8 +64,8 @@ ROWS: dict[str, dict[str, str]] = {
         "trajectory.stop_progress": "false", "world.uniform_values": "true",
     },
     # on the committed params: each text token state but [CLS] dropped with probability 0.2 in training
-    "lang-token-dropout": {"trajectory.token_dropout": "0.2"},
-    "lang-token-dropout-seed1": {"trajectory.token_dropout": "0.2", "trajectory.seed": "1"},
+    "lang-token-dropout": {"trajectory.token_dropout": "0.2", "trajectory.epochs": "16"},
+    "lang-token-dropout-seed1": {"trajectory.token_dropout": "0.2", "trajectory.seed": "1", "trajectory.epochs": "16"},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")

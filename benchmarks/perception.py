@@ -50,16 +50,16 @@ ROWS: dict[str, dict[str, str]] = {
 MIXTURE_REFERENCE = "cpu-fp32"
 MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # two candidate plans, trained winner-takes-all: one can keep each side go_around passes on
-    "modes-2": {"trajectory.modes": "2"},
+    "modes-2": {"trajectory.modes": "2", "trajectory.epochs": "16"},
     # relaxed winner-takes-all: a tenth of each sample's trajectory terms go to the losing candidate,
     # so a candidate the scores pick for a task it did not win still plans it
-    "modes-2-spread": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2"},
-    "modes-2-spread-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "trajectory.seed": "1"},
+    "modes-2-spread": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "trajectory.epochs": "16"},
+    "modes-2-spread-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "trajectory.seed": "1", "trajectory.epochs": "16"},
     # the relaxed mixture with the stop head's BCE weighed 3x: the distance tasks miss by one or two stop steps
-    "modes-2-spread-stop3": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0"},
-    "modes-2-spread-stop3-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.seed": "1"},
+    "modes-2-spread-stop3": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "16"},
+    "modes-2-spread-stop3-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.seed": "1", "trajectory.epochs": "16"},
     # the committed config with the stop BCE weighed 5x
-    "modes-2-spread-stop5": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "5.0"},
+    "modes-2-spread-stop5": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "5.0", "trajectory.epochs": "16"},
     # has the committed config converged? 20 trajectory epochs instead of 16
     "modes-2-spread-stop3-epochs20": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20"},
     "modes-2-spread-stop3-epochs20-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20", "trajectory.seed": "1"},

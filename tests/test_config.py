@@ -13,8 +13,8 @@ def test_committed_params_load_with_the_paper_values_and_the_measured_departures
     p = load_params(REPO / "params.yaml")
     assert (p.w_t, p.w_coll, p.w_c, p.tau) == (1.0, 2.1, 0.1, 0.07)
     assert (p.embedding.batch_size, p.embedding.lr, p.embedding.dim) == (32, 1e-3, 512)
-    # the CPU budget's departures (README, Scale): 4,000 samples, 2 + 16 epochs, one warm-up epoch of two
-    assert (p.world.num_samples, p.embedding.epochs, p.embedding.warmup_epochs, p.trajectory.epochs) == (4000, 2, 1, 16)
+    # the CPU budget's departures (README, Scale): 4,000 samples, 2 + 20 epochs, one warm-up epoch of two
+    assert (p.world.num_samples, p.embedding.epochs, p.embedding.warmup_epochs, p.trajectory.epochs) == (4000, 2, 1, 20)
     assert (p.trajectory.batch_size, p.trajectory.dim, p.trajectory.layers, p.trajectory.heads) == (16, 256, 2, 8)
     # departures from the paper, each a row of the README's ablation
     assert (p.trajectory.lr, p.trajectory.warmup_epochs, p.trajectory.grad_clip) == (5e-4, 2, 1.0)

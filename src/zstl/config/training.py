@@ -132,7 +132,7 @@ class TrajectoryConfig(OptimConfig):
             winner takes all.
     """
 
-    epochs: Upto(100_000) = 16
+    epochs: Upto(100_000) = 20
     batch_size: Upto(4_096) = 16
     lr: Positive = 5e-4
     weight_decay: NonNegative = 1e-5
