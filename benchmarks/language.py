@@ -2,7 +2,7 @@
 
     python benchmarks/language.py run [ROW ...]    # queue the rows and run them one at a time
     python benchmarks/language.py table            # print the Markdown table of what ran
-    python benchmarks/language.py grammar-table    # the rows on the committed config, against its run
+    python benchmarks/language.py grammar-table    # the rows on the 16-epoch config, against its run
 
 Each row is the committed ``params.yaml`` with the text pathway's params of ``ROWS`` set,
 queued as ``dvc exp run --queue -n <row> -S ...`` and run by ``dvc queue start`` in a
