@@ -63,9 +63,6 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # has the committed config converged? 20 trajectory epochs instead of 16
     "modes-2-spread-stop3-epochs20": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20"},
     "modes-2-spread-stop3-epochs20-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20", "trajectory.seed": "1"},
-    # the committed config (20 epochs) at batch 32, the learning rate scaled by sqrt(2): half the
-    # optimizer steps, each on twice the samples, which a CPU computes faster per sample
-    "batch32": {"trajectory.batch_size": "32", "trajectory.lr": "0.0007"},
 }
 
 
