@@ -63,6 +63,8 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # has the committed config converged? 20 trajectory epochs instead of 16
     "modes-2-spread-stop3-epochs20": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20"},
     "modes-2-spread-stop3-epochs20-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20", "trajectory.seed": "1"},
+    # has the committed config (20 epochs) converged? 24 trajectory epochs
+    "epochs24": {"trajectory.epochs": "24"},
 }
 
 
