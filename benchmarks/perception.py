@@ -65,6 +65,7 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     "modes-2-spread-stop3-epochs20-seed1": {"trajectory.modes": "2", "trajectory.mode_spread": "0.2", "w_stop": "3.0", "trajectory.epochs": "20", "trajectory.seed": "1"},
     # has the committed config (20 epochs) converged? 24 trajectory epochs
     "epochs24": {"trajectory.epochs": "24"},
+    "epochs24-seed1": {"trajectory.epochs": "24", "trajectory.seed": "1"},
 }
 
 
