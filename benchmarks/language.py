@@ -66,6 +66,9 @@ ROWS: dict[str, dict[str, str]] = {
     # on the committed params: each text token state but [CLS] dropped with probability 0.2 in training
     "lang-token-dropout": {"trajectory.token_dropout": "0.2", "trajectory.epochs": "16"},
     "lang-token-dropout-seed1": {"trajectory.token_dropout": "0.2", "trajectory.seed": "1", "trajectory.epochs": "16"},
+    # on the committed params (20 epochs): the instruction tokens made from the mean-pooled token states alone
+    "lang-sentence-pathway": {"trajectory.text_pathway": "sentence"},
+    "lang-sentence-pathway-seed1": {"trajectory.text_pathway": "sentence", "trajectory.seed": "1"},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")

@@ -24,7 +24,7 @@ from zstl.config import TextConfig
 from zstl.data.reader import load
 from zstl.models.text import build_text_encoder
 
-SETS = {"train": "data/split/train", "val": "data/split/val", "zs_instructions": "data/generated/zs_instructions"}
+SETS = {"train": "data/split/train", "val": "data/split/val", "zs_val": "data/generated/zs_val", "zs_instructions": "data/generated/zs_instructions"}
 
 
 def features(texts: list[str], pooling: str, model: str) -> np.ndarray:

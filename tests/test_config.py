@@ -108,6 +108,9 @@ def test_a_missing_section_or_key_is_an_error_naming_it(params_dict, path):
         ("trajectory", {"grad_clip": 0}, "trajectory.grad_clip must be > 0, got 0"),
         ("world", {"zs_layout_family": "maze"}, "world.zs_layout_family must be one of ['open_room',"),
         ("vision", {"weights": 3}, "vision.weights must be a string, got 3"),
+        ("trajectory", {"text_pathway": "words"}, "trajectory.text_pathway must be one of ['cls', 'adapter', 'sentence']"),
+        ("trajectory", {"text_pathway": "cls", "text_tokens": 4}, "trajectory.text_tokens must be 1 with text_pathway 'cls', got 4"),
+        ("trajectory", {"text_pathway": "sentence", "sentence_token": True}, "trajectory.sentence_token repeats text_pathway 'sentence'"),
     ],
 )
 def test_declared_bounds_and_choices_name_the_key(params_dict, section, patch, message):

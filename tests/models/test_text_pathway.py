@@ -47,6 +47,7 @@ def _batch(instructions: list[str]) -> dict:
         ({"text_pathway": "adapter", "text_tokens": 4}, 4),
         ({"text_pathway": "adapter", "text_tokens": 4, "numeral_tokens": 2}, 6),
         ({"text_pathway": "adapter", "text_tokens": 4, "numeral_tokens": 2, "sentence_token": True}, 7),
+        ({"text_pathway": "sentence", "text_tokens": 4, "numeral_tokens": 2}, 6),
         ({"text_pathway": "cls", "text_tokens": 1}, 1),
         ({"text_pathway": "cls", "text_tokens": 1, "numeral_tokens": 1, "sentence_token": True}, 3),
     ],
@@ -73,6 +74,28 @@ def test_the_plan_backpropagates_into_the_numeral_and_sentence_tokens():
         **{f"sentence.{name}": p for name, p in model.sentence.named_parameters()},
     }
     for name, p in reached.items():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_the_sentence_pathway_reads_the_mean_token_state_alone():
+    """Its tokens are a function of the mean of the valid token states: the same mean gives the
+    same tokens whatever the tokens' order or padding, and every parameter gets a gradient."""
+    torch.manual_seed(0)
+    model = build_trajectory_model(_params(text_pathway="sentence", text_tokens=3, text_noise=0.0)).eval()
+    adapter = model.text_adapter
+    states, mask = model.text.token_states(INSTRUCTIONS)
+    reordered = states.flip(1).clone()
+    padded = torch.cat([states, torch.zeros_like(states[:, :2])], dim=1)
+    padded_mask = torch.cat([mask, torch.zeros_like(mask[:, :2])], dim=1)
+    with torch.no_grad():
+        tokens = adapter(states, mask)
+        torch.testing.assert_close(adapter(padded, padded_mask), tokens)
+        torch.testing.assert_close(adapter(reordered, mask.flip(1)), tokens)
+        assert (tokens[0] - tokens[1]).abs().max() > 1e-3  # another instruction, other tokens
+    assert tokens.shape == (B, 3, DIM)
+    model.train()
+    model(_batch(INSTRUCTIONS))["mu"].square().mean().backward()
+    for name, p in adapter.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
 
 

@@ -87,8 +87,11 @@ class TrajectoryConfig(OptimConfig):
         collision_margin / collision_epsilon: soft collision loss shape, m.
         contrastive_pairs: InfoNCE pairs of the contrastive regulariser.
         text_pathway: ``cls`` (the paper: one token, the frozen backbone's [CLS]
-            state) or ``adapter`` (``text_tokens`` tokens pooled by a trainable
-            adapter of ``text_layers`` layers over the backbone's token states).
+            state), ``adapter`` (``text_tokens`` tokens pooled by a trainable
+            adapter of ``text_layers`` layers over the backbone's token states) or
+            ``sentence`` (``text_tokens`` tokens made by an MLP from the mean-pooled token
+            states alone, the sentence embedding all-MiniLM-L6-v2 is trained for:
+            ``models.trajectory.SentenceAdapter``).
         film: the instruction modulates the decoder queries after every layer.
         numeral_tokens: context tokens of the quantities a general numeral reader finds in
             the instruction (``models/numerals.py``: value times a learned vector, xVal); 0: none.
@@ -149,7 +152,7 @@ class TrajectoryConfig(OptimConfig):
     collision_margin: NonNegative = 0.05
     collision_epsilon: Positive = 0.05
     contrastive_pairs: PairWeights = field(default_factory=lambda: {"text-action": 1.0})
-    text_pathway: Literal["cls", "adapter"] = "adapter"
+    text_pathway: Literal["cls", "adapter", "sentence"] = "adapter"
     text_tokens: Count = 4
     text_layers: NonNegativeInt = 1
     film: bool = True
@@ -177,7 +180,11 @@ class TrajectoryConfig(OptimConfig):
             "trajectory.stop_progress, stop_length and stop_count are exclusive",
         )
         require(
-            self.text_pathway == "adapter" or self.text_tokens == 1,
+            self.text_pathway != "cls" or self.text_tokens == 1,
             f"trajectory.text_tokens must be 1 with text_pathway 'cls', got {self.text_tokens}",
+        )
+        require(
+            self.text_pathway != "sentence" or not self.sentence_token,
+            "trajectory.sentence_token repeats text_pathway 'sentence': set it false",
         )
         require(self.dim % self.heads == 0, f"trajectory.dim ({self.dim}) must be divisible by trajectory.heads ({self.heads})")

@@ -5,7 +5,9 @@ The context is 49 depth tokens (ResNet-18 map + row/column position embeddings),
 tokens, each plus a learned modality embedding, all at width ``dim``. The paper's
 instruction token is one, the frozen backbone's [CLS] state (``text_pathway: cls``,
 the 101-token context); ``text_pathway: adapter`` makes it ``text_tokens`` tokens,
-attention-pooled by a trainable ``TextAdapter`` from the backbone's token states. Two more
+attention-pooled by a trainable ``TextAdapter`` from the backbone's token states, and
+``text_pathway: sentence`` makes them with a ``SentenceAdapter`` from the mean of those states
+alone (the sentence embedding, whose neighbourhoods put unseen words near their synonyms). Two more
 kinds of instruction token can follow: the mean-pooled token states (``sentence_token``, the
 sentence embedding as HULC conditions on it) and one token per quantity the numeral reader
 finds in the text (``numeral_tokens``, ``models/numerals.py``). In training, Gaussian noise of
@@ -268,6 +270,27 @@ class TextAdapter(nn.Module):
         return self.norm(pooled + queries)  # (B, K, d)
 
 
+class SentenceAdapter(nn.Module):
+    """Trainable pathway from the instruction's mean-pooled token states to ``num_tokens`` context tokens.
+
+    The mean of the backbone's token states is the sentence embedding all-MiniLM-L6-v2 is
+    trained for, whose neighbourhoods hold paraphrases; the adapter reads nothing else, so
+    it cannot key on one word's state as the ``TextAdapter``'s attention can. An MLP:
+    (B, L, H), mask (B, L) -> mean (B, H) -> (B, d) -> GELU -> (B, num_tokens, d), LayerNorm.
+    """
+
+    def __init__(self, in_dim: int, dim: int, *, num_tokens: int, dropout: float) -> None:
+        super().__init__()
+        self.inp = Projection(in_dim, dim, dropout)
+        self.out = nn.Linear(dim, num_tokens * dim)
+        self.norm = nn.LayerNorm(dim)
+        self.num_tokens = num_tokens
+
+    def forward(self, states: Tensor, mask: Tensor) -> Tensor:
+        hidden = F.gelu(self.inp(pool(states, mask, "mean")))  # (B, d)
+        return self.norm(self.out(hidden).view(len(states), self.num_tokens, -1))  # (B, K, d)
+
+
 class LSTMDecoder(nn.Module):
     """Autoregressive LSTM: (B, N, d) -> mu, log_var (B, T, 3).
 
@@ -351,7 +374,7 @@ class TrajectoryModel(nn.Module):
         action: ActionEncoder | None = None,
         contrastive_modalities: tuple[str, ...] = (),
         dropout: float = 0.1,
-        text_adapter: TextAdapter | None = None,
+        text_adapter: TextAdapter | SentenceAdapter | None = None,
         sentence: Projection | None = None,
         numerals: NumeralTokens | None = None,
         text_noise: float = 0.0,
@@ -477,10 +500,12 @@ def build_trajectory_model(params: Params, *, text: TextEncoder | None = None) -
     )
 
 
-def build_text_adapter(cfg: TrajectoryConfig, in_dim: int) -> TextAdapter | None:
-    """The adapter of ``trajectory.text_pathway: adapter``; None for the paper's [CLS] token."""
-    if cfg.text_pathway != "adapter":
+def build_text_adapter(cfg: TrajectoryConfig, in_dim: int) -> TextAdapter | SentenceAdapter | None:
+    """The adapter of ``trajectory.text_pathway`` (``adapter`` or ``sentence``); None for the paper's [CLS] token."""
+    if cfg.text_pathway == "cls":
         return None
+    if cfg.text_pathway == "sentence":
+        return SentenceAdapter(in_dim, cfg.dim, num_tokens=cfg.text_tokens, dropout=cfg.dropout)
     return TextAdapter(
         in_dim, cfg.dim, heads=cfg.heads, layers=cfg.text_layers, num_tokens=cfg.text_tokens, dropout=cfg.dropout
     )
