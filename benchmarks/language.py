@@ -3,6 +3,7 @@
     python benchmarks/language.py run [ROW ...]    # queue the rows and run them one at a time
     python benchmarks/language.py table            # print the Markdown table of what ran
     python benchmarks/language.py grammar-table    # the rows on the 16-epoch config, against its run
+    python benchmarks/language.py pathway-table    # the sentence pathway, against the committed config's seeds
 
 Each row is the committed ``params.yaml`` with the text pathway's params of ``ROWS`` set,
 queued as ``dvc exp run --queue -n <row> -S ...`` and run by ``dvc queue start`` in a
@@ -139,13 +140,23 @@ GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar",
     "lang-token-dropout-seed1",
 )
 WORD_CATEGORIES = ("forward", "backward", "turn_around", "forward_then_turn")
-GRAMMAR_HEADER = (
-    "row", f"{SELECTION} pose %", f"{SELECTION} vs {GRAMMAR_REFERENCE}, pts [95%]", "McNemar p",
-    "val pose %", f"val vs {GRAMMAR_REFERENCE}, pts [95%]", "McNemar p", "val collision-free %",
-    "zs_instructions pose %", f"zs_instructions vs {GRAMMAR_REFERENCE}, pts [95%]",
-    *(f"zs_instructions {c} %" for c in WORD_CATEGORIES), "zs_values pose %", "test pose %",
-    "train-trajectory min",
-)  # fmt: skip
+# The sentence pathway's two trainings, each against the committed config's training of its own seed
+# (the same data, initialisation and batch order but for the text pathway).
+PATHWAY_PAIRS = {
+    "modes-2-spread-stop3-epochs20": None, "modes-2-spread-stop3-epochs20-seed1": None,
+    "lang-sentence-pathway": "modes-2-spread-stop3-epochs20",
+    "lang-sentence-pathway-seed1": "modes-2-spread-stop3-epochs20-seed1",
+}  # fmt: skip
+
+
+def _paired_header(reference: str) -> tuple[str, ...]:
+    return (
+        "row", f"{SELECTION} pose %", f"{SELECTION} vs {reference}, pts [95%]", "McNemar p",
+        "val pose %", f"val vs {reference}, pts [95%]", "McNemar p", "val collision-free %",
+        "zs_instructions pose %", f"zs_instructions vs {reference}, pts [95%]",
+        *(f"zs_instructions {c} %" for c in WORD_CATEGORIES), "zs_values pose %", "test pose %",
+        "train-trajectory min",
+    )  # fmt: skip
 
 
 def _category_rate(summary: dict[str, Any], split: str, category: str) -> str:
@@ -153,15 +164,18 @@ def _category_rate(summary: dict[str, Any], split: str, category: str) -> str:
     return f"{value:.1f}"
 
 
-def grammar_table() -> str:
+def paired_table(pairs: dict[str, str | None], reference: str) -> str:
+    """Each row of ``pairs`` (row -> the run it is paired with on the same samples, None for none)
+    that ran, with its differences from that run; ``reference`` names the runs in the header."""
     done = _succeeded()
-    reference = {split: _outcomes(GRAMMAR_REFERENCE, split) for split in (SELECTION, "val", "zs_instructions")}
+    splits = (SELECTION, "val", "zs_instructions")
     lines = []
-    for name in GRAMMAR_ROWS:
+    for name, against in pairs.items():
         summary = _summary(name) if name in done else None
         if not summary:
             continue
-        paired = {split: paired_cells(_outcomes(name, split), reference[split]) for split in reference}
+        base = {split: _outcomes(against, split) if against in done else None for split in splits}
+        paired = {split: paired_cells(_outcomes(name, split), base[split]) for split in splits}
         minutes = _minutes(name, "train-trajectory", "trajectory/seconds")
         cells = [
             name,
@@ -178,12 +192,24 @@ def grammar_table() -> str:
             "-" if minutes is None else f"{minutes:.1f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(["| " + " | ".join(GRAMMAR_HEADER) + " |", "|" + "---|" * len(GRAMMAR_HEADER), *lines])
+    header = _paired_header(reference)
+    return "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *lines])
+
+
+def grammar_table() -> str:
+    return paired_table({name: GRAMMAR_REFERENCE for name in GRAMMAR_ROWS}, GRAMMAR_REFERENCE)
+
+
+def pathway_table() -> str:
+    return paired_table(PATHWAY_PAIRS, "the committed config, same seed")
 
 
 def main(argv: list[str]) -> None:
     if argv[:1] == ["grammar-table"]:
         print(grammar_table())
+        return
+    if argv[:1] == ["pathway-table"]:
+        print(pathway_table())
         return
     rows_main(argv, "language.py", ROWS, table)
 
