@@ -3,7 +3,7 @@
     python benchmarks/language.py run [ROW ...]    # queue the rows and run them one at a time
     python benchmarks/language.py table            # print the Markdown table of what ran
     python benchmarks/language.py grammar-table    # the rows on the 16-epoch config, against its run
-    python benchmarks/language.py pathway-table    # the sentence pathway, against the committed config's seeds
+    python benchmarks/language.py pathway-table    # the sentence pathway and token, against the committed config's seeds
 
 Each row is the committed ``params.yaml`` with the text pathway's params of ``ROWS`` set,
 queued as ``dvc exp run --queue -n <row> -S ...`` and run by ``dvc queue start`` in a
@@ -70,6 +70,9 @@ ROWS: dict[str, dict[str, str]] = {
     # on the committed params (20 epochs): the instruction tokens made from the mean-pooled token states alone
     "lang-sentence-pathway": {"trajectory.text_pathway": "sentence"},
     "lang-sentence-pathway-seed1": {"trajectory.text_pathway": "sentence", "trajectory.seed": "1"},
+    # on the committed params (20 epochs): the mean-pooled token states as one more token beside the adapter's
+    "lang-sentence-token": {"trajectory.sentence_token": "true"},
+    "lang-sentence-token-seed1": {"trajectory.sentence_token": "true", "trajectory.seed": "1"},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
@@ -140,12 +143,14 @@ GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar",
     "lang-token-dropout-seed1",
 )
 WORD_CATEGORIES = ("forward", "backward", "turn_around", "forward_then_turn")
-# The sentence pathway's two trainings, each against the committed config's training of its own seed
+# The sentence pathway's and the sentence token's trainings, each against the committed config's training of its own seed
 # (the same data, initialisation and batch order but for the text pathway).
 PATHWAY_PAIRS = {
     "modes-2-spread-stop3-epochs20": None, "modes-2-spread-stop3-epochs20-seed1": None,
     "lang-sentence-pathway": "modes-2-spread-stop3-epochs20",
     "lang-sentence-pathway-seed1": "modes-2-spread-stop3-epochs20-seed1",
+    "lang-sentence-token": "modes-2-spread-stop3-epochs20",
+    "lang-sentence-token-seed1": "modes-2-spread-stop3-epochs20-seed1",
 }  # fmt: skip
 
 
