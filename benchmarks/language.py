@@ -3,7 +3,7 @@
     python benchmarks/language.py run [ROW ...]    # queue the rows and run them one at a time
     python benchmarks/language.py table            # print the Markdown table of what ran
     python benchmarks/language.py grammar-table    # the rows on the 16-epoch config, against its run
-    python benchmarks/language.py pathway-table    # the sentence pathway and token, against the committed config's seeds
+    python benchmarks/language.py pathway-table    # the sentence pathway and token and more text noise, against the committed seeds
 
 Each row is the committed ``params.yaml`` with the text pathway's params of ``ROWS`` set,
 queued as ``dvc exp run --queue -n <row> -S ...`` and run by ``dvc queue start`` in a
@@ -73,6 +73,8 @@ ROWS: dict[str, dict[str, str]] = {
     # on the committed params (20 epochs): the mean-pooled token states as one more token beside the adapter's
     "lang-sentence-token": {"trajectory.sentence_token": "true"},
     "lang-sentence-token-seed1": {"trajectory.sentence_token": "true", "trajectory.seed": "1"},
+    # on the committed params (20 epochs): twice the text noise
+    "lang-noise-0.6": {"trajectory.text_noise": "0.6"},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
@@ -143,7 +145,7 @@ GRAMMAR_ROWS = (GRAMMAR_REFERENCE, "modes-2-spread-stop3-seed1", "lang-grammar",
     "lang-token-dropout-seed1",
 )
 WORD_CATEGORIES = ("forward", "backward", "turn_around", "forward_then_turn")
-# The sentence pathway's and the sentence token's trainings, each against the committed config's training of its own seed
+# The sentence pathway's, the sentence token's and the doubled text noise's trainings, each against the committed config's training of its own seed
 # (the same data, initialisation and batch order but for the text pathway).
 PATHWAY_PAIRS = {
     "modes-2-spread-stop3-epochs20": None, "modes-2-spread-stop3-epochs20-seed1": None,
@@ -151,6 +153,7 @@ PATHWAY_PAIRS = {
     "lang-sentence-pathway-seed1": "modes-2-spread-stop3-epochs20-seed1",
     "lang-sentence-token": "modes-2-spread-stop3-epochs20",
     "lang-sentence-token-seed1": "modes-2-spread-stop3-epochs20-seed1",
+    "lang-noise-0.6": "modes-2-spread-stop3-epochs20",
 }  # fmt: skip
 
 

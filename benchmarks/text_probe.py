@@ -4,8 +4,8 @@
 
 Fits a logistic regression from the frozen backbone's pooled instruction features
 ([CLS] and mean pooling) of the training split to the category, and to the task
-(category and parameters), and prints its accuracy on train, val and
-``zs_instructions`` (held-out phrasings). Reads ``data/split`` and ``data/generated``
+(category and parameters), and prints its accuracy on train, val, ``zs_val`` and
+``zs_instructions`` (held-out phrasings), the category's also per category on the last two. Reads ``data/split`` and ``data/generated``
 of ``dvc repro``. A probe that generalises where the planner does not says the
 meaning is in the backbone and the planner's text pathway does not use it.
 """
@@ -24,7 +24,11 @@ from zstl.config import TextConfig
 from zstl.data.reader import load
 from zstl.models.text import build_text_encoder
 
-SETS = {"train": "data/split/train", "val": "data/split/val", "zs_val": "data/generated/zs_val", "zs_instructions": "data/generated/zs_instructions"}
+SETS = {
+    "train": "data/split/train", "val": "data/split/val",
+    "zs_val": "data/generated/zs_val", "zs_instructions": "data/generated/zs_instructions",
+}  # fmt: skip
+HELD_OUT = ("zs_val", "zs_instructions")  # held-out phrasings: the category probe's accuracy per category
 
 
 def features(texts: list[str], pooling: str, model: str) -> np.ndarray:
@@ -47,8 +51,13 @@ def main() -> None:
                 for s, d in data.items()
             }
             probe = LogisticRegression(max_iter=2000, C=10.0).fit(x["train"], y["train"])
-            accuracy = {s: f"{100 * np.mean(probe.predict(x[s]) == y[s]):.1f}%" for s in SETS}
+            predicted = {s: probe.predict(x[s]) for s in SETS}
+            accuracy = {s: f"{100 * np.mean(predicted[s] == y[s]):.1f}%" for s in SETS}
             print(f"{pooling:4s} pooling, {target:8s}: " + ", ".join(f"{s} {a}" for s, a in accuracy.items()))
+            if target == "category":
+                for s in HELD_OUT:
+                    per = {c: 100 * np.mean(predicted[s][y[s] == c] == c) for c in sorted(set(y[s]))}
+                    print(f"    {s}: " + ", ".join(f"{c} {a:.0f}%" for c, a in per.items()))
 
 
 if __name__ == "__main__":
