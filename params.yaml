@@ -107,7 +107,7 @@ trajectory:
   collision_margin: 0.05     # m added to the robot radius by the soft collision loss
   collision_epsilon: 0.05    # m, softness of the collision hinge
   contrastive_pairs: {text-action: 1.0}
-  text_pathway: adapter      # cls (the paper's one [CLS] token) | adapter (trainable, over the token states)
+  text_pathway: adapter      # cls (the paper's one [CLS] token) | adapter (trainable, over the token states) | sentence (an MLP of their mean alone)
   text_tokens: 4             # instruction tokens in the context (adapter only)
   text_layers: 1             # adapter Transformer layers
   film: true                 # the instruction modulates the decoder queries after every layer
