@@ -75,6 +75,7 @@ ROWS: dict[str, dict[str, str]] = {
     "lang-sentence-token-seed1": {"trajectory.sentence_token": "true", "trajectory.seed": "1"},
     # on the committed params (20 epochs): twice the text noise
     "lang-noise-0.6": {"trajectory.text_noise": "0.6"},
+    "lang-noise-0.6-seed1": {"trajectory.text_noise": "0.6", "trajectory.seed": "1"},
 }  # fmt: skip
 for row in ROWS.values():  # the rows before the progress stop head had none
     row.setdefault("trajectory.stop_progress", "false")
@@ -154,6 +155,7 @@ PATHWAY_PAIRS = {
     "lang-sentence-token": "modes-2-spread-stop3-epochs20",
     "lang-sentence-token-seed1": "modes-2-spread-stop3-epochs20-seed1",
     "lang-noise-0.6": "modes-2-spread-stop3-epochs20",
+    "lang-noise-0.6-seed1": "modes-2-spread-stop3-epochs20-seed1",
 }  # fmt: skip
 
 
