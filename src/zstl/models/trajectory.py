@@ -7,7 +7,7 @@ instruction token is one, the frozen backbone's [CLS] state (``text_pathway: cls
 the 101-token context); ``text_pathway: adapter`` makes it ``text_tokens`` tokens,
 attention-pooled by a trainable ``TextAdapter`` from the backbone's token states, and
 ``text_pathway: sentence`` makes them with a ``SentenceAdapter`` from the mean of those states
-alone (the sentence embedding, whose neighbourhoods put unseen words near their synonyms). Two more
+alone (the sentence embedding; measured and not kept, see the README). Two more
 kinds of instruction token can follow: the mean-pooled token states (``sentence_token``, the
 sentence embedding as HULC conditions on it) and one token per quantity the numeral reader
 finds in the text (``numeral_tokens``, ``models/numerals.py``). In training, Gaussian noise of
@@ -274,8 +274,8 @@ class SentenceAdapter(nn.Module):
     """Trainable pathway from the instruction's mean-pooled token states to ``num_tokens`` context tokens.
 
     The mean of the backbone's token states is the sentence embedding all-MiniLM-L6-v2 is
-    trained for, whose neighbourhoods hold paraphrases; the adapter reads nothing else, so
-    it cannot key on one word's state as the ``TextAdapter``'s attention can. An MLP:
+    trained for; the adapter reads nothing else, so it cannot key on one word's state as
+    the ``TextAdapter``'s attention can. An MLP:
     (B, L, H), mask (B, L) -> mean (B, H) -> (B, d) -> GELU -> (B, num_tokens, d), LayerNorm.
     """
 
