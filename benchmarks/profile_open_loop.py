@@ -25,6 +25,7 @@ from zstl.data.reader import load
 from zstl.evaluation import trajectory
 from zstl.evaluation.loading import TRAIN_COLUMNS
 from zstl.evaluation.pipeline import _guards
+from zstl.inference.policy import num_samples, subset
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys, names
 
@@ -36,11 +37,6 @@ PHASES = {
     "scoring (no-label protocol)": ("evaluation/trajectory.py", "score"),
     "scoring (masked protocol)": ("evaluation/trajectory.py", "score_masked"),
 }
-
-
-def _first(data: dict, n: int) -> dict:
-    count = len(data[keys.CATEGORY])
-    return {k: (v[:n] if hasattr(v, "__len__") and len(v) == count else v) for k, v in data.items()}
 
 
 def _cumulative(stats: pstats.Stats, suffix: str, function: str) -> float:
@@ -57,7 +53,8 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=0, help="also print the top functions by own time")
     args = parser.parse_args()
     params = load_params("params.yaml")
-    data = _first(load(Path("data/split") / args.split), args.samples)
+    data = load(Path("data/split") / args.split)
+    data = subset(data, range(min(args.samples, num_samples(data))))
     train = load("data/split/train", columns=list(TRAIN_COLUMNS))
     model, model_params = load_model(args.checkpoint, "trajectory")
     models = {names.MODEL: (model, model_params.lidar.context)}
