@@ -122,6 +122,7 @@ trajectory:
   stop_length: false         # the stop head adds one length per plan, in steps, minus each step's index (models/stop.py)
   stop_count: false          # each step reads the task's length in steps; its logit is that length minus the step's index (models/stop.py)
   mid_task: 0.5              # probability per epoch of showing a perception sample from part-way along its expert path (training/mid_task.py)
+  mid_task_categories: perception  # perception | all: which samples get mid-task views (all: the drives and turns too)
   modes: 2                   # candidate plans; > 1: a mixture head trained winner-takes-all, executing its best-scoring candidate
   mode_spread: 0.2            # modes > 1: share of the trajectory terms spread over every candidate (relaxed winner-takes-all); 0: the winner takes all
 

@@ -1,6 +1,7 @@
-"""Closed loop on val's perception tasks: for choosing a closed-loop change on val.
+"""Closed loop on val's perception tasks (or its word-determined ones): for choosing a closed-loop change on val.
 
     python benchmarks/closed_loop_val.py NAME [NAME ...]
+    python benchmarks/closed_loop_val.py --word NAME [NAME ...]    # the word-determined categories
 
 evaluate runs closed loop on test and the zero-shot sets, which are reported and never
 chosen on. This runs the same closed loop (``evaluation.closed_loop`` with evaluate's
@@ -9,7 +10,9 @@ of the perception categories, for the planners each ``dvc exp run`` registered (
 experiment's name, ``models:/zstl-planner@<its alias>``, ``registry.alias_for``; ``candidate``:
 the workspace's), with the workspace's ``data/split/val``. It prints, per planner and
 perception category, closed-loop pose / intent success and mean FPE beside open loop on the
-same samples, and each planner's paired closed-loop difference from the first.
+same samples, and each planner's paired closed-loop difference from the first. With ``--word``
+it runs on val's word-determined samples instead (drives, turns, stop), whose cells give
+collision-free % in place of intent success (which only the perception tasks have).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from zstl.inference.registry import ALIAS, alias_for
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys, names
 from zstl.sim.execution import executed_commands
-from zstl.sim.instructions import PERCEPTION_CATEGORIES
+from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
 
 MODEL = "zstl-planner"
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
@@ -67,17 +70,24 @@ def _outcomes(alias: str, data: dict, where: Path) -> tuple[dict, dict, np.ndarr
     return aggregate(open_loop, categories), aggregate(closed, categories), closed["pose_success"]
 
 
-def _cell(row: dict) -> str:
-    return f"{row['pose_success_pct']:.1f} / {row['intent_success_pct']:.1f} / {row['fpe_cm']:.1f}"
+WORD_CATEGORIES = tuple(c for c in CATEGORIES if c not in PERCEPTION_CATEGORIES)
 
 
-def main(aliases: list[str]) -> None:
+def _cell(row: dict, middle: str) -> str:
+    return f"{row['pose_success_pct']:.1f} / {row[middle]:.1f} / {row['fpe_cm']:.1f}"
+
+
+def main(argv: list[str]) -> None:
+    word = argv[:1] == ["--word"]
+    aliases = argv[1:] if word else argv
     if not aliases:
-        sys.exit("usage: python benchmarks/closed_loop_val.py NAME [NAME ...]")
+        sys.exit("usage: python benchmarks/closed_loop_val.py [--word] NAME [NAME ...]")
     torch.set_num_threads(int(os.environ.get("ZSTL_THREADS", "2")))
     val = load(REPO / "data" / "split" / "val")
-    data = subset(val, np.flatnonzero(np.isin(val[keys.CATEGORY], PERCEPTION_CATEGORIES)))
-    groups = (names.PERCEPTION, *PERCEPTION_CATEGORIES)
+    group, categories = (names.WORD, WORD_CATEGORIES) if word else (names.PERCEPTION, PERCEPTION_CATEGORIES)
+    middle = "collision_free_pct" if word else "intent_success_pct"
+    data = subset(val, np.flatnonzero(np.isin(val[keys.CATEGORY], categories)))
+    groups = (group, *categories)
     header = ["planner", "loop", *groups, "closed loop vs first, pts [95%]", "McNemar p"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     first = None
@@ -90,9 +100,10 @@ def main(aliases: list[str]) -> None:
             p = stats.mcnemar_exact(outcome, first)
             paired.append("<0.001" if p < 0.001 else f"{p:.3f}")
             for loop, result, extra in (("open", open_loop, ["", ""]), ("closed", closed, paired)):
-                cells = [_cell(result[names.PERCEPTION]), *(_cell(result[names.PER_CATEGORY][c]) for c in PERCEPTION_CATEGORIES)]
+                cells = [_cell(result[group], middle), *(_cell(result[names.PER_CATEGORY][c], middle) for c in categories)]
                 lines.append("| " + " | ".join([alias, loop, *cells, *extra]) + " |")
-    print(f"val perception samples: {len(data[keys.SAMPLE_ID])}; cells: pose success % / intent success % / mean FPE cm")
+    what = "collision-free" if word else "intent success"
+    print(f"val {group} samples: {len(data[keys.SAMPLE_ID])}; cells: pose success % / {what} % / mean FPE cm")
     print("\n".join(lines))
 
 

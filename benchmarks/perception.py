@@ -66,6 +66,9 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # has the committed config (20 epochs) converged? 24 trajectory epochs
     "epochs24": {"trajectory.epochs": "24"},
     "epochs24-seed1": {"trajectory.epochs": "24", "trajectory.seed": "1"},
+    # mid-task views of the word-determined categories too: does a replanned drive or turn continue?
+    "mid-task-all": {"trajectory.mid_task_categories": "all"},
+    "mid-task-all-seed1": {"trajectory.mid_task_categories": "all", "trajectory.seed": "1"},
 }
 
 

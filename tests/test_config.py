@@ -194,7 +194,7 @@ def test_a_training_stage_seed_defaults_to_the_top_level_one(params_dict):
 
 def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_trained(params_dict):
     old = yaml.safe_load(yaml.safe_dump(params_dict))
-    added = ("numeral_tokens", "sentence_token", "text_noise", "token_dropout", "stop_progress", "stop_length", "stop_count", "seed", "mid_task", "modes", "mode_spread")
+    added = ("numeral_tokens", "sentence_token", "text_noise", "token_dropout", "stop_progress", "stop_length", "stop_count", "seed", "mid_task", "mid_task_categories", "modes", "mode_spread")
     for key in added:
         del old["trajectory"][key]
     del old["w_mode"]
@@ -205,8 +205,17 @@ def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_
     assert params.trajectory.text_noise == 0.0 and params.trajectory.token_dropout == 0.0 and not params.trajectory.stop_progress
     assert params.trajectory.seed is None and params.embedding.seed is None
     assert params.trajectory.mid_task == 0.0 and not params.trajectory.stop_length and not params.trajectory.stop_count
+    assert params.trajectory.mid_task_categories == "perception"
     assert not params.world.uniform_values
     assert params.trajectory.modes == 1 and params.trajectory.mode_spread == 0.0
+
+
+def test_mid_task_categories_are_perception_or_all(params_dict):
+    params_dict["trajectory"]["mid_task_categories"] = "all"
+    assert params_from_dict(params_dict).trajectory.mid_task_categories == "all"
+    params_dict["trajectory"]["mid_task_categories"] = "words"
+    with pytest.raises(ConfigError, match="trajectory.mid_task_categories"):
+        params_from_dict(params_dict)
 
 
 def test_mode_spread_is_a_share(params_dict):

@@ -39,6 +39,19 @@ def test_view_steps_fall_inside_perception_tasks_only():
     assert many.min() == 1 and many.max() == 49 and len(np.unique(many)) > 40
 
 
+def test_all_categories_view_the_word_tasks_too_and_keep_the_perception_steps():
+    mask = np.zeros((5, 50))
+    for row, length in enumerate([30, 30, 1, 18, 0]):
+        mask[row, :length] = 1.0
+    categories = ["go_around", "forward", "turn_left", "turn_around", "stop"]
+    perception, every = view_steps(mask, categories, 3), view_steps(mask, categories, 3, "all")
+    assert perception[0] == every[0] and perception[1:].sum() == 0
+    assert 1 <= every[1] < 30 and 1 <= every[3] < 18
+    assert every[2] == 0 and every[4] == 0  # one step, or none: nothing to be part-way through
+    with pytest.raises(KeyError):
+        view_steps(mask, categories, 3, "some")
+
+
 def test_each_view_continues_its_expert_from_the_pose_it_reached(views):
     base, mid, raw = views
     n, world = len(base), params_from_dict(tiny_params_dict()).world
@@ -65,6 +78,19 @@ def test_each_view_continues_its_expert_from_the_pose_it_reached(views):
         points = torch.rand(1, 32, 2, generator=torch.Generator().manual_seed(int(i))) * 8.0
         assert torch.equal(sdf(mid.data.scene.index([j]), points), sdf(base.scene.index([int(i)]), points))
     assert torch.equal(mid.data.actions[:n], base.actions) and mid.data.sample_id[:n] == base.sample_id
+
+
+def test_views_of_every_category_extend_the_perception_views(views, tiny_dataset):
+    path = tiny_dataset["split"] / "train"
+    base, perception, raw = views
+    every = with_mid_task_views(base, path, params_from_dict(tiny_params_dict()).world, "history", 0, "all")
+    lengths = base.mask.sum(dim=1).numpy()
+    assert np.array_equal(np.flatnonzero(every.views.numpy() >= 0), np.flatnonzero(lengths >= 2))
+    assert set(raw[keys.CATEGORY][every.views.numpy() >= 0]) - set(PERCEPTION_CATEGORIES)  # word tasks viewed too
+    for i in np.flatnonzero(perception.views.numpy() >= 0):  # the perception rows keep their views
+        j, m = int(perception.views[i]), int(every.views[i])
+        assert perception.data.sample_id[j] == every.data.sample_id[m]
+        assert torch.equal(perception.data.lidar[j], every.data.lidar[m]) and torch.equal(perception.data.actions[j], every.data.actions[m])
 
 
 def test_a_future_lidar_view_holds_the_scans_along_the_rest_of_the_path(views, tiny_dataset):

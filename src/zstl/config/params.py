@@ -86,6 +86,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("trajectory", "stop_length"): False,
     ("trajectory", "stop_count"): False,
     ("trajectory", "mid_task"): 0.0,
+    ("trajectory", "mid_task_categories"): "perception",
     ("world", "uniform_values"): False,
     ("embedding", "seed"): None,
     ("trajectory", "seed"): None,

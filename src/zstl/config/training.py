@@ -120,10 +120,15 @@ class TrajectoryConfig(OptimConfig):
             length minus the step's index, ``slope * (L_t - t - 1/2)``
             (``models/stop.CountingStopHead``): a read-out that grows with the task's length,
             the same at every step, stops every length on its step.
-        mid_task: the probability, per epoch, that a perception-task training sample is shown
-            from its mid-task view instead (``training/mid_task.py``: observed from the
-            expert's pose part-way along its path, its remaining steps the target), so that a
-            replanning robot continues its task; 0: start observations only.
+        mid_task: the probability, per epoch, that a training sample with a view (see
+            ``mid_task_categories``) is shown from its mid-task view instead
+            (``training/mid_task.py``: observed from the expert's pose part-way along its
+            path, its remaining steps the target), so that a replanning robot continues its
+            task; 0: start observations only.
+        mid_task_categories: which training samples get a mid-task view: ``perception`` (the
+            four categories whose goal is in the scene) or ``all`` (the word-determined ones
+            too: part-way through a drive or a turn, the LiDAR history shows the task's own
+            motion after the approach's).
         modes: candidate plans per sample (transformer decoder only). 1: one Gaussian plan, as
             in the paper; K > 1: a mixture head (``models.trajectory.MixtureHead``), trained
             winner-takes-all with weight ``w_mode`` on the scores' cross-entropy, that
@@ -167,6 +172,7 @@ class TrajectoryConfig(OptimConfig):
     stop_length: bool = False
     stop_count: bool = False
     mid_task: Fraction = 0.5
+    mid_task_categories: Literal["perception", "all"] = "perception"
     modes: Upto(8) = 2
     mode_spread: Fraction = 0.2
 

@@ -10,9 +10,9 @@ there, 256 here), the context embeddings and the decoder start from scratch.
 ``trajectory.freeze_vision`` freezes ResNet-18 after that initialisation and caches
 its (512, 7, 7) maps of every train and val image once, before the first epoch.
 
-``trajectory.mid_task`` adds one mid-task view of each perception-task training sample
-(``training.mid_task``: seen from part-way along its expert's path) and shows it instead of
-the sample with that probability each epoch.
+``trajectory.mid_task`` adds one mid-task view of each training sample of the
+``trajectory.mid_task_categories`` (``training.mid_task``: seen from part-way along its
+expert's path) and shows it instead of the sample with that probability each epoch.
 
 Outputs as for ``train-embedding``: ``best.pt``/``last.pt`` in ``--out``, the CSV
 at ``--log-csv``, one MLflow run; rerunning over the same ``--out`` resumes.
@@ -54,7 +54,9 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, emb
     train_data, val_data = load_splits(train, val, params.lidar.context, ctx.device)
     views = None
     if cfg.mid_task:
-        mid = with_mid_task_views(train_data.to("cpu"), train, params.world, params.lidar.context, cfg.training_seed(params.seed))
+        mid = with_mid_task_views(
+            train_data.to("cpu"), train, params.world, params.lidar.context, cfg.training_seed(params.seed), cfg.mid_task_categories
+        )
         train_data, views = mid.data.to(ctx.device), (mid.views.to(ctx.device), cfg.mid_task)
         if ctx.is_main:
             print(f"{STAGE}: {int((mid.views >= 0).sum())} mid-task views, each shown with probability {cfg.mid_task}")

@@ -1,4 +1,4 @@
-"""Mid-task training views: a perception task seen from part-way along its expert's path.
+"""Mid-task training views: a task seen from part-way along its expert's path.
 
 A robot that replans (closed loop, or serving that re-plans as it drives) observes its
 task again after some steps. The stored samples hold only the observation at the start,
@@ -15,10 +15,17 @@ expert's remaining ``L - k`` steps as the target:
 * commands, mask and expert poses: shifted by ``k`` steps, padded as stored samples are
   (zero commands, mask 0, the last pose repeated); the start is the expert's pose ``k``.
 
-Only ``PERCEPTION_CATEGORIES`` get views: their goal is in the scene (the opening, the
-obstacle, the corridor, the thing ahead), so what remains is what the robot senses from
-there. A distance or a turn is not: part-way through "go forward 2 m", the robot cannot
-sense how far it has come (the approach before the task moved it too).
+Which rows get views is ``trajectory.mid_task_categories`` (``VIEWED``):
+
+* ``perception``: the ``PERCEPTION_CATEGORIES``, whose goal is in the scene (the opening,
+  the obstacle, the corridor, the thing ahead), so what remains is what the robot senses
+  from there;
+* ``all``: the word-determined categories too. Their goal is not in the scene, but the
+  LiDAR history is: part-way through "go forward 2 m" its last ``k`` scans were taken
+  along the task's own motion (full speed straight ahead, a turn on the spot, a drive
+  backwards) and the earlier ones along the approach (``sim.tasks.approach_path``: forward
+  at 0.4-0.9 of full speed, curving), so how far the task has come is in what the robot
+  holds wherever the two motions differ.
 
 ``BatchLoader(views=..., view_prob=p)`` shows each row's view instead of the row, with
 probability ``p`` per epoch, so an epoch keeps its length.
@@ -53,14 +60,18 @@ class MidTaskViews:
     views: Tensor  # (N,) long: the row of base row i's view, -1 where it has none
 
 
-def view_steps(mask: np.ndarray, categories: list[str], seed: int) -> np.ndarray:
-    """(N,) the step ``k`` each row is viewed from: uniform over ``1..L-1`` for perception rows of
-    ``L >= 2`` valid steps, 0 (no view) for the others. ``mask`` is (N, T) 0/1."""
+VIEWED = {"perception": PERCEPTION_CATEGORIES, "all": CATEGORIES}  # trajectory.mid_task_categories -> categories
+
+
+def view_steps(mask: np.ndarray, categories: list[str], seed: int, viewed: str = "perception") -> np.ndarray:
+    """(N,) the step ``k`` each row is viewed from: uniform over ``1..L-1`` for rows of the
+    ``VIEWED[viewed]`` categories with ``L >= 2`` valid steps, 0 (no view) for the others.
+    ``mask`` is (N, T) 0/1. A row's ``k`` does not depend on ``viewed``."""
     lengths = mask.sum(axis=1).astype(np.int64)  # (N,)
     u = np.random.default_rng([seed, 0x6D6964]).random(len(lengths))  # one draw per row, whether used or not
     steps = 1 + np.floor(u * np.maximum(lengths - 1, 0)).astype(np.int64)
-    viewed = np.isin(categories, PERCEPTION_CATEGORIES) & (lengths >= 2)
-    return np.where(viewed, steps, 0)
+    chosen = np.isin(categories, VIEWED[viewed]) & (lengths >= 2)
+    return np.where(chosen, steps, 0)
 
 
 def _shift(x: Tensor, k: int, fill: Tensor) -> Tensor:
@@ -101,15 +112,17 @@ def _view_rows(
     }
 
 
-def with_mid_task_views(data: SplitData, path: Path, world: WorldConfig, lidar_context: str, seed: int) -> MidTaskViews:
+def with_mid_task_views(
+    data: SplitData, path: Path, world: WorldConfig, lidar_context: str, seed: int, viewed: str = "perception"
+) -> MidTaskViews:
     """``data`` (a split read from ``path`` with ``lidar_context``) with one mid-task view of each
-    perception row appended (``view_steps``). Rendering is deterministic, so the same split and
-    seed give the same views."""
+    row of the ``viewed`` categories appended (``view_steps``). Rendering is deterministic, so
+    the same split and seed give the same views."""
     if data.depth is None:
         raise ValueError("mid-task views render depth images: add them before caching depth features")
     history = lidar_context == "history"
     raw = load(path, columns=[*([keys.LIDAR_FUTURE] if history else []), *_SCENE_COLUMNS])
-    steps = view_steps(data.mask.numpy(), [CATEGORIES[c] for c in data.category_id.tolist()], seed)
+    steps = view_steps(data.mask.numpy(), [CATEGORIES[c] for c in data.category_id.tolist()], seed, viewed)
     rows = np.flatnonzero(steps)
     future = raw[keys.LIDAR_FUTURE] if history else None
     extra = _view_rows(data, rows, steps[rows], future, raw, world.camera, world.arena_size)
