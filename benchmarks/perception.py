@@ -67,8 +67,8 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     "epochs24": {"trajectory.epochs": "24"},
     "epochs24-seed1": {"trajectory.epochs": "24", "trajectory.seed": "1"},
     # mid-task views of the word-determined categories too: does a replanned drive or turn continue?
+    # (not kept: val pose success 43.2% against 69.2%, see README, Mid-task views)
     "mid-task-all": {"trajectory.mid_task_categories": "all"},
-    "mid-task-all-seed1": {"trajectory.mid_task_categories": "all", "trajectory.seed": "1"},
 }
 
 

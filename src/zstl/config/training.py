@@ -128,7 +128,8 @@ class TrajectoryConfig(OptimConfig):
         mid_task_categories: which training samples get a mid-task view: ``perception`` (the
             four categories whose goal is in the scene) or ``all`` (the word-determined ones
             too: part-way through a drive or a turn, the LiDAR history shows the task's own
-            motion after the approach's).
+            motion after the approach's). ``all`` costs open-loop planning: val pose success
+            43.2% against 69.2% (README, Mid-task views).
         modes: candidate plans per sample (transformer decoder only). 1: one Gaussian plan, as
             in the paper; K > 1: a mixture head (``models.trajectory.MixtureHead``), trained
             winner-takes-all with weight ``w_mode`` on the scores' cross-entropy, that
