@@ -48,9 +48,14 @@ def _model(alias: str, where: Path) -> torch.nn.Module:
 
     from zstl.tracking import tracking_uri
 
+    from mlflow.exceptions import MlflowException
+
     mlflow.set_tracking_uri(tracking_uri(REPO))
     uri = f"models:/{MODEL}@{alias if alias == ALIAS else alias_for(alias)}"
-    local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(where / alias)))
+    try:
+        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(where / alias)))
+    except MlflowException as exc:
+        sys.exit(f"error: no planner {uri} ({exc.message}): run the experiment `{alias}` or `dvc repro` first")
     best = next(local.rglob("best.pt"))
     return load_model(best.parent, "trajectory")[0]
 
