@@ -2,6 +2,7 @@
 
     python benchmarks/closed_loop_val.py NAME [NAME ...]
     python benchmarks/closed_loop_val.py --word NAME [NAME ...]    # the word-determined categories
+    python benchmarks/closed_loop_val.py --replan-every 20 NAME    # another evaluate.replan_every
 
 evaluate runs closed loop on test and the zero-shot sets, which are reported and never
 chosen on. This runs the same closed loop (``evaluation.closed_loop`` with evaluate's
@@ -13,6 +14,8 @@ perception category, closed-loop pose / intent success and mean FPE beside open 
 same samples, and each planner's paired closed-loop difference from the first. With ``--word``
 it runs on val's word-determined samples instead (drives, turns, stop), whose cells give
 collision-free % in place of intent success (which only the perception tasks have).
+``--replan-every K`` replans every ``K`` steps instead of ``evaluate.replan_every``, to choose
+that setting on val.
 """
 
 from __future__ import annotations
@@ -60,19 +63,26 @@ def _model(alias: str, where: Path) -> torch.nn.Module:
     return load_model(best.parent, "trajectory")[0]
 
 
-def _outcomes(alias: str, data: dict, where: Path) -> tuple[dict, dict, np.ndarray]:
-    """Open- and closed-loop aggregates on ``data`` and the closed loop's per-sample pose success."""
+def _outcomes(alias: str, data: dict, where: Path, replan_every: int | None) -> tuple[dict, dict, np.ndarray]:
+    """Open- and closed-loop aggregates on ``data`` and the closed loop's per-sample pose success;
+    ``replan_every`` None: evaluate's."""
     params = load_params(REPO / "params.yaml")
     world, cfg, model = params.world, params.evaluate, _model(alias, where)
+    replan_every = cfg.replan_every if replan_every is None else replan_every
     plan = plan_open_loop(model_policy(model), data, "history", cfg.batch_size)
     open_loop = score(data, plan.mu, plan.log_var, executed_commands(plan), world, cfg)[0]
     run = closed_loop(
-        model_policy(model), data, world, params.lidar, cfg.replan_every, cfg.batch_size,
+        model_policy(model), data, world, params.lidar, replan_every, cfg.batch_size,
         max_steps=cfg.max_steps, stop_speed=cfg.stop_speed,
     )  # fmt: skip
     closed = score(data, run.mu, run.log_var, run.commands, world, cfg)[0]
     categories = data[keys.CATEGORY]
     return aggregate(open_loop, categories), aggregate(closed, categories), closed["pose_success"]
+
+
+def params_replan() -> int:
+    """evaluate.replan_every of the committed params."""
+    return load_params(REPO / "params.yaml").evaluate.replan_every
 
 
 WORD_CATEGORIES = tuple(c for c in CATEGORIES if c not in PERCEPTION_CATEGORIES)
@@ -82,11 +92,25 @@ def _cell(row: dict, middle: str) -> str:
     return f"{row['pose_success_pct']:.1f} / {row[middle]:.1f} / {row['fpe_cm']:.1f}"
 
 
+def _options(argv: list[str]) -> tuple[bool, int | None, list[str]]:
+    """``--word`` and ``--replan-every K`` (in any order, before the names), then the names."""
+    word, replan_every, rest = False, None, list(argv)
+    while rest[:1] in (["--word"], ["--replan-every"]):
+        flag = rest.pop(0)
+        if flag == "--word":
+            word = True
+            continue
+        value = rest.pop(0) if rest else ""
+        if not value.isdigit() or int(value) < 1:
+            sys.exit(f"error: --replan-every takes a positive whole number of steps, not {value!r}")
+        replan_every = int(value)
+    if not rest:
+        sys.exit("usage: python benchmarks/closed_loop_val.py [--word] [--replan-every K] NAME [NAME ...]")
+    return word, replan_every, rest
+
+
 def main(argv: list[str]) -> None:
-    word = argv[:1] == ["--word"]
-    aliases = argv[1:] if word else argv
-    if not aliases:
-        sys.exit("usage: python benchmarks/closed_loop_val.py [--word] NAME [NAME ...]")
+    word, replan_every, aliases = _options(argv)
     torch.set_num_threads(int(os.environ.get("ZSTL_THREADS", "2")))
     val = load(REPO / "data" / "split" / "val")
     group, categories = (names.WORD, WORD_CATEGORIES) if word else (names.PERCEPTION, PERCEPTION_CATEGORIES)
@@ -98,7 +122,7 @@ def main(argv: list[str]) -> None:
     first = None
     with tempfile.TemporaryDirectory() as tmp:
         for alias in aliases:
-            open_loop, closed, outcome = _outcomes(alias, data, Path(tmp))
+            open_loop, closed, outcome = _outcomes(alias, data, Path(tmp), replan_every)
             first = outcome if first is None else first
             difference = stats.paired_bootstrap(outcome, first)
             paired = [f"{difference.difference_pts:+.1f} [{difference.low_pts:+.1f}, {difference.high_pts:+.1f}]"]
@@ -108,7 +132,8 @@ def main(argv: list[str]) -> None:
                 cells = [_cell(result[group], middle), *(_cell(result[names.PER_CATEGORY][c], middle) for c in categories)]
                 lines.append("| " + " | ".join([alias, loop, *cells, *extra]) + " |")
     what = "collision-free" if word else "intent success"
-    print(f"val {group} samples: {len(data[keys.SAMPLE_ID])}; cells: pose success % / {what} % / mean FPE cm")
+    every = params_replan() if replan_every is None else replan_every
+    print(f"val {group} samples: {len(data[keys.SAMPLE_ID])}, replanning every {every} steps; cells: pose success % / {what} % / mean FPE cm")
     print("\n".join(lines))
 
 
