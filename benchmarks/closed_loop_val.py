@@ -49,9 +49,9 @@ def _model(alias: str, where: Path) -> torch.nn.Module:
     """The trajectory model of ``models:/zstl-planner@alias``, downloaded under ``where``."""
     import mlflow
 
-    from zstl.tracking import tracking_uri
-
     from mlflow.exceptions import MlflowException
+
+    from zstl.tracking import tracking_uri
 
     mlflow.set_tracking_uri(tracking_uri(REPO))
     uri = f"models:/{MODEL}@{alias if alias == ALIAS else alias_for(alias)}"
@@ -63,12 +63,10 @@ def _model(alias: str, where: Path) -> torch.nn.Module:
     return load_model(best.parent, "trajectory")[0]
 
 
-def _outcomes(alias: str, data: dict, where: Path, replan_every: int | None) -> tuple[dict, dict, np.ndarray]:
-    """Open- and closed-loop aggregates on ``data`` and the closed loop's per-sample pose success;
-    ``replan_every`` None: evaluate's."""
+def _outcomes(alias: str, data: dict, where: Path, replan_every: int) -> tuple[dict, dict, np.ndarray]:
+    """Open- and closed-loop aggregates on ``data`` and the closed loop's per-sample pose success."""
     params = load_params(REPO / "params.yaml")
     world, cfg, model = params.world, params.evaluate, _model(alias, where)
-    replan_every = cfg.replan_every if replan_every is None else replan_every
     plan = plan_open_loop(model_policy(model), data, "history", cfg.batch_size)
     open_loop = score(data, plan.mu, plan.log_var, executed_commands(plan), world, cfg)[0]
     run = closed_loop(
@@ -78,11 +76,6 @@ def _outcomes(alias: str, data: dict, where: Path, replan_every: int | None) -> 
     closed = score(data, run.mu, run.log_var, run.commands, world, cfg)[0]
     categories = data[keys.CATEGORY]
     return aggregate(open_loop, categories), aggregate(closed, categories), closed["pose_success"]
-
-
-def params_replan() -> int:
-    """evaluate.replan_every of the committed params."""
-    return load_params(REPO / "params.yaml").evaluate.replan_every
 
 
 WORD_CATEGORIES = tuple(c for c in CATEGORIES if c not in PERCEPTION_CATEGORIES)
@@ -111,6 +104,7 @@ def _options(argv: list[str]) -> tuple[bool, int | None, list[str]]:
 
 def main(argv: list[str]) -> None:
     word, replan_every, aliases = _options(argv)
+    replan_every = replan_every or load_params(REPO / "params.yaml").evaluate.replan_every
     torch.set_num_threads(int(os.environ.get("ZSTL_THREADS", "2")))
     val = load(REPO / "data" / "split" / "val")
     group, categories = (names.WORD, WORD_CATEGORIES) if word else (names.PERCEPTION, PERCEPTION_CATEGORIES)
@@ -132,8 +126,7 @@ def main(argv: list[str]) -> None:
                 cells = [_cell(result[group], middle), *(_cell(result[names.PER_CATEGORY][c], middle) for c in categories)]
                 lines.append("| " + " | ".join([alias, loop, *cells, *extra]) + " |")
     what = "collision-free" if word else "intent success"
-    every = params_replan() if replan_every is None else replan_every
-    print(f"val {group} samples: {len(data[keys.SAMPLE_ID])}, replanning every {every} steps; cells: pose success % / {what} % / mean FPE cm")
+    print(f"val {group} samples: {len(data[keys.SAMPLE_ID])}, replanning every {replan_every} steps; cells: pose success % / {what} % / mean FPE cm")
     print("\n".join(lines))
 
 
