@@ -130,6 +130,7 @@ evaluate:
   success_threshold_cm: 10.0
   heading_threshold_deg: 10.0  # pose success: FPE below the threshold and heading error below this
   replan_every: 10
+  replan_horizon: shrinking  # closed loop: shrinking (a replanned task ends where the first plan stops, or earlier) | receding (where the last plan stops)
   max_steps: 100             # closed loop's step budget: it replans until the planner stops, or this runs out
   stop_speed: 0.05           # |v| and |omega| (normalised) under this: a step stands still
   stopped_steps: 5           # "stopped": the last this many executed steps stand still

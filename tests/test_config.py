@@ -162,8 +162,10 @@ def test_a_checkpoint_written_before_the_stop_settings_loads_without_stopping(pa
     with; params.yaml stays strict, and any other missing key is still refused."""
     old = yaml.safe_load(yaml.safe_dump(params_dict))
     del old["w_stop"], old["trajectory"]["supervise_padding"], old["trajectory"]["stop_head"], old["evaluate"]["max_steps"]
+    del old["evaluate"]["replan_horizon"]
     params = params_from_checkpoint(old)
     assert not params.trajectory.supervise_padding and not params.trajectory.stop_head and params.w_stop == 0.0
+    assert params.evaluate.replan_horizon == "receding"
     with pytest.raises(ConfigError, match="missing key.*w_stop"):
         params_from_dict(old)
     del old["trajectory"]["lr"]

@@ -25,11 +25,27 @@ def test_expert_in_closed_loop_reproduces_its_path(zs: dict, params: Params) -> 
     assert np.all(executed.steps < params.evaluate.max_steps)  # every robot halted on its own
 
 
-def _run(plan: policy.Policy, data: dict, params: Params, replan_every: int, guard=None) -> closed_loop.Executed:
+def _run(
+    plan: policy.Policy, data: dict, params: Params, replan_every: int, guard=None, horizon_rule: str = "receding"
+) -> closed_loop.Executed:
     cfg = params.evaluate
     return closed_loop.closed_loop(
-        plan, data, params.world, params.lidar, replan_every, 4, guard, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed
-    )
+        plan, data, params.world, params.lidar, replan_every, 4, guard,
+        max_steps=cfg.max_steps, stop_speed=cfg.stop_speed, horizon_rule=horizon_rule,
+    )  # fmt: skip
+
+
+def _restarting(first: int, later: int) -> policy.Policy:
+    """A policy driving forward at 0.5 whose plans stop ``first`` steps after step 0 and ``later``
+    steps after any later observation (a planner that restarts its task at every replan)."""
+
+    def plan(obs: policy.Observation) -> Plan:
+        mu = torch.zeros(len(obs.rows), keys.HORIZON, 3, dtype=torch.float64)
+        mu[..., 0] = 0.5
+        stop = torch.as_tensor(np.where(obs.steps == 0, first, later), dtype=torch.long)
+        return Plan(mu, torch.zeros_like(mu), stop)
+
+    return plan
 
 
 def _constant(speed: float, stop: int | None = None) -> tuple[policy.Policy, list]:
@@ -77,6 +93,33 @@ def test_closed_loop_halts_when_the_plan_ends_and_never_reads_the_mask(zs: dict,
     assert [int(c[0][0]) for c in calls] == [0, 10]
     assert executed.steps[0] == 20 and int(torch.count_nonzero(executed.commands[0, :, 0])) == 13
     assert torch.equal(executed.commands, again.commands) and np.array_equal(executed.steps, again.steps)
+
+
+def test_the_shrinking_horizon_ends_a_restarted_task_where_the_first_plan_ends(zs: dict, params: Params) -> None:
+    """Plans that restart 13 steps at every replan: the receding horizon drives until the budget runs
+    out; the shrinking one executes the first plan's 13 steps and halts."""
+    data = policy.subset(zs, [CATEGORIES.index("forward")])
+    receding = _run(_restarting(13, 13), data, params, replan_every=10)
+    shrinking = _run(_restarting(13, 13), data, params, replan_every=10, horizon_rule="shrinking")
+    assert receding.steps[0] == params.evaluate.max_steps
+    assert shrinking.steps[0] == 20 and int(torch.count_nonzero(shrinking.commands[0, :, 0])) == 13
+
+
+def test_the_shrinking_horizon_lets_a_later_plan_end_the_task_sooner_never_later(zs: dict, params: Params) -> None:
+    """A first plan of 30 steps, and replans that stop 4 steps on (sooner) or 45 on (later)."""
+    data = policy.subset(zs, [CATEGORIES.index("forward")])
+    sooner = _run(_restarting(30, 4), data, params, replan_every=10, horizon_rule="shrinking")
+    later = _run(_restarting(30, 45), data, params, replan_every=10, horizon_rule="shrinking")
+    assert int(torch.count_nonzero(sooner.commands[0, :, 0])) == 14 and sooner.steps[0] == 20
+    assert int(torch.count_nonzero(later.commands[0, :, 0])) == 30 and later.steps[0] == 30
+
+
+def test_the_expert_is_exact_under_the_shrinking_horizon(zs: dict, params: Params) -> None:
+    executed = _run(policy.expert_policy(zs), zs, params, replan_every=7, horizon_rule="shrinking")
+    per_sample = trajectory.score(zs, executed.mu, executed.log_var, executed.commands, params.world, params.evaluate)[0]
+    overall = trajectory.aggregate(per_sample, zs[keys.CATEGORY])["overall"]
+    assert overall["fpe_cm"] < 1e-3 and overall["pose_success_pct"] == 100.0
+    assert np.all(per_sample["stop_error_steps"] == 0)
 
 
 def test_a_plan_standing_still_ends_the_episode_at_once(zs: dict, params: Params) -> None:

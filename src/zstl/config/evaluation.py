@@ -17,6 +17,10 @@ class EvaluateConfig:
         success_threshold_cm: final position error below which a plan succeeds (10).
         heading_threshold_deg: pose success also needs the final heading error below this (10).
         replan_every: closed loop executes this many steps before observing again.
+        replan_horizon: where a replanned task ends in closed loop: ``receding``, at the stop
+            step of the plan made last; ``shrinking``, at the first plan's stop step (or a
+            later plan's, where it comes first), so that a replan plans the rest of the
+            task and cannot extend it.
         max_steps: closed loop's step budget: it replans until the planner stops (a plan
             whose stop step falls within the steps about to be executed) or this many
             steps are executed. At least ``world.horizon``.
@@ -34,6 +38,7 @@ class EvaluateConfig:
     success_threshold_cm: Positive = 10.0
     heading_threshold_deg: Annotated[float, Bound(ge=0.0, le=180.0)] = 10.0
     replan_every: Count = 10
+    replan_horizon: Literal["receding", "shrinking"] = "shrinking"
     max_steps: Upto(10_000, keys.HORIZON) = 100
     stop_speed: Annotated[float, Bound(gt=0.0, le=1.0)] = 0.05
     stopped_steps: Annotated[int, Bound(ge=1, le=keys.HORIZON)] = 5

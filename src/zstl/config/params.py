@@ -78,6 +78,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("evaluate", "stop_speed"): EvaluateConfig.stop_speed,
     ("evaluate", "stopped_steps"): EvaluateConfig.stopped_steps,
     ("evaluate", "stop_tolerance_steps"): EvaluateConfig.stop_tolerance_steps,
+    ("evaluate", "replan_horizon"): "receding",
     ("trajectory", "numeral_tokens"): 0,
     ("trajectory", "sentence_token"): False,
     ("trajectory", "text_noise"): 0.0,

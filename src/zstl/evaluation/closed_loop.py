@@ -135,6 +135,15 @@ def _screen(guard: Guard, robots: list[_Robot], rows: np.ndarray, plan: Plan, he
     return guard(rows, plan.mu, plan.log_var, here, scans, scan_poses, executed)
 
 
+def _shrink(plan: Plan, end: np.ndarray, t: int) -> tuple[Plan, np.ndarray]:
+    """Plans (B, T, 3) made at step ``t`` cut at the task's end ``end`` (B,), and the ends the
+    task keeps: at ``t`` = 0 the first plans' stop steps set them; later a plan stops at
+    ``end - t`` or at its own stop step, whichever comes first."""
+    stop = plan.stop.numpy()
+    end = stop.astype(end.dtype) if t == 0 else np.minimum(end, t + stop)
+    return Plan(plan.mu, plan.log_var, torch.as_tensor(end - t, dtype=plan.stop.dtype)), end
+
+
 def closed_loop(
     policy: Policy,
     data: Mapping[str, Any],
@@ -147,6 +156,7 @@ def closed_loop(
     max_steps: int,
     stop_speed: float,
     first_plan: Plan | None = None,
+    horizon_rule: str = "receding",
 ) -> Executed:
     """Receding-horizon execution of N samples, with no ground-truth length.
 
@@ -159,6 +169,11 @@ def closed_loop(
     the steps it will execute, against the scans the robot holds at that moment.
     ``first_plan`` (N rows), where given, is what ``policy`` plans from the observations
     at step 0 (the stored sensors): it is used there instead of observing and planning.
+
+    ``horizon_rule`` says where a replanned task ends (``evaluate.replan_horizon``): ``receding``,
+    at the stop step of the plan made last; ``shrinking``, at the step where the first
+    plan stops (its stop step, at most ``world.horizon``), or earlier where a later plan
+    stops first: each replan plans the rest of the task and is executed up to that end.
     """
     n, horizon = num_samples(data), keys.HORIZON
     robots = [
@@ -168,6 +183,7 @@ def closed_loop(
     commands_exec = torch.zeros(n, max_steps, 3, dtype=torch.float64)
     mu_exec, log_var_exec = (torch.zeros(n, horizon, 3, dtype=torch.float64) for _ in range(2))
     halted, steps = np.zeros(n, dtype=bool), np.full(n, max_steps)
+    end = np.full(n, max_steps)  # (N,) with the shrinking rule, the step at which each task ends
     filtered, fallback, fallback_replans, replans = np.zeros(n), np.zeros(n), 0, 0
     for t in range(0, max_steps, replan_every):
         k = min(replan_every, max_steps - t)
@@ -178,6 +194,8 @@ def closed_loop(
                 plan = plan_rows(first_plan, rows)
             else:
                 plan = policy(_observe(robots, rows, t, data, world.camera))
+            if horizon_rule == "shrinking":
+                plan, end[rows] = _shrink(plan, end[rows], t)
             here = to_tensor(np.stack([robots[i].poses[-1] for i in rows]))
             commands = executed_commands(plan)
             if guard is not None:
@@ -230,7 +248,7 @@ def evaluate_closed_loop(
     for name, (policy, guard, first_plan) in progress(runs.items(), len(rows) * len(runs), desc, "robots", lines=len(runs), size=lambda _: len(rows)):
         executed = closed_loop(
             policy, part, world, lidar, cfg.replan_every, cfg.batch_size, guard,
-            max_steps=cfg.max_steps, stop_speed=cfg.stop_speed, first_plan=first_plan,
+            max_steps=cfg.max_steps, stop_speed=cfg.stop_speed, first_plan=first_plan, horizon_rule=cfg.replan_horizon,
         )  # fmt: skip
         per_sample = score(part, executed.mu, executed.log_var, executed.commands, world, cfg)[0]
         per_sample["executed_steps"] = executed.steps.astype(np.float64)

@@ -205,6 +205,7 @@ def meta(params: Params, contexts: dict[str, str], closed_loop_note: str | None)
         "heading_threshold_deg": params.evaluate.heading_threshold_deg,
         "collision_substeps": params.world.collision_substeps,
         "replan_every": params.evaluate.replan_every,
+        "replan_horizon": params.evaluate.replan_horizon,
         "max_steps": params.evaluate.max_steps,
         "stop_speed": params.evaluate.stop_speed,
         "stopped_steps": params.evaluate.stopped_steps,

@@ -49,7 +49,7 @@ METRICS = {
     "zero_shot_accuracy_pct": "zero-shot 11-way category accuracy from text (%)",
 }
 WEAKEST = 3  # categories the limits name
-PROTOCOL = ("success_threshold_cm", "heading_threshold_deg", "stop_tolerance_steps", "replan_every", "max_steps")
+PROTOCOL = ("success_threshold_cm", "heading_threshold_deg", "stop_tolerance_steps", "replan_every", "replan_horizon", "max_steps")
 
 
 def wilson_interval(rate_pct: float, n: int, z: float = Z_95) -> tuple[float, float]:
@@ -177,7 +177,8 @@ def model_card(
         f"{setting['success_threshold_cm']:g} cm of the expert's; *pose success* also needs the final heading "
         f"within {setting['heading_threshold_deg']:g} degrees; *stop on time*: the plan stands still within "
         f"{setting['stop_tolerance_steps']} steps of the expert's stop. Closed loop replans every "
-        f"{setting['replan_every']} steps from fresh observations, for at most {setting['max_steps']} steps. "
+        f"{setting['replan_every']} steps from fresh observations, for at most {setting['max_steps']} steps, "
+        f"with a {setting['replan_horizon']} horizon. "
         "*Masked* is the paper's protocol: the plan executed for the expert's number of steps. Intervals: "
         "Wilson score, 95%, from the rate and its n.",
         "",

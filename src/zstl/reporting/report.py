@@ -33,6 +33,11 @@ from zstl.schema.names import (
 from zstl.sim.instructions import PERCEPTION_CATEGORIES
 
 PAPER = {"fpe_cm": 9.97, "collision_free_pct": 65.9, "success_pct": 59.2}
+HORIZON_RULES = {  # evaluate.replan_horizon: where a replanned task ends
+    "receding": "A replanned task ends where the plan made last stops.",
+    "shrinking": "A replanned task ends where the first plan stops, or earlier where a later plan stops first: "
+    "a replan plans the rest of the task and cannot extend it.",
+}
 PROTOCOL_KEYS = ("fpe_cm", "collision_free_pct", "success_pct", "pose_success_pct")
 PROTOCOL_NAMES = ("FPE cm", "collision-free %", "success %", "pose success %")
 EXPECTED_COVERAGE = {"within_1sigma_pct": 68.3, "within_2sigma_pct": 95.4}
@@ -237,16 +242,17 @@ def _closed_loop_section(summary: Mapping[str, Any]) -> list[str]:
     named = {label: closed[k][OVERALL] for k, label in labels.items() if k in closed}
     named["model, closed loop, perception categories"] = closed[MODEL][PERCEPTION]
     named["model, open loop, perception categories"] = closed[MODEL_OPEN_LOOP][PERCEPTION]
+    horizon = meta.get("replan_horizon", "receding")
     return [
-        "## Closed loop (receding horizon)",
+        f"## Closed loop ({horizon} horizon)",
         "",
         f"On {closed[MODEL][OVERALL]['n']} test samples: observe, plan, execute the first "
         f"{meta['replan_every']} steps, render a fresh depth image and LiDAR history at the new pose, repeat "
         "until the planner stops (a plan that stands still, or ends at its stop head's step, within the steps "
         f"about to be executed) or {meta.get('max_steps', '?')} steps are executed; the expert's length is never "
-        "used. Each replan sees the full instruction again, so "
-        "multi-part open-loop instructions (e.g. forward_then_turn) can restart; perception-dependent ones benefit "
-        "from fresh observations.",
+        f"used. {HORIZON_RULES[horizon]} Each replan sees the full instruction again, so multi-part "
+        "instructions (e.g. forward_then_turn) can restart; perception-dependent ones benefit from fresh "
+        "observations.",
         "",
         metric_rows(named),
         "",
