@@ -86,7 +86,7 @@ def _closed_loop_collision_free(model, data: dict, params, boxless: bool) -> flo
         cfg = params.evaluate
         executed = closed_loop.closed_loop(
             model_policy(model), data, params.world, params.lidar, cfg.replan_every, cfg.batch_size, guard,
-            max_steps=cfg.max_steps, stop_speed=cfg.stop_speed,
+            max_steps=cfg.max_steps, stop_speed=cfg.stop_speed, horizon_rule=cfg.replan_horizon,
         )  # fmt: skip
     finally:
         closed_loop.lidar_scans = lidar_scans

@@ -148,8 +148,9 @@ def test_a_first_plan_given_is_executed_without_observing_or_planning(zs: dict, 
     calls.clear()
     cfg = params.evaluate
     given = closed_loop.closed_loop(
-        plan, zs, params.world, params.lidar, 10, 4, max_steps=cfg.max_steps, stop_speed=cfg.stop_speed, first_plan=first
-    )
+        plan, zs, params.world, params.lidar, 10, 4,
+        max_steps=cfg.max_steps, stop_speed=cfg.stop_speed, horizon_rule="receding", first_plan=first,
+    )  # fmt: skip
     assert all(np.all(c[0] > 0) for c in calls)  # only the replans after step 0 observed and planned
     assert torch.equal(given.commands, without.commands) and np.array_equal(given.steps, without.steps)
     assert torch.equal(given.mu, without.mu) and given.replans == without.replans

@@ -155,8 +155,8 @@ def closed_loop(
     *,
     max_steps: int,
     stop_speed: float,
+    horizon_rule: str,
     first_plan: Plan | None = None,
-    horizon_rule: str = "receding",
 ) -> Executed:
     """Receding-horizon execution of N samples, with no ground-truth length.
 
