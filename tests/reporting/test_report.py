@@ -35,6 +35,16 @@ def test_report_compares_with_the_paper_and_links_every_figure(summary: dict[str
     assert links == [f"![{caption}]({path})" for caption, path in figures.items()]
 
 
+def test_report_names_the_closed_loops_horizon_rule(summary: dict[str, Any]) -> None:
+    """The summary's ``replan_horizon`` titles the closed-loop section and says where a replanned task ends;
+    a summary written before the setting existed ran the receding rule."""
+    for rule, says in (("shrinking", "where the first plan stops"), ("receding", "where the plan made last stops")):
+        markdown = report.report_markdown({**summary, "meta": {**summary["meta"], "replan_horizon": rule}}, {})
+        assert f"## Closed loop ({rule} horizon)" in markdown and says in markdown
+    older = {k: v for k, v in summary["meta"].items() if k != "replan_horizon"}
+    assert "## Closed loop (receding horizon)" in report.report_markdown({**summary, "meta": older}, {})
+
+
 def test_report_says_why_closed_loop_did_not_run(summary: dict[str, Any]) -> None:
     summary = {**summary, "closed_loop": {}, "meta": {**summary["meta"], "closed_loop_note": "evaluate.closed_loop_samples is 0"}}
     assert "Not run: evaluate.closed_loop_samples is 0." in report.report_markdown(summary, {})
