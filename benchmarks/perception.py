@@ -69,6 +69,9 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # mid-task views of the word-determined categories too: does a replanned drive or turn continue?
     # (not kept: val pose success 43.2% against 69.2%, see README, Mid-task views)
     "mid-task-all": {"trajectory.mid_task_categories": "all"},
+    # the counting stop head on the committed config: do the long drives stop on their step?
+    "stop-count": {"trajectory.stop_count": "true"},
+    "stop-count-seed1": {"trajectory.stop_count": "true", "trajectory.seed": "1"},
 }
 
 
