@@ -175,9 +175,10 @@ def _category_rate(summary: dict[str, Any], split: str, category: str) -> str:
 
 
 def paired_table(pairs: dict[str, str | None], reference: str) -> str:
-    """Each row of ``pairs`` (row -> the run it is paired with on the same samples, None for none)
-    that ran, with its differences from that run; ``reference`` names the runs in the header."""
-    done = _succeeded()
+    """Each row of ``pairs`` (row -> the run it is paired with on the same samples, None for none;
+    ``workspace``: the outputs in ``eval/``) that ran, with its differences from that run;
+    ``reference`` names the runs in the header."""
+    done = _succeeded() | {"workspace"}
     splits = (SELECTION, "val", "zs_instructions")
     lines = []
     for name, against in pairs.items():

@@ -4,6 +4,7 @@
     python benchmarks/perception.py table            # print the Markdown table of what ran
     python benchmarks/perception.py run-mixture      # the mixture-head rows (on a CPU without bfloat16 units)
     python benchmarks/perception.py mixture-table    # their table, against MIXTURE_REFERENCE
+    python benchmarks/perception.py stop-count-table # the counting stop head against the committed outputs (eval/)
 
 Each row is the committed ``params.yaml`` with the ``-S`` overrides of ``ROWS``, queued as
 ``dvc exp run --queue -n <row>``. ``REFERENCE`` is the experiment of the committed params
@@ -70,8 +71,8 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # (not kept: val pose success 43.2% against 69.2%, see README, Mid-task views)
     "mid-task-all": {"trajectory.mid_task_categories": "all"},
     # the counting stop head on the committed config: do the long drives stop on their step?
+    # (not kept: val pose success 60.8% against 69.2%, see README, The mixture head)
     "stop-count": {"trajectory.stop_count": "true"},
-    "stop-count-seed1": {"trajectory.stop_count": "true", "trajectory.seed": "1"},
 }
 
 
@@ -118,7 +119,18 @@ def mixture_table() -> str:
     return table({MIXTURE_REFERENCE: {}, **MIXTURE_ROWS}, MIXTURE_REFERENCE)
 
 
+def stop_count_table() -> str:
+    """``stop-count`` against the committed params' own outputs (``eval/``, the workspace), paired on
+    the same samples, in the language table's columns (zs_val, val, zs_instructions)."""
+    from language import paired_table
+
+    return paired_table({"workspace": None, "stop-count": "workspace"}, "the committed run")
+
+
 def main(argv: list[str]) -> None:
+    if argv[:1] == ["stop-count-table"]:
+        print(stop_count_table())
+        return
     if argv[:1] in (["run-mixture"], ["mixture-table"]):
         rows_main(["run" if argv[0] == "run-mixture" else "table", *argv[1:]], "perception.py", MIXTURE_ROWS, mixture_table)
         return
