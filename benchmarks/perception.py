@@ -73,6 +73,8 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # the counting stop head on the committed config: do the long drives stop on their step?
     # (not kept: val pose success 60.8% against 69.2%, see README, The mixture head)
     "stop-count": {"trajectory.stop_count": "true"},
+    # the collision loss weighted twice: go_around's plans that pass through the obstacle are most collisions
+    "w-coll-4.2": {"w_coll": "4.2"},
 }
 
 
