@@ -5,6 +5,7 @@
     python benchmarks/perception.py run-mixture      # the mixture-head rows (on a CPU without bfloat16 units)
     python benchmarks/perception.py mixture-table    # their table, against MIXTURE_REFERENCE
     python benchmarks/perception.py stop-count-table # the counting stop head against the committed outputs (eval/)
+    python benchmarks/perception.py workspace-table ROW ...  # MIXTURE_ROWS rows against the committed outputs (eval/)
 
 Each row is the committed ``params.yaml`` with the ``-S`` overrides of ``ROWS``, queued as
 ``dvc exp run --queue -n <row>``. ``REFERENCE`` is the experiment of the committed params
@@ -75,6 +76,10 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     "stop-count": {"trajectory.stop_count": "true"},
     # the collision loss weighted twice: go_around's plans that pass through the obstacle are most collisions
     "w-coll-4.2": {"w_coll": "4.2"},
+    # the pose loss weighted three times: the perception plans do their task but end tens of
+    # centimetres from the expert's pose, and val's pose loss still falls at the last epoch
+    "w-pose-3": {"w_pose": "3.0"},
+    "w-pose-3-seed1": {"w_pose": "3.0", "trajectory.seed": "1"},
 }
 
 
@@ -91,7 +96,7 @@ HEADER = (
 
 
 def table(rows: dict[str, dict[str, str]] = ROWS, reference_name: str = REFERENCE) -> str:
-    done = _succeeded() | ({reference_name} if reference_name == MIXTURE_REFERENCE else set())
+    done = _succeeded() | ({reference_name} if reference_name in (MIXTURE_REFERENCE, "workspace") else set())
     reference = _outcomes(reference_name, "val") if reference_name in done else None
     lines = []
     for name, overrides in rows.items():
@@ -129,9 +134,25 @@ def stop_count_table() -> str:
     return paired_table({"workspace": None, "stop-count": "workspace"}, "the committed run")
 
 
+def workspace_table(names: list[str]) -> str:
+    """Rows of ``MIXTURE_ROWS`` against the committed params' own outputs (``eval/`` of ``dvc repro``),
+    paired on the same samples: this module's perception table, then the language table's columns."""
+    from language import paired_table
+
+    unknown = [n for n in names if n not in MIXTURE_ROWS]
+    if unknown or not names:
+        sys.exit(f"error: name rows of MIXTURE_ROWS; unknown: {unknown}")
+    perception = table({"workspace": {}, **{n: MIXTURE_ROWS[n] for n in names}}, "workspace")
+    language = paired_table({"workspace": None, **dict.fromkeys(names, "workspace")}, "the committed run")
+    return perception + "\n\n" + language
+
+
 def main(argv: list[str]) -> None:
     if argv[:1] == ["stop-count-table"]:
         print(stop_count_table())
+        return
+    if argv[:1] == ["workspace-table"]:
+        print(workspace_table(argv[1:]))
         return
     if argv[:1] in (["run-mixture"], ["mixture-table"]):
         rows_main(["run" if argv[0] == "run-mixture" else "table", *argv[1:]], "perception.py", MIXTURE_ROWS, mixture_table)
