@@ -14,6 +14,12 @@ Prints two tables (choose on ``val``; ``test`` is for reporting):
   expert's steps, and the median heading error after the first five steps. An error that is
   small early and grows steadily is open-loop drift (a heading slightly off, integrated);
   one that is large from the first steps is a wrong plan.
+* **Where the final pose misses.** The executed plan's final position against the expert's,
+  split along the expert's final heading (``along``: positive beyond the expert's end, a plan
+  that drove too far) and across it (``across``: where a turn came early or late, or the path
+  was beside the expert's), with the heading error, per category; and the share of experts cut
+  off by the 50-step horizon (their end is where the expert was at step 50, not a place in the
+  scene).
 """
 
 from __future__ import annotations
@@ -81,6 +87,24 @@ def error_growth(z: dict, category: str) -> list[float]:
     return [float(np.median(v)) for v in at.values()] + [float(np.median(heading))]
 
 
+def final_miss(z: dict, category: str) -> dict[str, float]:
+    """Pose success %, the cut-off experts %, and the medians (cm, deg) of the final pose's signed
+    and absolute along-track error, its absolute cross-track error and its heading error."""
+    rows = np.flatnonzero(z["category"] == category)
+    expert, plan = z["expert_poses"][rows, -1].astype(np.float64), z["pred_poses"][rows, -1].astype(np.float64)
+    d = plan[:, :2] - expert[:, :2]  # (n, 2) world frame
+    c, s = np.cos(expert[:, 2]), np.sin(expert[:, 2])
+    along, across = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    return {
+        "pose success %": 100.0 * float(np.mean(z["pose_success"][rows])),
+        "experts cut off at 50 steps %": 100.0 * float(np.mean(z["mask"][rows, -1] > 0)),
+        "along, cm": 100.0 * float(np.median(along)),
+        "|along|, cm": 100.0 * float(np.median(np.abs(along))),
+        "|across|, cm": 100.0 * float(np.median(np.abs(across))),
+        "heading, deg": float(np.median(z["heading_error_deg"][rows])),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", default="val")
@@ -100,6 +124,14 @@ def main() -> None:
     for category in PERCEPTION:
         n = int(np.sum(z["category"] == category))
         print("| " + " | ".join([category, str(n), *(f"{v:.1f}" for v in error_growth(z, category))]) + " |")
+    print()
+    print(f"Median miss of the executed plan's final pose on {args.split}, in the expert's final frame:")
+    misses = {category: final_miss(z, category) for category in PERCEPTION}
+    header = ["category", *next(iter(misses.values()))]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for category, miss in misses.items():
+        print("| " + " | ".join([category, *(f"{v:+.1f}" if k == "along, cm" else f"{v:.1f}" for k, v in miss.items())]) + " |")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@
 
 Linear probes (ridge regression, its penalty chosen by 5-fold cross-validation on ``train``) from
 the frozen context tokens to geometric labels that the generator's scenes and experts define,
-scored on ``val``: R^2 for a quantity, accuracy for a side (the sign of a ridge fit to +-1).
+scored on ``val``: R^2 and the root-mean-square error for a quantity, accuracy for a side (the
+sign of a ridge fit to +-1).
 The labels are read from the stored scene and the expert's path, for the diagnosis only; nothing
 at inference reads them.
 
@@ -137,8 +138,9 @@ def _score(kind: str, y: np.ndarray, pred: np.ndarray) -> float:
     return float(1.0 - np.sum((y - pred) ** 2) / max(np.sum((y - y.mean()) ** 2), 1e-12))
 
 
-def probe(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.ndarray, seed: int = 0) -> float:
-    """Val score of the ridge probe whose penalty wins 5-fold cross-validation on the training rows."""
+def probe(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.ndarray, seed: int = 0) -> tuple[float, float]:
+    """Val score of the ridge probe whose penalty wins 5-fold cross-validation on the training rows,
+    and its val root-mean-square error (in the label's unit; for a side, of the +-1 fit)."""
     folds = np.random.default_rng(seed).permutation(len(y)) % 5
     cv = []
     for alpha in ALPHAS:
@@ -147,7 +149,16 @@ def probe(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.
             fit = _ridge(x[folds != k], y[folds != k], alpha)
             scores.append(_score(kind, y[folds == k], _predict(fit, x[folds == k])))
         cv.append(np.mean(scores))
-    return _score(kind, y_val, _predict(_ridge(x, y, float(ALPHAS[int(np.argmax(cv))])), x_val))
+    pred = _predict(_ridge(x, y, float(ALPHAS[int(np.argmax(cv))])), x_val)
+    return _score(kind, y_val, pred), float(np.sqrt(np.mean((y_val - pred) ** 2)))
+
+
+def _shown(kind: str, label: str, score: float, rmse: float) -> str:
+    """A cell: accuracy % for a side; R^2 and the residual, in cm or degrees, for a quantity."""
+    if kind == "side":
+        return f"{100 * score:.1f}"
+    residual = f"{100 * rmse:.1f} cm" if label.endswith("(m)") else f"{math.degrees(rmse):.1f} deg"
+    return f"{score:.2f} ({residual})"
 
 
 def main() -> None:
@@ -174,8 +185,8 @@ def main() -> None:
         for label, (kind, _) in labels.items():
             y = targets[label]
             cells = [probe(kind, features["train"][f], y["train"], features["val"][f], y["val"]) for f in features["train"]]
-            metric = "accuracy %" if kind == "side" else "R^2"
-            shown = [f"{100 * c:.1f}" if kind == "side" else f"{c:.2f}" for c in cells]
+            metric = "accuracy %" if kind == "side" else "R^2 (val RMSE)"
+            shown = [_shown(kind, label, *c) for c in cells]
             rows.append([category, label, metric, f"{len(y['train'])} / {len(y['val'])}", *shown])
     header = ["category", "label", "val metric", "n train / val", *features["train"]]
     print("| " + " | ".join(header) + " |")
