@@ -79,7 +79,6 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # the pose loss weighted three times: the perception plans do their task but end tens of
     # centimetres from the expert's pose, and val's pose loss still falls at the last epoch
     "w-pose-3": {"w_pose": "3.0"},
-    "w-pose-3-seed1": {"w_pose": "3.0", "trajectory.seed": "1"},
     # twice the learning rate: train and val losses are level and both still fall at the last epoch
     "lr-1e-3": {"trajectory.lr": "0.001"},
 }
