@@ -11,7 +11,10 @@ left, beside the expert's share of left passes; then pose success (the final pos
 10 cm and the heading within 10 degrees of the expert's, at the executed plan's stop step from
 ``<eval>/<split>.npz``) of the executed candidate and, as a ceiling that no planner reads, of
 the candidate on the expert's side. The score's cross-entropy in the training log says
-whether the scores learned anything: ln 2 = 0.693 is chance for two candidates.
+whether the scores learned anything: ln 2 = 0.693 is chance for two candidates. Last, whether
+the scores' input, the mean step state, carries the side: a ridge probe
+(``probe_context.probe``) fit on ``data/split/train``'s ``go_around`` samples to the side the
+expert passes on, scored on the split, beside the spread of the trained scores' margin.
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ from zstl.data.reader import load
 from zstl.inference.policy import model_batch, stored_observation
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys
+from zstl.models.trajectory import MixtureHead
 from zstl.sim.kinematics import rollout
+from probe_context import probe
 
 POSE_CM, HEADING_DEG = 10.0, 10.0
 
@@ -40,9 +45,43 @@ def _left_of_obstacle(start: np.ndarray, poses: np.ndarray, obstacle: np.ndarray
     return bool(left[np.argmin(np.abs(ahead - (c * o[0] + s * o[1])))] > -s * o[0] + c * o[1])
 
 
+def _expert_left(data: dict, i: int) -> bool:
+    """Whether sample ``i``'s expert passes its obstacle on the left."""
+    expert = np.asarray(data[keys.EXPERT_POSES][i], dtype=np.float64).reshape(keys.HORIZON + 1, 3)
+    steps = int(round(float(np.sum(data[keys.MASK][i]))))
+    obstacle = np.asarray(data[keys.CIRCLES][i], dtype=np.float64).reshape(-1, 3)[-1, :2]
+    return _left_of_obstacle(expert[0], expert[: steps + 1], obstacle)
+
+
 def _pose_ok(final: np.ndarray, target: np.ndarray) -> bool:
     heading = math.degrees(abs(math.atan2(math.sin(final[2] - target[2]), math.cos(final[2] - target[2]))))
     return 100.0 * float(np.linalg.norm(final[:2] - target[:2])) <= POSE_CM and heading <= HEADING_DEG
+
+
+def _go_around(data: dict) -> dict:
+    rows = np.flatnonzero(np.asarray(data[keys.CATEGORY]) == "go_around")
+    return {k: (v[rows] if isinstance(v, np.ndarray) else [v[i] for i in rows]) for k, v in data.items()}
+
+
+def plan_go_around(model: torch.nn.Module, data: dict, context: str) -> tuple[object, np.ndarray]:
+    """The mixture of ``data``'s samples (all ``go_around``) and the mean step states (N, d) the
+    scores read, from one forward pass each batch of 64."""
+    head = next(m for m in model.modules() if isinstance(m, MixtureHead))
+    states: list[np.ndarray] = []
+    hook = head.register_forward_hook(lambda _m, inputs, _out: states.append(inputs[0].mean(dim=1).float().numpy()))
+    mixtures = []
+    try:
+        n = len(data[keys.SAMPLE_ID])
+        for a in range(0, n, 64):
+            rows = np.arange(a, min(a + 64, n))
+            batch = model_batch(stored_observation(data, rows, context))
+            batch |= {"actions": torch.zeros(len(rows), keys.HORIZON, 3), "mask": torch.ones(len(rows), keys.HORIZON)}
+            with torch.inference_mode():
+                mixtures.append(model(batch)["mixture"])
+    finally:
+        hook.remove()
+    mixture = type(mixtures[0])(*(torch.cat(parts) for parts in zip(*mixtures)))
+    return mixture, np.concatenate(states)
 
 
 def main() -> None:
@@ -53,14 +92,11 @@ def main() -> None:
     args = parser.parse_args()
     model, params = load_model(args.checkpoint, "trajectory")
     model.eval()
-    data = load(Path("data/split") / args.split)
-    rows = np.flatnonzero(np.asarray(data[keys.CATEGORY]) == "go_around")
-    batch = model_batch(stored_observation(data, rows, params.lidar.context))
-    batch |= {"actions": torch.zeros(len(rows), keys.HORIZON, 3), "mask": torch.ones(len(rows), keys.HORIZON)}
-    with torch.inference_mode():
-        mixture = model(batch).get("mixture")
-    if mixture is None:
+    if params.trajectory.modes < 2:
         raise SystemExit("error: this planner has no mixture head (trajectory.modes: 1)")
+    data = _go_around(load(Path("data/split") / args.split))
+    rows = np.arange(len(data[keys.SAMPLE_ID]))
+    mixture, states = plan_go_around(model, data, params.lidar.context)
     z = np.load(args.eval / f"{args.split}.npz")
     stop_of = dict(zip(z["sample_id"].tolist(), z["stop_step"].astype(int).tolist()))
     w, modes = params.world, mixture.mu.shape[1]
@@ -74,7 +110,7 @@ def main() -> None:
         steps = int(round(float(np.sum(data[keys.MASK][i]))))
         plans = rollout(mixture.mu[j].double(), torch.tensor(start).expand(modes, 3), dt=w.dt, v_max=w.v_max, w_max=w.w_max).numpy()
         left[j] = [_left_of_obstacle(start, plan, obstacle) for plan in plans]  # (K,)
-        expert_left.append(_left_of_obstacle(start, expert[: steps + 1], obstacle))
+        expert_left.append(_expert_left(data, i))
         stop = stop_of[data[keys.SAMPLE_ID][i]]
         executed_ok.append(_pose_ok(plans[chosen[j], stop], expert[steps]))
         same = np.flatnonzero(left[j] == expert_left[-1])
@@ -85,6 +121,14 @@ def main() -> None:
         print(f"| {k} | {int(np.sum(chosen == k))} | {100 * np.mean(left[:, k]):.1f} |")
     print(f"\npose success, executed candidate: {100 * np.mean(executed_ok):.1f}%; "
           f"the candidate on the expert's side (a ceiling): {100 * np.mean(expert_side_ok):.1f}%")
+    train = _go_around(load(Path("data/split") / "train"))
+    _, train_states = plan_go_around(model, train, params.lidar.context)
+    train_left = np.array([_expert_left(train, i) for i in range(len(train[keys.SAMPLE_ID]))])
+    accuracy, _ = probe("side", train_states, np.where(train_left, 1.0, -1.0), states, np.where(expert_left, 1.0, -1.0))
+    margin = (mixture.logits[:, 0] - mixture.logits[:, 1]).numpy()
+    print(f"the expert's side from the scores' input (mean step state), ridge probe fit on train's "
+          f"{len(train_left)}: {100 * accuracy:.1f}% on {args.split}; the trained scores' margin "
+          f"(candidate 0 - 1): mean {margin.mean():+.3f}, std {margin.std():.3f}")
 
 
 if __name__ == "__main__":
