@@ -7,9 +7,9 @@ For every ``go_around`` sample of the split, each candidate plan of the mixture 
 side is where it is level with the obstacle (the scene's last circle): left or right of the
 obstacle's centre, as ``perception_diagnosis.py`` measures the executed plan. Prints, per
 candidate, how many samples execute it (the highest score) and how often it passes on the
-left, beside the expert's share of left passes; then pose success (the final position within
-10 cm and the heading within 10 degrees of the expert's, at the executed plan's stop step from
-``<eval>/<split>.npz``) of the executed candidate and, as a ceiling that no planner reads, of
+left, beside the expert's share of left passes; then pose success (the evaluator's thresholds,
+``evaluate.success_threshold_cm`` and ``heading_threshold_deg``, at the executed plan's stop step
+from ``<eval>/<split>.npz``) of the executed candidate and, as a ceiling that no planner reads, of
 the candidate on the expert's side. The score's cross-entropy in the training log says
 whether the scores learned anything: ln 2 = 0.693 is chance for two candidates. Last, whether
 the scores' input, the mean step state, carries the side: a ridge probe
@@ -26,23 +26,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from zstl.config.evaluation import EvaluateConfig
 from zstl.data.reader import load
 from zstl.inference.policy import model_batch, stored_observation
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys
 from zstl.models.trajectory import MixtureHead
 from zstl.sim.kinematics import rollout
+from perception_diagnosis import _side_at_obstacle
 from probe_context import probe
-
-POSE_CM, HEADING_DEG = 10.0, 10.0
-
 
 def _left_of_obstacle(start: np.ndarray, poses: np.ndarray, obstacle: np.ndarray) -> bool:
     """Whether ``poses`` (T + 1, 3) pass left of ``obstacle`` (2,) where level with it, seen from ``start`` (3,)."""
-    c, s = math.cos(start[2]), math.sin(start[2])
-    d, o = poses[:, :2] - start[:2], obstacle - start[:2]
-    ahead, left = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-    return bool(left[np.argmin(np.abs(ahead - (c * o[0] + s * o[1])))] > -s * o[0] + c * o[1])
+    return _side_at_obstacle(start, poses, obstacle) > 0
 
 
 def _expert_left(data: dict, i: int) -> bool:
@@ -53,9 +49,10 @@ def _expert_left(data: dict, i: int) -> bool:
     return _left_of_obstacle(expert[0], expert[: steps + 1], obstacle)
 
 
-def _pose_ok(final: np.ndarray, target: np.ndarray) -> bool:
+def _pose_ok(final: np.ndarray, target: np.ndarray, cfg: EvaluateConfig) -> bool:
+    """The evaluator's pose success of a plan that stops at ``final`` (3,), against ``target`` (3,)."""
     heading = math.degrees(abs(math.atan2(math.sin(final[2] - target[2]), math.cos(final[2] - target[2]))))
-    return 100.0 * float(np.linalg.norm(final[:2] - target[:2])) <= POSE_CM and heading <= HEADING_DEG
+    return 100.0 * float(np.linalg.norm(final[:2] - target[:2])) < cfg.success_threshold_cm and heading < cfg.heading_threshold_deg
 
 
 def _go_around(data: dict) -> dict:
@@ -112,9 +109,9 @@ def main() -> None:
         left[j] = [_left_of_obstacle(start, plan, obstacle) for plan in plans]  # (K,)
         expert_left.append(_expert_left(data, i))
         stop = stop_of[data[keys.SAMPLE_ID][i]]
-        executed_ok.append(_pose_ok(plans[chosen[j], stop], expert[steps]))
+        executed_ok.append(_pose_ok(plans[chosen[j], stop], expert[steps], params.evaluate))
         same = np.flatnonzero(left[j] == expert_left[-1])
-        expert_side_ok.append(bool(len(same)) and _pose_ok(plans[same[0], stop], expert[steps]))
+        expert_side_ok.append(bool(len(same)) and _pose_ok(plans[same[0], stop], expert[steps], params.evaluate))
     print(f"go_around on {args.split} (n = {len(rows)}); the expert passes left in {100 * np.mean(expert_left):.1f}%")
     print("| candidate | executed (highest score) | passes left % |\n|---|---|---|")
     for k in range(modes):
