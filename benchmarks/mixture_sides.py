@@ -36,6 +36,7 @@ from zstl.sim.kinematics import rollout
 from perception_diagnosis import _side_at_obstacle
 from probe_context import probe
 
+
 def _left_of_obstacle(start: np.ndarray, poses: np.ndarray, obstacle: np.ndarray) -> bool:
     """Whether ``poses`` (T + 1, 3) pass left of ``obstacle`` (2,) where level with it, seen from ``start`` (3,)."""
     return _side_at_obstacle(start, poses, obstacle) > 0
