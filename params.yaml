@@ -125,6 +125,7 @@ trajectory:
   mid_task_categories: perception  # perception | all: which samples get mid-task views (all: the drives and turns too)
   modes: 2                   # candidate plans; > 1: a mixture head trained winner-takes-all, executing its best-scoring candidate
   mode_spread: 0.2            # modes > 1: share of the trajectory terms spread over every candidate (relaxed winner-takes-all); 0: the winner takes all
+  mode_margin: 0.0            # modes > 1: the candidates' pose-error gap at which a sample fully trains the score (smaller gaps weigh less); 0: every sample weighs 1
 
 evaluate:
   success_threshold_cm: 10.0

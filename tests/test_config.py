@@ -196,7 +196,7 @@ def test_a_training_stage_seed_defaults_to_the_top_level_one(params_dict):
 
 def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_trained(params_dict):
     old = yaml.safe_load(yaml.safe_dump(params_dict))
-    added = ("numeral_tokens", "sentence_token", "text_noise", "token_dropout", "stop_progress", "stop_length", "stop_count", "seed", "mid_task", "mid_task_categories", "modes", "mode_spread")
+    added = ("numeral_tokens", "sentence_token", "text_noise", "token_dropout", "stop_progress", "stop_length", "stop_count", "seed", "mid_task", "mid_task_categories", "modes", "mode_spread", "mode_margin")
     for key in added:
         del old["trajectory"][key]
     del old["w_mode"]
@@ -209,7 +209,7 @@ def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_
     assert params.trajectory.mid_task == 0.0 and not params.trajectory.stop_length and not params.trajectory.stop_count
     assert params.trajectory.mid_task_categories == "perception"
     assert not params.world.uniform_values
-    assert params.trajectory.modes == 1 and params.trajectory.mode_spread == 0.0
+    assert params.trajectory.modes == 1 and params.trajectory.mode_spread == 0.0 and params.trajectory.mode_margin == 0.0
 
 
 def test_mid_task_categories_are_perception_or_all(params_dict):
@@ -217,6 +217,14 @@ def test_mid_task_categories_are_perception_or_all(params_dict):
     assert params_from_dict(params_dict).trajectory.mid_task_categories == "all"
     params_dict["trajectory"]["mid_task_categories"] = "words"
     with pytest.raises(ConfigError, match="trajectory.mid_task_categories"):
+        params_from_dict(params_dict)
+
+
+def test_mode_margin_is_a_non_negative_gap(params_dict):
+    params_dict["trajectory"]["mode_margin"] = 0.05
+    assert params_from_dict(params_dict).trajectory.mode_margin == 0.05
+    params_dict["trajectory"]["mode_margin"] = -0.05
+    with pytest.raises(ConfigError, match="trajectory.mode_margin"):
         params_from_dict(params_dict)
 
 

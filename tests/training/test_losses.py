@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from zstl.sim.kinematics import execute, interpolate_positions, rollout
-from zstl.training.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, pose_loss, stop_loss, total_loss
+from zstl.training.losses import collision_loss, contrastive_loss, gaussian_nll, info_nce, mode_loss, pose_loss, stop_loss, total_loss
 from zstl.sim.geometry import SceneBatch, collision_free, path_clearance, sdf
 
 KIN = {"dt": 0.1, "v_max": 1.0, "w_max": math.pi / 2}
@@ -281,3 +281,13 @@ def test_stop_loss_is_the_bce_of_the_running_logits_against_the_mask():
     wrong = stop_loss(torch.tensor([[-9.0, -9.0, 9.0, 9.0]]), mask)
     assert confident.item() < 1e-3 and wrong.item() > 8.0
     assert stop_loss(torch.zeros(1, 4), mask).item() == pytest.approx(math.log(2.0))
+
+
+def test_the_weighted_mode_loss_divides_by_the_weights_sum_at_least_one():
+    logits, winner = torch.tensor([[2.0, 0.0], [0.0, 1.0], [1.0, 1.0]]), torch.tensor([0, 0, 1])
+    each = F.cross_entropy(logits, winner, reduction="none")
+    assert mode_loss(logits, winner).item() == pytest.approx(each.mean().item())
+    full = torch.tensor([1.0, 1.0, 0.0])
+    assert mode_loss(logits, winner, full).item() == pytest.approx(each[:2].mean().item())
+    faint = torch.tensor([0.25, 0.25, 0.0])  # under one sample's weight in all: a weighted sum, not a mean
+    assert mode_loss(logits, winner, faint).item() == pytest.approx(0.25 * (each[0] + each[1]).item())

@@ -134,6 +134,35 @@ def test_a_spread_mixture_weighs_the_winner_and_every_candidate():
     assert spread["mode"].item() == pytest.approx(wta["mode"].item())
 
 
+def test_a_mode_margin_trains_the_score_only_where_the_candidates_differ():
+    """``mode_margin``: sample 0's candidates are the expert and a turn on the spot (a gap far over
+    the margin: weight 1), sample 1's are the expert twice (gap 0: weight 0), so ``mode`` is sample
+    0's cross-entropy alone; the trajectory terms are those without a margin."""
+    batch = _stop_batch()
+    outputs = _two_candidates(torch.tensor([True, True]))
+    mixture = outputs["mixture"]
+    same = mixture.mu.clone()
+    same[1, 1] = same[1, 0]
+    outputs["mixture"] = mixture._replace(mu=same)
+    objective = _mixture_objective(mode_margin=0.05)
+    weights = objective.score_weights(objective.candidate_errors(outputs["mixture"], batch, batch["mask"]))
+    assert weights.tolist() == [1.0, 0.0]
+    terms = objective(outputs, batch, torch.tensor(1.0))[1]
+    expected = torch.nn.functional.cross_entropy(mixture.logits[:1], torch.tensor([0]))
+    assert terms["mode"].item() == pytest.approx(expected.item())
+    plain = _mixture_objective()(outputs, batch, torch.tensor(1.0))[1]
+    assert plain["mode"].item() == pytest.approx(torch.nn.functional.cross_entropy(mixture.logits, torch.tensor([0, 0])).item())
+    for name in ("nll", "collision", "pose", "stop"):
+        assert terms[name].item() == plain[name].item()
+
+
+def test_a_small_gap_weighs_its_share_of_the_margin():
+    objective = _mixture_objective(mode_margin=0.1)
+    errors = torch.tensor([[0.30, 0.32], [0.50, 0.10], [0.2, 0.2]])  # gaps 0.02, 0.4, 0
+    assert objective.score_weights(errors).tolist() == pytest.approx([0.2, 1.0, 0.0])
+    assert _mixture_objective().score_weights(errors) is None
+
+
 def test_with_a_spread_the_losing_candidate_learns_too():
     """Both candidates get the trajectory gradient, the loser through its share of the spread."""
     objective = _mixture_objective(stop_head=False, mode_spread=0.1)

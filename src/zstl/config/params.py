@@ -93,6 +93,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("trajectory", "seed"): None,
     ("trajectory", "modes"): 1,
     ("trajectory", "mode_spread"): 0.0,
+    ("trajectory", "mode_margin"): 0.0,
     ("w_mode",): 1.0,
 }
 

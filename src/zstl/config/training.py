@@ -139,6 +139,11 @@ class TrajectoryConfig(OptimConfig):
             ``1 - mode_spread`` and each candidate's, the winner's included, ``mode_spread / K``,
             so a candidate the scores pick for a task it did not win still learns it; 0: the
             winner takes all.
+        mode_margin: with ``modes`` > 1, the pose-error gap (``losses.sample_pose_errors``: m plus
+            the heading's chord) between the runner-up candidate and the winner at which a
+            sample's scores' cross-entropy takes its full weight; a smaller gap weighs
+            ``gap / mode_margin``, so samples whose candidates plan alike do not train the
+            score on a coin flip. 0: every sample weighs 1.
     """
 
     epochs: Upto(100_000) = 20
@@ -176,6 +181,7 @@ class TrajectoryConfig(OptimConfig):
     mid_task_categories: Literal["perception", "all"] = "perception"
     modes: Upto(8) = 2
     mode_spread: Fraction = 0.2
+    mode_margin: NonNegative = 0.0
 
     def __post_init__(self) -> None:
         require(self.modes == 1 or self.decoder == "transformer", "trajectory.modes > 1 needs trajectory.decoder: transformer")

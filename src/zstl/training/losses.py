@@ -139,9 +139,13 @@ def _pose_errors(
     return error, m + last * (m.sum(1, keepdim=True) > 0)
 
 
-def mode_loss(logits: Tensor, winner: Tensor) -> Tensor:
-    """Cross-entropy of the candidates' scores (B, K) against the winning candidate (B,) long."""
-    return F.cross_entropy(logits.float(), winner)
+def mode_loss(logits: Tensor, winner: Tensor, weights: Tensor | None = None) -> Tensor:
+    """Cross-entropy of the candidates' scores (B, K) against the winning candidate (B,) long: the
+    mean over the batch, or with ``weights`` (B,) their weighted sum over the weights' sum, at least 1."""
+    if weights is None:
+        return F.cross_entropy(logits.float(), winner)
+    per_sample = F.cross_entropy(logits.float(), winner, reduction="none")  # (B,)
+    return (per_sample * weights).sum() / weights.sum().clamp_min(1.0)
 
 
 def stop_loss(running_logit: Tensor, mask: Tensor) -> Tensor:

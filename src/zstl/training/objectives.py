@@ -6,7 +6,11 @@
   (``trajectory.modes`` > 1) the trajectory terms are the winning candidate's, the one
   whose executed poses lie nearest the expert's (winner-takes-all), plus ``w_mode`` times
   the scores' cross-entropy against it. With ``trajectory.mode_spread`` = e > 0 they are
-  ``(1 - e)`` times the winner's plus ``e`` times their mean over the candidates.
+  ``(1 - e)`` times the winner's plus ``e`` times their mean over the candidates. With
+  ``trajectory.mode_margin`` = m > 0 the scores' cross-entropy of each sample is weighted by
+  ``min(1, gap / m)``, the gap being the runner-up's pose error minus the winner's: where the
+  candidates plan alike, which one wins is noise, and the score learns from the samples whose
+  candidates differ (``go_around``'s sides).
 
 Contrastive features are gathered across ranks.
 """
@@ -85,6 +89,7 @@ class TrajectoryObjective:
     modes: int = 1
     w_mode: float = 0.0
     mode_spread: float = 0.0
+    mode_margin: float = 0.0
 
     @property
     def terms(self) -> tuple[str, ...]:
@@ -95,14 +100,26 @@ class TrajectoryObjective:
     def kinematic(self) -> dict[str, float]:
         return {k: self.collision[k] for k in ("dt", "v_max", "w_max")}
 
-    def winners(self, mixture: Mixture, batch: Batch, steps: Tensor) -> Tensor:
-        """(B,) long: each sample's candidate whose executed poses lie nearest the expert's."""
+    def candidate_errors(self, mixture: Mixture, batch: Batch, steps: Tensor) -> Tensor:
+        """(B, K), no gradient: each candidate's pose error (``losses.sample_pose_errors``)."""
         b, k = mixture.logits.shape
         rows = torch.arange(b, device=steps.device).repeat_interleave(k)  # (B*K,): the sample of each candidate
         with torch.no_grad():
             flat = mixture.mu.float().flatten(0, 1)  # (B*K, T, 3)
             errors = sample_pose_errors(flat, batch["start"][rows], batch["expert_poses"][rows], steps[rows], **self.kinematic)
-        return errors.view(b, k).argmin(dim=1)
+        return errors.view(b, k)
+
+    def winners(self, mixture: Mixture, batch: Batch, steps: Tensor) -> Tensor:
+        """(B,) long: each sample's candidate whose executed poses lie nearest the expert's."""
+        return self.candidate_errors(mixture, batch, steps).argmin(dim=1)
+
+    def score_weights(self, errors: Tensor) -> Tensor | None:
+        """(B,) weights of the scores' cross-entropy from the candidates' errors (B, K):
+        ``min(1, gap / mode_margin)``, gap = runner-up's error - winner's; None without a margin."""
+        if self.mode_margin <= 0:
+            return None
+        best = errors.topk(2, dim=1, largest=False).values  # (B, 2), ascending
+        return ((best[:, 1] - best[:, 0]) / self.mode_margin).clamp(max=1.0)
 
     def plan_terms(self, mu: Tensor, log_var: Tensor, batch: Batch, steps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """The NLL, collision and pose terms of plans mu, log_var (B, T, 3) over ``steps`` (B, T)."""
@@ -134,9 +151,10 @@ class TrajectoryObjective:
         if mixture is None:
             mu, log_var = outputs["mu"].float(), outputs["log_var"].float()  # (B, T, 3)
         else:
-            winner = self.winners(mixture, batch, steps)
+            errors = self.candidate_errors(mixture, batch, steps)  # (B, K)
+            winner = errors.argmin(dim=1)
             mu, log_var = (x.float() for x in select_mode(mixture, winner))  # (B, T, 3)
-            mode = mode_loss(mixture.logits, winner)
+            mode = mode_loss(mixture.logits, winner, self.score_weights(errors))
         # the terms of ``plan_terms``, inline around the contrastive term: the order the losses
         # were always built in, so that one mode trains bit for bit as before
         nll = gaussian_nll(mu, log_var, batch["actions"], steps, beta=self.nll_beta)
@@ -179,4 +197,5 @@ def build_trajectory_objective(params: Params) -> TrajectoryObjective:
         modes=cfg.modes,
         w_mode=params.w_mode,
         mode_spread=cfg.mode_spread,
+        mode_margin=cfg.mode_margin,
     )
