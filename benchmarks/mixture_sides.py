@@ -1,6 +1,7 @@
 """Which side of ``go_around``'s obstacle each candidate of a mixture planner passes, and which one runs.
 
     python benchmarks/mixture_sides.py [--checkpoint models/trajectory] [--split val] [--eval eval]
+    python benchmarks/mixture_sides.py gaps [--checkpoint models/trajectory] [--split val] [--margin 0.05]
 
 For every ``go_around`` sample of the split, each candidate plan of the mixture head
 (``trajectory.modes`` > 1) is rolled out from the start pose over the whole horizon, and its
@@ -15,11 +16,18 @@ whether the scores learned anything: ln 2 = 0.693 is chance for two candidates. 
 the scores' input, the mean step state, carries the side: a ridge probe
 (``probe_context.probe``) fit on ``data/split/train``'s ``go_around`` samples to the side the
 expert passes on, scored on the split, beside the spread of the trained scores' margin.
+
+``gaps`` prints, per category of the split, how far apart the candidates' pose errors lie as the
+training objective measures them (``TrajectoryObjective.candidate_errors``: each candidate
+executed for the expert's steps): the runner-up's error minus the winner's, and the weight
+``trajectory.mode_margin`` = ``--margin`` would give each category's samples in the scores'
+cross-entropy, beside the share of the weight each category holds.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 from pathlib import Path
 
@@ -33,6 +41,7 @@ from zstl.models.checkpoint import load_model
 from zstl.schema import keys
 from zstl.models.trajectory import MixtureHead
 from zstl.sim.kinematics import rollout
+from zstl.training.objectives import build_trajectory_objective
 from perception_diagnosis import _side_at_obstacle
 from probe_context import probe
 
@@ -61,9 +70,9 @@ def _go_around(data: dict) -> dict:
     return {k: (v[rows] if isinstance(v, np.ndarray) else [v[i] for i in rows]) for k, v in data.items()}
 
 
-def plan_go_around(model: torch.nn.Module, data: dict, context: str) -> tuple[object, np.ndarray]:
-    """The mixture of ``data``'s samples (all ``go_around``) and the mean step states (N, d) the
-    scores read, from one forward pass each batch of 64."""
+def plan_mixture(model: torch.nn.Module, data: dict, context: str) -> tuple[object, np.ndarray]:
+    """The mixture of ``data``'s samples and the mean step states (N, d) the scores read, from one
+    forward pass each batch of 64."""
     head = next(m for m in model.modules() if isinstance(m, MixtureHead))
     states: list[np.ndarray] = []
     hook = head.register_forward_hook(lambda _m, inputs, _out: states.append(inputs[0].mean(dim=1).float().numpy()))
@@ -82,19 +91,55 @@ def plan_go_around(model: torch.nn.Module, data: dict, context: str) -> tuple[ob
     return mixture, np.concatenate(states)
 
 
+def candidate_errors(model: torch.nn.Module, params: object, data: dict) -> np.ndarray:
+    """(N, K): each candidate's pose error over the expert's steps, as the training objective measures it."""
+    mixture, _ = plan_mixture(model, data, params.lidar.context)
+    n = len(data[keys.SAMPLE_ID])
+    batch = {
+        keys.START: torch.as_tensor(np.asarray(data[keys.START], dtype=np.float32)),
+        keys.EXPERT_POSES: torch.as_tensor(np.asarray(data[keys.EXPERT_POSES], dtype=np.float32)).view(n, keys.HORIZON + 1, 3),
+        keys.MASK: torch.as_tensor(np.asarray(data[keys.MASK], dtype=np.float32)),
+    }
+    return build_trajectory_objective(params).candidate_errors(mixture, batch, batch[keys.MASK]).numpy()
+
+
+def print_gaps(model: torch.nn.Module, params: object, split: str, margin: float) -> None:
+    data = load(Path("data/split") / split)
+    errors = candidate_errors(model, params, data)  # (N, K)
+    best = np.sort(errors, axis=1)
+    gap = best[:, 1] - best[:, 0]
+    objective = dataclasses.replace(build_trajectory_objective(params), mode_margin=margin)
+    weight = objective.score_weights(torch.as_tensor(errors)).numpy()
+    categories = np.asarray(data[keys.CATEGORY])
+    print(f"{split} (n = {len(gap)}): the runner-up candidate's pose error minus the winner's; weights at mode_margin = {margin}")
+    print("| category | n | median gap | 90th percentile | gap >= margin % | mean weight | share of the weight % |\n|---|---|---|---|---|---|---|")
+    for name in sorted(set(categories.tolist())):
+        g, wt = gap[categories == name], weight[categories == name]
+        print(f"| {name} | {len(g)} | {np.median(g):.4f} | {np.percentile(g, 90):.4f} | {100 * np.mean(g >= margin):.1f} "
+              f"| {wt.mean():.3f} | {100 * wt.sum() / weight.sum():.1f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("command", nargs="?", default="sides", choices=["sides", "gaps"])
     parser.add_argument("--checkpoint", type=Path, default=Path("models/trajectory"))
-    parser.add_argument("--split", default="val", choices=["val", "test"])
+    parser.add_argument("--split", default="val", choices=["train", "val", "test"])
     parser.add_argument("--eval", type=Path, default=Path("eval"))
+    parser.add_argument("--margin", type=float, default=0.05, help="gaps: the mode_margin whose weights are printed")
     args = parser.parse_args()
     model, params = load_model(args.checkpoint, "trajectory")
     model.eval()
     if params.trajectory.modes < 2:
         raise SystemExit("error: this planner has no mixture head (trajectory.modes: 1)")
+    if args.command == "gaps":
+        if args.margin <= 0:
+            raise SystemExit(f"error: --margin must be > 0, got {args.margin}")
+        return print_gaps(model, params, args.split, args.margin)
+    if args.split == "train":
+        raise SystemExit("error: sides scores the probe on val or test; --split train is for gaps")
     data = _go_around(load(Path("data/split") / args.split))
     rows = np.arange(len(data[keys.SAMPLE_ID]))
-    mixture, states = plan_go_around(model, data, params.lidar.context)
+    mixture, states = plan_mixture(model, data, params.lidar.context)
     z = np.load(args.eval / f"{args.split}.npz")
     stop_of = dict(zip(z["sample_id"].tolist(), z["stop_step"].astype(int).tolist()))
     w, modes = params.world, mixture.mu.shape[1]
@@ -120,7 +165,7 @@ def main() -> None:
     print(f"\npose success, executed candidate: {100 * np.mean(executed_ok):.1f}%; "
           f"the candidate on the expert's side (a ceiling): {100 * np.mean(expert_side_ok):.1f}%")
     train = _go_around(load(Path("data/split") / "train"))
-    _, train_states = plan_go_around(model, train, params.lidar.context)
+    _, train_states = plan_mixture(model, train, params.lidar.context)
     train_left = np.array([_expert_left(train, i) for i in range(len(train[keys.SAMPLE_ID]))])
     accuracy, _ = probe("side", train_states, np.where(train_left, 1.0, -1.0), states, np.where(expert_left, 1.0, -1.0))
     margin = (mixture.logits[:, 0] - mixture.logits[:, 1]).numpy()
