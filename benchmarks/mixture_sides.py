@@ -1,7 +1,7 @@
 """Which side of ``go_around``'s obstacle each candidate of a mixture planner passes, and which one runs.
 
     python benchmarks/mixture_sides.py [--checkpoint models/trajectory] [--split val] [--eval eval]
-    python benchmarks/mixture_sides.py gaps [--checkpoint models/trajectory] [--split val] [--margin 0.05]
+    python benchmarks/mixture_sides.py gaps [--checkpoint models/trajectory] [--split val] [--margin 0.05 0.5]
 
 For every ``go_around`` sample of the split, each candidate plan of the mixture head
 (``trajectory.modes`` > 1) is rolled out from the start pose over the whole horizon, and its
@@ -19,9 +19,9 @@ expert passes on, scored on the split, beside the spread of the trained scores' 
 
 ``gaps`` prints, per category of the split, how far apart the candidates' pose errors lie as the
 training objective measures them (``TrajectoryObjective.candidate_errors``: each candidate
-executed for the expert's steps): the runner-up's error minus the winner's, and the weight
-``trajectory.mode_margin`` = ``--margin`` would give each category's samples in the scores'
-cross-entropy, beside the share of the weight each category holds.
+executed for the expert's steps): the runner-up's error minus the winner's, and the share of the
+scores' cross-entropy weight that each category's samples would hold at each
+``trajectory.mode_margin`` of ``--margin``.
 """
 
 from __future__ import annotations
@@ -96,27 +96,29 @@ def candidate_errors(model: torch.nn.Module, params: object, data: dict) -> np.n
     mixture, _ = plan_mixture(model, data, params.lidar.context)
     n = len(data[keys.SAMPLE_ID])
     batch = {
-        keys.START: torch.as_tensor(np.asarray(data[keys.START], dtype=np.float32)),
-        keys.EXPERT_POSES: torch.as_tensor(np.asarray(data[keys.EXPERT_POSES], dtype=np.float32)).view(n, keys.HORIZON + 1, 3),
-        keys.MASK: torch.as_tensor(np.asarray(data[keys.MASK], dtype=np.float32)),
+        keys.START: torch.from_numpy(np.array(data[keys.START], dtype=np.float32)),
+        keys.EXPERT_POSES: torch.from_numpy(np.array(data[keys.EXPERT_POSES], dtype=np.float32)).view(n, keys.HORIZON + 1, 3),
+        keys.MASK: torch.from_numpy(np.array(data[keys.MASK], dtype=np.float32)),
     }
     return build_trajectory_objective(params).candidate_errors(mixture, batch, batch[keys.MASK]).numpy()
 
 
-def print_gaps(model: torch.nn.Module, params: object, split: str, margin: float) -> None:
+def print_gaps(model: torch.nn.Module, params: object, split: str, margins: list[float]) -> None:
     data = load(Path("data/split") / split)
     errors = candidate_errors(model, params, data)  # (N, K)
     best = np.sort(errors, axis=1)
     gap = best[:, 1] - best[:, 0]
-    objective = dataclasses.replace(build_trajectory_objective(params), mode_margin=margin)
-    weight = objective.score_weights(torch.as_tensor(errors)).numpy()
+    objective = build_trajectory_objective(params)
+    weights = [dataclasses.replace(objective, mode_margin=m).score_weights(torch.from_numpy(errors)).numpy() for m in margins]
     categories = np.asarray(data[keys.CATEGORY])
-    print(f"{split} (n = {len(gap)}): the runner-up candidate's pose error minus the winner's; weights at mode_margin = {margin}")
-    print("| category | n | median gap | 90th percentile | gap >= margin % | mean weight | share of the weight % |\n|---|---|---|---|---|---|---|")
+    print(f"{split} (n = {len(gap)}): the runner-up candidate's pose error minus the winner's, and each category's "
+          "share of the scores' cross-entropy weight at each mode_margin m")
+    shares = " | ".join(f"share at m = {m} %" for m in margins)
+    print(f"| category | n | median gap | 90th percentile | min | {shares} |\n|---|---|---|---|---|{'---|' * len(margins)}")
     for name in sorted(set(categories.tolist())):
-        g, wt = gap[categories == name], weight[categories == name]
-        print(f"| {name} | {len(g)} | {np.median(g):.4f} | {np.percentile(g, 90):.4f} | {100 * np.mean(g >= margin):.1f} "
-              f"| {wt.mean():.3f} | {100 * wt.sum() / weight.sum():.1f} |")
+        g = gap[categories == name]
+        cells = " | ".join(f"{100 * w[categories == name].sum() / w.sum():.1f}" for w in weights)
+        print(f"| {name} | {len(g)} | {np.median(g):.4f} | {np.percentile(g, 90):.4f} | {g.min():.4f} | {cells} |")
 
 
 def main() -> None:
@@ -125,15 +127,15 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, default=Path("models/trajectory"))
     parser.add_argument("--split", default="val", choices=["train", "val", "test"])
     parser.add_argument("--eval", type=Path, default=Path("eval"))
-    parser.add_argument("--margin", type=float, default=0.05, help="gaps: the mode_margin whose weights are printed")
+    parser.add_argument("--margin", type=float, nargs="+", default=[0.05, 0.5], help="gaps: the mode_margins whose weights are printed")
     args = parser.parse_args()
     model, params = load_model(args.checkpoint, "trajectory")
     model.eval()
     if params.trajectory.modes < 2:
         raise SystemExit("error: this planner has no mixture head (trajectory.modes: 1)")
     if args.command == "gaps":
-        if args.margin <= 0:
-            raise SystemExit(f"error: --margin must be > 0, got {args.margin}")
+        if min(args.margin) <= 0:
+            raise SystemExit(f"error: --margin must be > 0, got {min(args.margin)}")
         return print_gaps(model, params, args.split, args.margin)
     if args.split == "train":
         raise SystemExit("error: sides scores the probe on val or test; --split train is for gaps")

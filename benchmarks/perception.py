@@ -81,6 +81,10 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     "w-pose-3": {"w_pose": "3.0"},
     # twice the learning rate: train and val losses are level and both still fall at the last epoch
     "lr-1e-3": {"trajectory.lr": "0.001"},
+    # the score trained where the candidates differ: go_around's pose-error gap between its candidates
+    # is about 1.3 on train (the two sides), every other category's 90th percentile under 0.15
+    # (`mixture_sides.py gaps --split train`), so at 0.5 go_around's samples hold most of the weight
+    "mode-margin-0.5": {"trajectory.mode_margin": "0.5"},
 }
 
 
