@@ -85,6 +85,7 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # is about 1.3 on train (the two sides), every other category's 90th percentile under 0.15
     # (`mixture_sides.py gaps --split train`), so at 0.5 go_around's samples hold most of the weight
     "mode-margin-0.5": {"trajectory.mode_margin": "0.5"},
+    "mode-margin-0.5-seed1": {"trajectory.mode_margin": "0.5", "trajectory.seed": "1"},
 }
 
 
