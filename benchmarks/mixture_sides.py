@@ -15,7 +15,9 @@ the candidate on the expert's side. The score's cross-entropy in the training lo
 whether the scores learned anything: ln 2 = 0.693 is chance for two candidates. Last, whether
 the scores' input, the mean step state, carries the side: a ridge probe
 (``probe_context.probe``) fit on ``data/split/train``'s ``go_around`` samples to the side the
-expert passes on, scored on the split, beside the spread of the trained scores' margin.
+expert passes on, scored on the split, beside the spread of the trained scores' margin; and on
+train, whether the scores' target (the winner, ``TrajectoryObjective.candidate_errors``) is the
+candidate on the expert's side, and how often the highest score is the winner.
 
 ``gaps`` prints, per category of the split, how far apart the candidates' pose errors lie as the
 training objective measures them (``TrajectoryObjective.candidate_errors``: each candidate
@@ -91,9 +93,8 @@ def plan_mixture(model: torch.nn.Module, data: dict, context: str) -> tuple[obje
     return mixture, np.concatenate(states)
 
 
-def candidate_errors(model: torch.nn.Module, params: object, data: dict) -> np.ndarray:
+def candidate_errors(mixture: object, params: object, data: dict) -> np.ndarray:
     """(N, K): each candidate's pose error over the expert's steps, as the training objective measures it."""
-    mixture, _ = plan_mixture(model, data, params.lidar.context)
     n = len(data[keys.SAMPLE_ID])
     batch = {
         keys.START: torch.from_numpy(np.array(data[keys.START], dtype=np.float32)),
@@ -105,7 +106,7 @@ def candidate_errors(model: torch.nn.Module, params: object, data: dict) -> np.n
 
 def print_gaps(model: torch.nn.Module, params: object, split: str, margins: list[float]) -> None:
     data = load(Path("data/split") / split)
-    errors = candidate_errors(model, params, data)  # (N, K)
+    errors = candidate_errors(plan_mixture(model, data, params.lidar.context)[0], params, data)  # (N, K)
     best = np.sort(errors, axis=1)
     gap = best[:, 1] - best[:, 0]
     objective = build_trajectory_objective(params)
@@ -167,8 +168,16 @@ def main() -> None:
     print(f"\npose success, executed candidate: {100 * np.mean(executed_ok):.1f}%; "
           f"the candidate on the expert's side (a ceiling): {100 * np.mean(expert_side_ok):.1f}%")
     train = _go_around(load(Path("data/split") / "train"))
-    _, train_states = plan_mixture(model, train, params.lidar.context)
+    train_mixture, train_states = plan_mixture(model, train, params.lidar.context)
     train_left = np.array([_expert_left(train, i) for i in range(len(train[keys.SAMPLE_ID]))])
+    winner = candidate_errors(train_mixture, params, train).argmin(axis=1)  # the score's training target
+    winner_left = np.array([_left_of_obstacle(
+        np.asarray(train[keys.START][i], dtype=np.float64),
+        rollout(train_mixture.mu[i, k].double()[None], torch.tensor(train[keys.START][i], dtype=torch.float64)[None], dt=w.dt, v_max=w.v_max, w_max=w.w_max)[0].numpy(),
+        np.asarray(train[keys.CIRCLES][i], dtype=np.float64).reshape(-1, 3)[-1, :2]) for i, k in enumerate(winner)])
+    print(f"train's {len(winner)}: the winner (the scores' target) passes on the expert's side in "
+          f"{100 * np.mean(winner_left == train_left):.1f}%; the highest score is the winner in "
+          f"{100 * np.mean(train_mixture.logits.argmax(dim=1).numpy() == winner):.1f}%")
     accuracy, _ = probe("side", train_states, np.where(train_left, 1.0, -1.0), states, np.where(expert_left, 1.0, -1.0))
     margin = (mixture.logits[:, 0] - mixture.logits[:, 1]).numpy()
     print(f"the expert's side from the scores' input (mean step state), ridge probe fit on train's "
