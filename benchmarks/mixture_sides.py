@@ -93,6 +93,19 @@ def plan_mixture(model: torch.nn.Module, data: dict, context: str) -> tuple[obje
     return mixture, np.concatenate(states)
 
 
+def candidate_sides(mixture: object, params: object, data: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Each candidate of ``data``'s (all ``go_around``) samples rolled out from the start pose over the
+    whole horizon: the poses (N, K, T + 1, 3), and whether each passes left of the obstacle (N, K)."""
+    w = params.world
+    n, k = mixture.mu.shape[:2]
+    starts = torch.from_numpy(np.array(data[keys.START], dtype=np.float64))  # (N, 3)
+    plans = rollout(mixture.mu.double().flatten(0, 1), starts.repeat_interleave(k, dim=0), dt=w.dt, v_max=w.v_max, w_max=w.w_max)
+    plans = plans.view(n, k, keys.HORIZON + 1, 3).numpy()
+    obstacles = [np.asarray(data[keys.CIRCLES][i], dtype=np.float64).reshape(-1, 3)[-1, :2] for i in range(n)]
+    left = np.array([[_left_of_obstacle(plans[i, 0, 0], plan, obstacles[i]) for plan in plans[i]] for i in range(n)])
+    return plans, left
+
+
 def candidate_errors(mixture: object, params: object, data: dict) -> np.ndarray:
     """(N, K): each candidate's pose error over the expert's steps, as the training objective measures it."""
     n = len(data[keys.SAMPLE_ID])
@@ -145,22 +158,18 @@ def main() -> None:
     mixture, states = plan_mixture(model, data, params.lidar.context)
     z = np.load(args.eval / f"{args.split}.npz")
     stop_of = dict(zip(z["sample_id"].tolist(), z["stop_step"].astype(int).tolist()))
-    w, modes = params.world, mixture.mu.shape[1]
+    modes = mixture.mu.shape[1]
     chosen = mixture.logits.argmax(dim=1).numpy()
-    left = np.zeros((len(rows), modes), dtype=bool)
+    plans, left = candidate_sides(mixture, params, data)  # (N, K, T + 1, 3), (N, K)
     expert_left, executed_ok, expert_side_ok = [], [], []
-    for j, i in enumerate(rows):
-        start = np.asarray(data[keys.START][i], dtype=np.float64)
-        obstacle = np.asarray(data[keys.CIRCLES][i], dtype=np.float64).reshape(-1, 3)[-1, :2]
+    for i in rows:
         expert = np.asarray(data[keys.EXPERT_POSES][i], dtype=np.float64).reshape(keys.HORIZON + 1, 3)
         steps = int(round(float(np.sum(data[keys.MASK][i]))))
-        plans = rollout(mixture.mu[j].double(), torch.tensor(start).expand(modes, 3), dt=w.dt, v_max=w.v_max, w_max=w.w_max).numpy()
-        left[j] = [_left_of_obstacle(start, plan, obstacle) for plan in plans]  # (K,)
         expert_left.append(_expert_left(data, i))
         stop = stop_of[data[keys.SAMPLE_ID][i]]
-        executed_ok.append(_pose_ok(plans[chosen[j], stop], expert[steps], params.evaluate))
-        same = np.flatnonzero(left[j] == expert_left[-1])
-        expert_side_ok.append(bool(len(same)) and _pose_ok(plans[same[0], stop], expert[steps], params.evaluate))
+        executed_ok.append(_pose_ok(plans[i, chosen[i], stop], expert[steps], params.evaluate))
+        same = np.flatnonzero(left[i] == expert_left[-1])
+        expert_side_ok.append(bool(len(same)) and _pose_ok(plans[i, same[0], stop], expert[steps], params.evaluate))
     print(f"go_around on {args.split} (n = {len(rows)}); the expert passes left in {100 * np.mean(expert_left):.1f}%")
     print("| candidate | executed (highest score) | passes left % |\n|---|---|---|")
     for k in range(modes):
@@ -171,10 +180,7 @@ def main() -> None:
     train_mixture, train_states = plan_mixture(model, train, params.lidar.context)
     train_left = np.array([_expert_left(train, i) for i in range(len(train[keys.SAMPLE_ID]))])
     winner = candidate_errors(train_mixture, params, train).argmin(axis=1)  # the score's training target
-    winner_left = np.array([_left_of_obstacle(
-        np.asarray(train[keys.START][i], dtype=np.float64),
-        rollout(train_mixture.mu[i, k].double()[None], torch.tensor(train[keys.START][i], dtype=torch.float64)[None], dt=w.dt, v_max=w.v_max, w_max=w.w_max)[0].numpy(),
-        np.asarray(train[keys.CIRCLES][i], dtype=np.float64).reshape(-1, 3)[-1, :2]) for i, k in enumerate(winner)])
+    winner_left = candidate_sides(train_mixture, params, train)[1][np.arange(len(winner)), winner]
     print(f"train's {len(winner)}: the winner (the scores' target) passes on the expert's side in "
           f"{100 * np.mean(winner_left == train_left):.1f}%; the highest score is the winner in "
           f"{100 * np.mean(train_mixture.logits.argmax(dim=1).numpy() == winner):.1f}%")
