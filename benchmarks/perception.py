@@ -86,6 +86,11 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # (`mixture_sides.py gaps --split train`), so at 0.5 go_around's samples hold most of the weight
     "mode-margin-0.5": {"trajectory.mode_margin": "0.5"},
     "mode-margin-0.5-seed1": {"trajectory.mode_margin": "0.5", "trajectory.seed": "1"},
+    # the scores refit after training on the frozen planner's train step states (2,000 full-batch
+    # steps, margin 0.5), since the jointly trained score stays at chance though its input carries
+    # go_around's side
+    "score-fit": {"trajectory.score_fit_steps": "2000"},
+    "score-fit-seed1": {"trajectory.score_fit_steps": "2000", "trajectory.seed": "1"},
 }
 
 

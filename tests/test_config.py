@@ -196,7 +196,7 @@ def test_a_training_stage_seed_defaults_to_the_top_level_one(params_dict):
 
 def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_trained(params_dict):
     old = yaml.safe_load(yaml.safe_dump(params_dict))
-    added = ("numeral_tokens", "sentence_token", "text_noise", "token_dropout", "stop_progress", "stop_length", "stop_count", "seed", "mid_task", "mid_task_categories", "modes", "mode_spread", "mode_margin")
+    added = ("numeral_tokens", "sentence_token", "text_noise", "token_dropout", "stop_progress", "stop_length", "stop_count", "seed", "mid_task", "mid_task_categories", "modes", "mode_spread", "mode_margin", "score_fit_steps", "score_fit_lr", "score_fit_margin")
     for key in added:
         del old["trajectory"][key]
     del old["w_mode"]
@@ -210,6 +210,7 @@ def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_
     assert params.trajectory.mid_task_categories == "perception"
     assert not params.world.uniform_values
     assert params.trajectory.modes == 1 and params.trajectory.mode_spread == 0.0 and params.trajectory.mode_margin == 0.0
+    assert params.trajectory.score_fit_steps == 0  # the jointly trained scores, as such a checkpoint was made
 
 
 def test_mid_task_categories_are_perception_or_all(params_dict):
@@ -217,6 +218,17 @@ def test_mid_task_categories_are_perception_or_all(params_dict):
     assert params_from_dict(params_dict).trajectory.mid_task_categories == "all"
     params_dict["trajectory"]["mid_task_categories"] = "words"
     with pytest.raises(ConfigError, match="trajectory.mid_task_categories"):
+        params_from_dict(params_dict)
+
+
+def test_a_score_refit_needs_a_mixture_head(params_dict):
+    params_dict["trajectory"].update(modes=2, score_fit_steps=100)
+    assert params_from_dict(params_dict).trajectory.score_fit_steps == 100
+    params_dict["trajectory"]["modes"] = 1
+    with pytest.raises(ConfigError, match="score_fit_steps > 0 needs trajectory.modes > 1"):
+        params_from_dict(params_dict)
+    params_dict["trajectory"].update(modes=2, score_fit_steps=-1)
+    with pytest.raises(ConfigError, match="trajectory.score_fit_steps"):
         params_from_dict(params_dict)
 
 

@@ -94,6 +94,9 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("trajectory", "modes"): 1,
     ("trajectory", "mode_spread"): 0.0,
     ("trajectory", "mode_margin"): 0.0,
+    ("trajectory", "score_fit_steps"): 0,
+    ("trajectory", "score_fit_lr"): 0.01,
+    ("trajectory", "score_fit_margin"): 0.5,
     ("w_mode",): 1.0,
 }
 

@@ -10,6 +10,9 @@ there, 256 here), the context embeddings and the decoder start from scratch.
 ``trajectory.freeze_vision`` freezes ResNet-18 after that initialisation and caches
 its (512, 7, 7) maps of every train and val image once, before the first epoch.
 
+``trajectory.score_fit_steps`` > 0 refits the mixture head's scores of ``best.pt`` after the
+last epoch, on the trained planner's frozen step states (``training.score_fit``).
+
 ``trajectory.mid_task`` adds one mid-task view of each training sample of the
 ``trajectory.mid_task_categories`` (``training.mid_task``: seen from part-way along its
 expert's path) and shows it instead of the sample with that probability each epoch.
@@ -20,16 +23,21 @@ at ``--log-csv``, one MLflow run; rerunning over the same ``--out`` resumes.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
+
+from torch import nn
 
 from zstl import tracking
 from zstl.models import checkpoint
 from zstl.training.batches import with_depth_features
-from zstl.config import load_params
+from zstl.config import Params, load_params
 from zstl.models import TrajectoryModel, build_trajectory_model, load_encoders_from_embedding
 from zstl.training.mid_task import with_mid_task_views
-from zstl.training.job import Job, TrainState, fingerprint, load_splits, prepare, run_job
-from zstl.training.objectives import build_trajectory_objective
+from zstl.training.job import Finish, Job, TrainState, fingerprint, load_splits, prepare, run_job
+from zstl.training.objectives import TrajectoryObjective, build_trajectory_objective
+from zstl.training.batches import SplitData
+from zstl.training.score_fit import refit_scores
 
 STAGE = "train-trajectory"
 
@@ -45,6 +53,27 @@ def init_from_embedding(model: TrajectoryModel, embedding_dir: Path, *, verbose:
         modules = sorted({name.split(".")[0] for name in loaded})
         print(f"{STAGE}: initialised {len(loaded)} tensors of {', '.join(modules)} from {path}")
     return f"{state['fingerprint']}@{state['epoch']}"
+
+
+def score_fit(params: Params, objective: TrajectoryObjective, train: SplitData, rows: int) -> Finish | None:
+    """The refit of the scores on ``train``'s first ``rows`` rows (its start views), or None
+    (``trajectory.score_fit_steps``: 0)."""
+    cfg = params.trajectory
+    if cfg.score_fit_steps == 0:
+        return None
+
+    def finish(model: nn.Module) -> dict[str, float]:
+        start = time.perf_counter()
+        fit = refit_scores(
+            model, objective, train, rows=rows, steps=cfg.score_fit_steps, lr=cfg.score_fit_lr, margin=cfg.score_fit_margin
+        )
+        print(
+            f"{STAGE}: scores refit on {fit.samples} train samples in {time.perf_counter() - start:.1f} s: the highest "
+            f"score is the winner for {100 * fit.before:.1f}% -> {100 * fit.after:.1f}% ({100 * fit.weighted_after:.1f}% weighted)"
+        )
+        return fit.metrics()
+
+    return finish
 
 
 def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, embedding: Path) -> TrainState:
@@ -67,5 +96,9 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, emb
     run_id = fingerprint("trajectory", params, train_data, val_data, source)
     job = Job(STAGE, "trajectory", cfg, params, run_id, out, log_csv, amp=cfg.amp)
     datasets = {"train": (train, "training"), "val": (val, "validation")}
+    starts = len(train_data) if views is None else len(views[0])  # the start views come first
     objective = build_trajectory_objective(params)
-    return run_job(job, model, objective, train_data, val_data, ctx, tracked=tracking.stage_params(STAGE), datasets=datasets, train_views=views)
+    return run_job(
+        job, model, objective, train_data, val_data, ctx,
+        tracked=tracking.stage_params(STAGE), datasets=datasets, train_views=views, finish=score_fit(params, objective, train_data, starts),
+    )  # fmt: skip

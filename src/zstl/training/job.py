@@ -27,7 +27,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -203,6 +203,20 @@ def fit(job: Job, trainer: Trainer, objective: Objective, train: BatchLoader, va
     return state
 
 
+Finish = Callable[[nn.Module], Mapping[str, float]]  # changes a trained model in place; returns its figures
+
+
+def finish_best(job: Job, module: nn.Module, finish: Finish, run: tracking.Run, step: int) -> None:
+    """Load ``best.pt`` into ``module``, apply ``finish`` and save it back as ``best.pt``, its
+    figures in the checkpoint (``finished``) and in the MLflow run (at ``step``, the last epoch)."""
+    path = job.out / checkpoint.BEST
+    saved = checkpoint.load(path)
+    checkpoint.restore_model(module, saved["model"], job.params)
+    figures = dict(finish(module))
+    checkpoint.save(path, {**saved, "model": checkpoint.model_state(module, job.params), "finished": figures})
+    run.log_metrics(figures, step=step)
+
+
 def prepare(cfg: OptimConfig, seed: int) -> Context:
     """Process group and device (torchrun), thread count, and the seed for model building."""
     ctx = distributed.setup(cfg.device)
@@ -228,6 +242,7 @@ def run_job(
     datasets: Mapping[str, tuple[Path, str]],
     find_unused: bool = False,
     train_views: tuple[Tensor, float] | None = None,
+    finish: Finish | None = None,
 ) -> TrainState:
     """Cache text features, build loaders and trainer, train under an MLflow run, log the CSV.
 
@@ -236,7 +251,8 @@ def run_job(
     pipeline run gets them all); ``datasets`` (split -> path, context) are its inputs. The
     checkpoint is not copied into MLflow: DVC stores it, and the run's tags name it and its
     SHA-256. ``train_views`` (views, probability) swaps train rows for their alternative views
-    (``BatchLoader``; ``training.mid_task``).
+    (``BatchLoader``; ``training.mid_task``). ``finish``, where given, changes the trained
+    ``best.pt`` after the last epoch (``finish_best``), on the main rank.
     """
     warm_text_cache(model.text, unique_instructions(train, val))
     cfg = job.cfg
@@ -260,6 +276,8 @@ def run_job(
                 f"samples, on {ctx.device} in {trainer.precision} with {torch.get_num_threads()} threads x {ctx.world_size} processes",
             )
             state = fit(job, trainer, objective, *loaders, ctx, run)
+            if ctx.is_main and finish is not None:
+                finish_best(job, trainer.module, finish, run, state.epoch)
             if ctx.is_main:
                 best = job.out / checkpoint.BEST
                 run.set_tags({"zstl.checkpoint": str(best), "zstl.checkpoint_sha256": hashlib.sha256(best.read_bytes()).hexdigest()})

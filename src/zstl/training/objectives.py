@@ -113,13 +113,19 @@ class TrajectoryObjective:
         """(B,) long: each sample's candidate whose executed poses lie nearest the expert's."""
         return self.candidate_errors(mixture, batch, steps).argmin(dim=1)
 
-    def score_weights(self, errors: Tensor) -> Tensor | None:
+    def score_weights(self, errors: Tensor, margin: float | None = None) -> Tensor | None:
         """(B,) weights of the scores' cross-entropy from the candidates' errors (B, K):
-        ``min(1, gap / mode_margin)``, gap = runner-up's error - winner's; None without a margin."""
-        if self.mode_margin <= 0:
+        ``min(1, gap / m)``, gap = runner-up's error - winner's, m = ``margin`` or, by default,
+        ``mode_margin``; None where m is 0."""
+        margin = self.mode_margin if margin is None else margin
+        if margin <= 0:
             return None
         best = errors.topk(2, dim=1, largest=False).values  # (B, 2), ascending
-        return ((best[:, 1] - best[:, 0]) / self.mode_margin).clamp(max=1.0)
+        return ((best[:, 1] - best[:, 0]) / margin).clamp(max=1.0)
+
+    def steps(self, batch: Batch) -> Tensor:
+        """(B, T): the steps the trajectory terms cover, every one with ``supervise_padding``, else the mask's."""
+        return torch.ones_like(batch["mask"]) if self.supervise_padding else batch["mask"]
 
     def plan_terms(self, mu: Tensor, log_var: Tensor, batch: Batch, steps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """The NLL, collision and pose terms of plans mu, log_var (B, T, 3) over ``steps`` (B, T)."""
@@ -146,7 +152,7 @@ class TrajectoryObjective:
         )  # type: ignore[return-value]
 
     def __call__(self, outputs: Mapping[str, Any], batch: Batch, logit_scale: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        steps = torch.ones_like(batch["mask"]) if self.supervise_padding else batch["mask"]  # (B, T)
+        steps = self.steps(batch)  # (B, T)
         mixture, mode = outputs.get("mixture"), None
         if mixture is None:
             mu, log_var = outputs["mu"].float(), outputs["log_var"].float()  # (B, T, 3)
