@@ -1,0 +1,92 @@
+"""A trained mixture planner with its scores refit (``training.score_fit``), against itself as trained, on val and zs_val.
+
+    python benchmarks/score_fit.py [--checkpoint models/trajectory] [--steps 2000] [--margin 0.0 0.5] [--lr 0.01]
+
+For choosing ``trajectory.score_fit_steps`` / ``score_fit_margin`` without a retraining: the
+checkpoint's scores are refit on ``data/split/train``'s samples (``refit_scores``, the stage's own
+function; its depth images through the planner's frozen ResNet-18, as the stage's cached maps are)
+once per ``--margin``, and each refit planner is evaluated open loop with no length given, as
+``evaluate`` does, on ``data/split/val`` and ``data/generated/zs_val``, the sets made for choosing.
+Prints, per set and planner, pose success with its paired difference from the checkpoint as
+trained on the same samples (paired bootstrap, McNemar p), and pose / intent success of each
+perception category; and, on train, how often the highest score is the winner before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from zstl.data.reader import load
+from zstl.evaluation import stats
+from zstl.evaluation.trajectory import plan_open_loop, score
+from zstl.inference.policy import model_policy
+from zstl.models.checkpoint import load_model
+from zstl.schema import keys
+from zstl.sim.execution import executed_commands
+from zstl.sim.instructions import PERCEPTION_CATEGORIES
+from zstl.training.batches import load_split
+from zstl.training.objectives import build_trajectory_objective
+from zstl.training.score_fit import mixture_head, refit_scores
+
+SETS = {"val": Path("data/split/val"), "zs_val": Path("data/generated/zs_val")}
+
+
+def outcomes(model: torch.nn.Module, params: object, data: dict) -> dict[str, np.ndarray]:
+    """Per-sample pose and intent success of ``model``'s open-loop plans on ``data``, no length given."""
+    plan = plan_open_loop(model_policy(model), data, params.lidar.context, params.evaluate.batch_size)
+    per_sample, _ = score(data, plan.mu, plan.log_var, executed_commands(plan), params.world, params.evaluate)
+    return {"pose": per_sample["pose_success"].astype(float), "intent": per_sample["intent_success"].astype(float)}
+
+
+def row(name: str, got: dict[str, np.ndarray], base: dict[str, np.ndarray], categories: np.ndarray) -> str:
+    diff = stats.paired_bootstrap(got["pose"], base["pose"])
+    cells = [f"{100 * got['pose'].mean():.1f}", f"{diff.difference_pts:+.1f} [{diff.low_pts:+.1f}, {diff.high_pts:+.1f}]"]
+    cells.append(f"{stats.mcnemar_exact(got['pose'], base['pose']):.3f}")
+    for category in PERCEPTION_CATEGORIES:
+        rows = categories == category
+        cells.append(f"{100 * got['pose'][rows].mean():.1f} / {100 * np.nanmean(got['intent'][rows]):.1f}")
+    return f"| {name} | " + " | ".join(cells) + " |"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", type=Path, default=Path("models/trajectory"))
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--lr", type=float, default=0.01)
+    parser.add_argument("--margin", type=float, nargs="+", default=[0.0, 0.5])
+    args = parser.parse_args()
+    if args.steps < 1 or args.lr <= 0 or min(args.margin) < 0:
+        raise SystemExit("error: --steps must be >= 1, --lr > 0 and every --margin >= 0")
+    model, params = load_model(args.checkpoint, "trajectory")
+    try:
+        head = mixture_head(model)
+    except ValueError as exc:
+        raise SystemExit(f"error: {exc}") from None
+    trained = {k: v.clone() for k, v in head.score.state_dict().items()}
+    train = load_split(Path("data/split/train"), params.lidar.context)
+    objective = build_trajectory_objective(params)
+    sets = {name: load(path) for name, path in SETS.items()}
+    base = {name: outcomes(model, params, data) for name, data in sets.items()}
+    results = {}
+    for margin in args.margin:
+        fit = refit_scores(model, objective, train, steps=args.steps, lr=args.lr, margin=margin)
+        print(f"margin {margin}: on train's {fit.samples}, the highest score is the winner for {100 * fit.before:.1f}% "
+              f"as trained, {100 * fit.after:.1f}% refit ({100 * fit.weighted_after:.1f}% weighted)")
+        results[f"refit, margin {margin}"] = {name: outcomes(model, params, data) for name, data in sets.items()}
+        head.score.load_state_dict(trained)
+    perception = " | ".join(f"{c} pose / intent %" for c in PERCEPTION_CATEGORIES)
+    for name, data in sets.items():
+        categories = np.asarray(data[keys.CATEGORY])
+        print(f"\n{name} (n = {len(categories)}), {args.steps} steps at lr {args.lr}, paired with the scores as trained")
+        print(f"| scores | pose % | vs as trained, pts [95%] | McNemar p | {perception} |\n|---|---|---|---|{'---|' * len(PERCEPTION_CATEGORIES)}")
+        print(row("as trained", base[name], base[name], categories))
+        for label, got in results.items():
+            print(row(label, got[name], base[name], categories))
+
+
+if __name__ == "__main__":
+    main()
