@@ -126,7 +126,7 @@ trajectory:
   modes: 2                   # candidate plans; > 1: a mixture head trained winner-takes-all, executing its best-scoring candidate
   mode_spread: 0.2            # modes > 1: share of the trajectory terms spread over every candidate (relaxed winner-takes-all); 0: the winner takes all
   mode_margin: 0.0            # modes > 1: the candidates' pose-error gap at which a sample fully trains the score (smaller gaps weigh less); 0: every sample weighs 1
-  score_fit_steps: 0          # modes > 1: after training, refit the scores on the frozen planner's train step states, this many full-batch steps; 0: off
+  score_fit_steps: 2000       # modes > 1: after training, refit the scores on the frozen planner's train step states, this many full-batch steps; 0: off
   score_fit_lr: 0.01          # the refit's Adam learning rate
   score_fit_margin: 0.5       # the refit's mode_margin (0: every train sample weighs 1)
 

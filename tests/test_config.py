@@ -221,13 +221,10 @@ def test_mid_task_categories_are_perception_or_all(params_dict):
         params_from_dict(params_dict)
 
 
-def test_a_score_refit_needs_a_mixture_head(params_dict):
+def test_score_fit_steps_are_a_non_negative_count(params_dict):
     params_dict["trajectory"].update(modes=2, score_fit_steps=100)
     assert params_from_dict(params_dict).trajectory.score_fit_steps == 100
-    params_dict["trajectory"]["modes"] = 1
-    with pytest.raises(ConfigError, match="score_fit_steps > 0 needs trajectory.modes > 1"):
-        params_from_dict(params_dict)
-    params_dict["trajectory"].update(modes=2, score_fit_steps=-1)
+    params_dict["trajectory"]["score_fit_steps"] = -1
     with pytest.raises(ConfigError, match="trajectory.score_fit_steps"):
         params_from_dict(params_dict)
 

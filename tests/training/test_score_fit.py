@@ -72,10 +72,11 @@ def test_the_refit_reads_only_the_first_rows(mixture_planner, one_thread):
     assert fit.samples == 7
 
 
-def test_a_planner_without_a_mixture_head_has_no_scores_to_refit(tiny_dataset):
+def test_a_planner_without_a_mixture_head_has_no_scores_to_refit():
     params = params_from_dict(tiny_train_params(trajectory={"modes": 1}))
     with pytest.raises(ValueError, match="no mixture head"):
         mixture_head(build_trajectory_model(params))
+    assert train_trajectory.score_fit(params, build_trajectory_objective(params), None, 0) is None  # the stage skips it
 
 
 def test_training_with_score_fit_steps_saves_the_refit_scores_in_best(tiny_dataset, tmp_path, one_thread):

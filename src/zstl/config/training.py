@@ -147,7 +147,7 @@ class TrajectoryConfig(OptimConfig):
         score_fit_steps: with ``modes`` > 1, after the last epoch the scores of ``best.pt`` are
             refit on the trained planner's frozen step states over the training split's start
             views, this many full-batch Adam steps from zero (``training/score_fit.py``); every
-            candidate plan stays the planner's own. 0: the jointly trained scores.
+            candidate plan stays the planner's own. 0: the jointly trained scores (2,000 committed).
         score_fit_lr: the refit's Adam learning rate.
         score_fit_margin: the refit's ``mode_margin``: its cross-entropy of each sample weighs
             ``min(1, gap / score_fit_margin)``; 0: every sample weighs 1.
@@ -189,13 +189,12 @@ class TrajectoryConfig(OptimConfig):
     modes: Upto(8) = 2
     mode_spread: Fraction = 0.2
     mode_margin: NonNegative = 0.0
-    score_fit_steps: Upto(100_000, 0) = 0
+    score_fit_steps: Upto(100_000, 0) = 2000
     score_fit_lr: Positive = 0.01
     score_fit_margin: NonNegative = 0.5
 
     def __post_init__(self) -> None:
         require(self.modes == 1 or self.decoder == "transformer", "trajectory.modes > 1 needs trajectory.decoder: transformer")
-        require(self.modes > 1 or self.score_fit_steps == 0, "trajectory.score_fit_steps > 0 needs trajectory.modes > 1")
         require(self.stop_head or not self.stop_progress, "trajectory.stop_progress needs trajectory.stop_head: true")
         require(self.stop_head or not self.stop_length, "trajectory.stop_length needs trajectory.stop_head: true")
         require(self.stop_head or not self.stop_count, "trajectory.stop_count needs trajectory.stop_head: true")

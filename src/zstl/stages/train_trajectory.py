@@ -57,9 +57,9 @@ def init_from_embedding(model: TrajectoryModel, embedding_dir: Path, *, verbose:
 
 def score_fit(params: Params, objective: TrajectoryObjective, train: SplitData, rows: int) -> Finish | None:
     """The refit of the scores on ``train``'s first ``rows`` rows (its start views), or None
-    (``trajectory.score_fit_steps``: 0)."""
+    (``trajectory.score_fit_steps``: 0, or one plan: ``trajectory.modes``: 1)."""
     cfg = params.trajectory
-    if cfg.score_fit_steps == 0:
+    if cfg.score_fit_steps == 0 or cfg.modes == 1:
         return None
 
     def finish(model: nn.Module) -> dict[str, float]:
