@@ -41,9 +41,9 @@ from zstl.data.reader import load
 from zstl.inference.policy import model_batch, stored_observation
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys
-from zstl.models.trajectory import MixtureHead
 from zstl.sim.kinematics import rollout
 from zstl.training.objectives import build_trajectory_objective
+from zstl.training.score_fit import mixture_head
 from perception_diagnosis import _side_at_obstacle
 from probe_context import probe
 
@@ -75,7 +75,7 @@ def _go_around(data: dict) -> dict:
 def plan_mixture(model: torch.nn.Module, data: dict, context: str) -> tuple[object, np.ndarray]:
     """The mixture of ``data``'s samples and the mean step states (N, d) the scores read, from one
     forward pass each batch of 64."""
-    head = next(m for m in model.modules() if isinstance(m, MixtureHead))
+    head = mixture_head(model)
     states: list[np.ndarray] = []
     hook = head.register_forward_hook(lambda _m, inputs, _out: states.append(inputs[0].mean(dim=1).float().numpy()))
     mixtures = []
