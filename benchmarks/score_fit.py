@@ -4,7 +4,7 @@
 
 For choosing ``trajectory.score_fit_steps`` / ``score_fit_margin`` without a retraining: the
 checkpoint's scores are refit on ``data/split/train``'s samples (``refit_scores``, the stage's own
-function; its depth images through the planner's frozen ResNet-18, as the stage's cached maps are)
+function, on the frozen ResNet-18's maps of its depth images, computed once, as the stage caches them)
 once per ``--margin``, and each refit planner is evaluated open loop with no length given, as
 ``evaluate`` does, on ``data/split/val`` and ``data/generated/zs_val``, the sets made for choosing.
 Prints, per set and planner, pose success with its paired difference from the checkpoint as
@@ -22,22 +22,23 @@ import torch
 
 from zstl.data.reader import load
 from zstl.evaluation import stats
-from zstl.evaluation.trajectory import plan_open_loop, score
+from zstl.evaluation.trajectory import depth_feature_maps, plan_open_loop, score
 from zstl.inference.policy import model_policy
 from zstl.models.checkpoint import load_model
 from zstl.schema import keys
 from zstl.sim.execution import executed_commands
 from zstl.sim.instructions import PERCEPTION_CATEGORIES
-from zstl.training.batches import load_split
+from zstl.training.batches import load_split, with_depth_features
 from zstl.training.objectives import build_trajectory_objective
 from zstl.training.score_fit import mixture_head, refit_scores
 
 SETS = {"val": Path("data/split/val"), "zs_val": Path("data/generated/zs_val")}
 
 
-def outcomes(model: torch.nn.Module, params: object, data: dict) -> dict[str, np.ndarray]:
-    """Per-sample pose and intent success of ``model``'s open-loop plans on ``data``, no length given."""
-    plan = plan_open_loop(model_policy(model), data, params.lidar.context, params.evaluate.batch_size)
+def outcomes(model: torch.nn.Module, params: object, data: dict, features: torch.Tensor) -> dict[str, np.ndarray]:
+    """Per-sample pose and intent success of ``model``'s open-loop plans on ``data``, no length given,
+    from its depth ``features`` (``depth_feature_maps``, as evaluate plans)."""
+    plan = plan_open_loop(model_policy(model), data, params.lidar.context, params.evaluate.batch_size, features)
     per_sample, _ = score(data, plan.mu, plan.log_var, executed_commands(plan), params.world, params.evaluate)
     return {"pose": per_sample["pose_success"].astype(float), "intent": per_sample["intent_success"].astype(float)}
 
@@ -67,16 +68,18 @@ def main() -> None:
     except ValueError as exc:
         raise SystemExit(f"error: {exc}") from None
     trained = {k: v.clone() for k, v in head.score.state_dict().items()}
-    train = load_split(Path("data/split/train"), params.lidar.context)
+    batch = params.evaluate.batch_size  # the frozen ResNet-18's maps, once per set
+    train = with_depth_features(load_split(Path("data/split/train"), params.lidar.context), model.depth.feature_map, batch)
     objective = build_trajectory_objective(params)
     sets = {name: load(path) for name, path in SETS.items()}
-    base = {name: outcomes(model, params, data) for name, data in sets.items()}
+    features = {name: depth_feature_maps(model.depth, data, batch) for name, data in sets.items()}
+    base = {name: outcomes(model, params, data, features[name]) for name, data in sets.items()}
     results = {}
     for margin in args.margin:
         fit = refit_scores(model, objective, train, steps=args.steps, lr=args.lr, margin=margin)
         print(f"margin {margin}: on train's {fit.samples}, the highest score is the winner for {100 * fit.before:.1f}% "
               f"as trained, {100 * fit.after:.1f}% refit ({100 * fit.weighted_after:.1f}% weighted)")
-        results[f"refit, margin {margin}"] = {name: outcomes(model, params, data) for name, data in sets.items()}
+        results[f"refit, margin {margin}"] = {name: outcomes(model, params, data, features[name]) for name, data in sets.items()}
         head.score.load_state_dict(trained)
     perception = " | ".join(f"{c} pose / intent %" for c in PERCEPTION_CATEGORIES)
     for name, data in sets.items():
