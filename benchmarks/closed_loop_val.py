@@ -7,11 +7,11 @@
     python benchmarks/closed_loop_val.py --replan-horizon receding,shrinking NAME   # both evaluate.replan_horizon rules
 
 evaluate runs closed loop on test and the zero-shot sets, which are reported and never
-X
+chosen on. This runs the same closed loop (``evaluation.closed_loop`` with evaluate's
 ``replan_every``, ``replan_horizon``, ``max_steps`` and ``stop_speed``; no safety filter) on every val sample
 of the perception categories, for the planners each ``dvc exp run`` registered (NAME: the
 experiment's name, ``models:/zstl-planner@<its alias>``, ``registry.alias_for``; ``candidate``:
-the workspace's), with the workspace's ``data/split/val``. It prints, per planner and
+the workspace's; or a directory holding a ``best.pt``, such as ``models/trajectory``), with the workspace's ``data/split/val``. It prints, per planner and
 perception category, closed-loop pose / intent success and mean FPE beside open loop on the
 same samples, and each planner's paired closed-loop difference from the first. With ``--word``
 it runs on val's word-determined samples instead (drives, turns, stop), whose cells give
@@ -51,7 +51,10 @@ os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 
 def _model(alias: str, where: Path) -> torch.nn.Module:
-    """The trajectory model of ``models:/zstl-planner@alias``, downloaded under ``where``."""
+    """The trajectory model of ``models:/zstl-planner@alias``, downloaded under ``where``, or of
+    the checkpoint directory ``alias`` names (one holding ``best.pt``)."""
+    if (Path(alias) / "best.pt").is_file():
+        return load_model(Path(alias), "trajectory")[0]
     import mlflow
 
     from mlflow.exceptions import MlflowException

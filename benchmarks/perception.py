@@ -91,6 +91,9 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # go_around's side
     "score-fit": {"trajectory.score_fit_steps": "2000"},
     "score-fit-seed1": {"trajectory.score_fit_steps": "2000", "trajectory.seed": "1"},
+    # the refit on the mid-task views too: the states a replanning robot plans from, on which the
+    # start-view refit was never fit
+    "score-fit-views": {"trajectory.score_fit_views": "all"},
 }
 
 

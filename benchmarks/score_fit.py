@@ -1,6 +1,7 @@
 """A trained mixture planner with its scores refit (``training.score_fit``), against itself as trained, on val and zs_val.
 
     python benchmarks/score_fit.py [--checkpoint models/trajectory] [--steps 2000] [--margin 0.0 0.5] [--lr 0.01]
+    python benchmarks/score_fit.py --views all --margin 0.5 --save /tmp/refit   # start and mid-task views; keep the refit planner
 
 For choosing ``trajectory.score_fit_steps`` / ``score_fit_margin`` without a retraining: the
 checkpoint's scores are refit on ``data/split/train``'s samples (``refit_scores``, the stage's own
@@ -10,6 +11,11 @@ once per ``--margin``, and each refit planner is evaluated open loop with no len
 Prints, per set and planner, pose success with its paired difference from the checkpoint as
 trained on the same samples (paired bootstrap, McNemar p), and pose / intent success of each
 perception category; and, on train, how often the highest score is the winner before and after.
+
+``--views start`` (the stage's rows) refits on train's start views; ``--views all`` on its
+mid-task views too (``training.mid_task``, the views the planner was trained on, with the
+params' seed), the states a replanning robot plans from. ``--save DIR`` writes the last
+refit planner to ``DIR/best.pt``, for ``benchmarks/closed_loop_val.py DIR``.
 """
 
 from __future__ import annotations
@@ -24,15 +30,27 @@ from zstl.data.reader import load
 from zstl.evaluation import stats
 from zstl.evaluation.trajectory import depth_feature_maps, plan_open_loop, score
 from zstl.inference.policy import model_policy
-from zstl.models.checkpoint import load_model
+from zstl.models import checkpoint
 from zstl.schema import keys
 from zstl.sim.execution import executed_commands
 from zstl.sim.instructions import PERCEPTION_CATEGORIES
-from zstl.training.batches import load_split, with_depth_features
+from zstl.training.batches import SplitData, load_split, with_depth_features
+from zstl.training.mid_task import with_mid_task_views
 from zstl.training.objectives import build_trajectory_objective
 from zstl.training.score_fit import mixture_head, refit_scores
 
 SETS = {"val": Path("data/split/val"), "zs_val": Path("data/generated/zs_val")}
+TRAIN = Path("data/split/train")
+
+
+def train_rows(params: object, views: str) -> SplitData:
+    """Train's start views, or (``views`` all) its start and mid-task views, as the stage builds them."""
+    train = load_split(TRAIN, params.lidar.context)
+    if views == "start":
+        return train
+    cfg = params.trajectory
+    seed = cfg.training_seed(params.seed)
+    return with_mid_task_views(train, TRAIN, params.world, params.lidar.context, seed, cfg.mid_task_categories).data
 
 
 def outcomes(model: torch.nn.Module, params: object, data: dict, features: torch.Tensor) -> dict[str, np.ndarray]:
@@ -59,17 +77,25 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--lr", type=float, default=0.01)
     parser.add_argument("--margin", type=float, nargs="+", default=[0.0, 0.5])
+    parser.add_argument("--views", choices=("start", "all"), default="start")
+    parser.add_argument("--save", type=Path, help="write the last margin's refit planner to SAVE/best.pt")
     args = parser.parse_args()
     if args.steps < 1 or args.lr <= 0 or min(args.margin) < 0:
         raise SystemExit("error: --steps must be >= 1, --lr > 0 and every --margin >= 0")
-    model, params = load_model(args.checkpoint, "trajectory")
+    if args.save is not None and args.save.exists():
+        raise SystemExit(f"error: --save {args.save} exists; name a new directory")
+    try:
+        state, params = checkpoint.read_checkpoint(args.checkpoint, "trajectory")
+    except (OSError, checkpoint.CheckpointError) as exc:
+        raise SystemExit(f"error: {exc}") from None
+    model = checkpoint.model_from(state, params)
     try:
         head = mixture_head(model)
     except ValueError as exc:
         raise SystemExit(f"error: {exc}") from None
     trained = {k: v.clone() for k, v in head.score.state_dict().items()}
     batch = params.evaluate.batch_size  # the frozen ResNet-18's maps, once per set
-    train = with_depth_features(load_split(Path("data/split/train"), params.lidar.context), model.depth.feature_map, batch)
+    train = with_depth_features(train_rows(params, args.views), model.depth.feature_map, batch)
     objective = build_trajectory_objective(params)
     sets = {name: load(path) for name, path in SETS.items()}
     features = {name: depth_feature_maps(model.depth, data, batch) for name, data in sets.items()}
@@ -80,11 +106,14 @@ def main() -> None:
         print(f"margin {margin}: on train's {fit.samples}, the highest score is the winner for {100 * fit.before:.1f}% "
               f"as trained, {100 * fit.after:.1f}% refit ({100 * fit.weighted_after:.1f}% weighted)")
         results[f"refit, margin {margin}"] = {name: outcomes(model, params, data, features[name]) for name, data in sets.items()}
+        if args.save is not None and margin == args.margin[-1]:
+            args.save.mkdir(parents=True)
+            checkpoint.save(args.save / checkpoint.BEST, {**state, "model": checkpoint.model_state(model, params)})
         head.score.load_state_dict(trained)
     perception = " | ".join(f"{c} pose / intent %" for c in PERCEPTION_CATEGORIES)
     for name, data in sets.items():
         categories = np.asarray(data[keys.CATEGORY])
-        print(f"\n{name} (n = {len(categories)}), {args.steps} steps at lr {args.lr}, paired with the scores as trained")
+        print(f"\n{name} (n = {len(categories)}), {args.steps} steps at lr {args.lr} on train's {args.views} views, paired with the scores as trained")
         print(f"| scores | pose % | vs as trained, pts [95%] | McNemar p | {perception} |\n|---|---|---|---|{'---|' * len(PERCEPTION_CATEGORIES)}")
         print(row("as trained", base[name], base[name], categories))
         for label, got in results.items():

@@ -196,7 +196,7 @@ def test_a_training_stage_seed_defaults_to_the_top_level_one(params_dict):
 
 def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_trained(params_dict):
     old = yaml.safe_load(yaml.safe_dump(params_dict))
-    added = ("numeral_tokens", "sentence_token", "text_noise", "token_dropout", "stop_progress", "stop_length", "stop_count", "seed", "mid_task", "mid_task_categories", "modes", "mode_spread", "mode_margin", "score_fit_steps", "score_fit_lr", "score_fit_margin")
+    added = ("numeral_tokens", "sentence_token", "text_noise", "token_dropout", "stop_progress", "stop_length", "stop_count", "seed", "mid_task", "mid_task_categories", "modes", "mode_spread", "mode_margin", "score_fit_steps", "score_fit_lr", "score_fit_margin", "score_fit_views")
     for key in added:
         del old["trajectory"][key]
     del old["w_mode"]
@@ -211,6 +211,7 @@ def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_
     assert not params.world.uniform_values
     assert params.trajectory.modes == 1 and params.trajectory.mode_spread == 0.0 and params.trajectory.mode_margin == 0.0
     assert params.trajectory.score_fit_steps == 0  # the jointly trained scores, as such a checkpoint was made
+    assert params.trajectory.score_fit_views == "start"  # a refit read the start views before the setting existed
 
 
 def test_mid_task_categories_are_perception_or_all(params_dict):
@@ -226,6 +227,14 @@ def test_score_fit_steps_are_a_non_negative_count(params_dict):
     assert params_from_dict(params_dict).trajectory.score_fit_steps == 100
     params_dict["trajectory"]["score_fit_steps"] = -1
     with pytest.raises(ConfigError, match="trajectory.score_fit_steps"):
+        params_from_dict(params_dict)
+
+
+def test_score_fit_views_are_start_or_all(params_dict):
+    params_dict["trajectory"]["score_fit_views"] = "all"
+    assert params_from_dict(params_dict).trajectory.score_fit_views == "all"
+    params_dict["trajectory"]["score_fit_views"] = "mid_task"
+    with pytest.raises(ConfigError, match="trajectory.score_fit_views"):
         params_from_dict(params_dict)
 
 

@@ -7,6 +7,7 @@ from zstl.models import build_trajectory_model
 from zstl.models.checkpoint import BEST, load, load_model
 from zstl.stages import train_embedding, train_trajectory
 from zstl.training.batches import load_split
+from zstl.training.mid_task import with_mid_task_views
 from zstl.training.objectives import build_trajectory_objective
 from zstl.training.score_fit import fit_linear, mixture_head, refit_scores, score_inputs
 
@@ -93,3 +94,17 @@ def test_training_with_score_fit_steps_saves_the_refit_scores_in_best(tiny_datas
     fit = refit_scores(model, build_trajectory_objective(params), train, steps=50, lr=params.trajectory.score_fit_lr, margin=0.0)
     assert fit.after == pytest.approx(saved["finished"]["score_fit/after"])
     assert all(torch.allclose(score[k], v, atol=1e-5) for k, v in mixture_head(model).score.state_dict().items())
+
+
+def test_score_fit_views_all_refits_on_the_mid_task_views_too(tiny_dataset, tmp_path, one_thread):
+    trajectory = {"modes": 2, "score_fit_steps": 20, "epochs": 1, "mid_task": 0.5, "mid_task_categories": "all"}
+    raw = tiny_train_params(trajectory={**trajectory, "score_fit_views": "all"})
+    raw["embedding"].update(epochs=1, warmup_epochs=0)
+    params_path, split = write_params(tmp_path / "params.yaml", raw), tiny_dataset["split"]
+    train_embedding.run(params_path, split / "train", split / "val", tmp_path / "embedding", tmp_path / "embedding.csv")
+    train_trajectory.run(params_path, split / "train", split / "val", tmp_path / "trajectory", tmp_path / "trajectory.csv", tmp_path / "embedding")
+    params = params_from_dict(raw)
+    train = load_split(split / "train", params.lidar.context)
+    views = with_mid_task_views(train, split / "train", params.world, params.lidar.context, params.seed, "all")
+    assert len(views.data) > len(train)  # the tiny split has views to read
+    assert load(tmp_path / "trajectory" / BEST)["finished"]["score_fit/samples"] == len(views.data)

@@ -97,6 +97,7 @@ ADDED_SETTINGS: dict[tuple[str, ...], Any] = {
     ("trajectory", "score_fit_steps"): 0,
     ("trajectory", "score_fit_lr"): 0.01,
     ("trajectory", "score_fit_margin"): 0.5,
+    ("trajectory", "score_fit_views"): "start",
     ("w_mode",): 1.0,
 }
 

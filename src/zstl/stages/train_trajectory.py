@@ -11,7 +11,8 @@ there, 256 here), the context embeddings and the decoder start from scratch.
 its (512, 7, 7) maps of every train and val image once, before the first epoch.
 
 ``trajectory.score_fit_steps`` > 0 refits the mixture head's scores of ``best.pt`` after the
-last epoch, on the trained planner's frozen step states (``training.score_fit``).
+last epoch, on the trained planner's frozen step states (``training.score_fit``) of the
+training rows ``trajectory.score_fit_views`` names: the start views, or the mid-task views too.
 
 ``trajectory.mid_task`` adds one mid-task view of each training sample of the
 ``trajectory.mid_task_categories`` (``training.mid_task``: seen from part-way along its
@@ -56,7 +57,7 @@ def init_from_embedding(model: TrajectoryModel, embedding_dir: Path, *, verbose:
 
 
 def score_fit(params: Params, objective: TrajectoryObjective, train: SplitData, rows: int) -> Finish | None:
-    """The refit of the scores on ``train``'s first ``rows`` rows (its start views), or None
+    """The refit of the scores on ``train``'s first ``rows`` rows, or None
     (``trajectory.score_fit_steps``: 0, or one plan: ``trajectory.modes``: 1)."""
     cfg = params.trajectory
     if cfg.score_fit_steps == 0 or cfg.modes == 1:
@@ -97,8 +98,9 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, emb
     job = Job(STAGE, "trajectory", cfg, params, run_id, out, log_csv, amp=cfg.amp)
     datasets = {"train": (train, "training"), "val": (val, "validation")}
     starts = len(train_data) if views is None else len(views[0])  # the start views come first
+    rows = starts if cfg.score_fit_views == "start" else len(train_data)
     objective = build_trajectory_objective(params)
     return run_job(
         job, model, objective, train_data, val_data, ctx,
-        tracked=tracking.stage_params(STAGE), datasets=datasets, train_views=views, finish=score_fit(params, objective, train_data, starts),
+        tracked=tracking.stage_params(STAGE), datasets=datasets, train_views=views, finish=score_fit(params, objective, train_data, rows),
     )  # fmt: skip

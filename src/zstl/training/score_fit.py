@@ -5,8 +5,9 @@ between, and the step states they read, move under them every step. Once the pla
 trained both are fixed, so the scores become a plain classification problem, solved
 apart from the representation (decoupled classifier retraining):
 
-1. One pass over the training split's start views (not its mid-task views) in eval mode (no dropout, no text
-   noise: as the planner plans) records each sample's score input, the mean step state
+1. One pass over the training split's start views (``trajectory.score_fit_views: start``), or
+   its start and mid-task views (``all``: the states a replanning robot plans from), in eval
+   mode (no dropout, no text noise: as the planner plans) records each sample's score input, the mean step state
    (N, d), and each candidate's pose error as the training objective measures it (N, K).
 2. The score layer is refit from zero, full batch, by Adam on the cross-entropy against the
    winner (the candidate with the smallest error), each sample weighted by
@@ -34,7 +35,7 @@ from zstl.training.objectives import TrajectoryObjective
 
 @dataclass(frozen=True)
 class ScoreFit:
-    """What a refit measured on the training split (start views)."""
+    """What a refit measured on the training rows it read."""
 
     samples: int
     loss: float  # the weighted cross-entropy at the last step
