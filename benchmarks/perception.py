@@ -94,6 +94,8 @@ MIXTURE_ROWS: dict[str, dict[str, str]] = {
     # the refit on the mid-task views too: the states a replanning robot plans from, on which the
     # start-view refit was never fit
     "score-fit-views": {"trajectory.score_fit_views": "all"},
+    # with that refit, mid-task views shown more often (0.7 of the epochs instead of 0.5)
+    "mid-task-0.7-views": {"trajectory.score_fit_views": "all", "trajectory.mid_task": "0.7"},
 }
 
 
