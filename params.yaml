@@ -129,7 +129,7 @@ trajectory:
   score_fit_steps: 2000       # modes > 1: after training, refit the scores on the frozen planner's train step states, this many full-batch steps; 0: off
   score_fit_lr: 0.01          # the refit's Adam learning rate
   score_fit_margin: 0.5       # the refit's mode_margin (0: every train sample weighs 1)
-  score_fit_views: start      # the rows it refits on: start (each sample at its task's start) | all (its mid-task views too: the states a replanning robot plans from)
+  score_fit_views: all        # the rows it refits on: start (each sample at its task's start) | all (its mid-task views too: the states a replanning robot plans from)
 
 evaluate:
   success_threshold_cm: 10.0

@@ -150,7 +150,7 @@ class TrajectoryConfig(OptimConfig):
             every candidate plan stays the planner's own. 0: the jointly trained scores (2,000 committed).
         score_fit_views: which training rows the refit reads: ``start`` (each sample as stored,
             observed at its task's start) or ``all`` (its mid-task views too, ``mid_task``: the
-            states a replanning robot plans from).
+            states a replanning robot plans from; committed).
         score_fit_lr: the refit's Adam learning rate.
         score_fit_margin: the refit's ``mode_margin``: its cross-entropy of each sample weighs
             ``min(1, gap / score_fit_margin)``; 0: every sample weighs 1.
@@ -195,7 +195,7 @@ class TrajectoryConfig(OptimConfig):
     score_fit_steps: Upto(100_000, 0) = 2000
     score_fit_lr: Positive = 0.01
     score_fit_margin: NonNegative = 0.5
-    score_fit_views: Literal["start", "all"] = "start"
+    score_fit_views: Literal["start", "all"] = "all"
 
     def __post_init__(self) -> None:
         require(self.modes == 1 or self.decoder == "transformer", "trajectory.modes > 1 needs trajectory.decoder: transformer")
