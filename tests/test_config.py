@@ -214,11 +214,16 @@ def test_a_checkpoint_written_before_the_text_and_seed_settings_loads_as_it_was_
     assert params.trajectory.score_fit_views == "start"  # a refit read the start views before the setting existed
 
 
-def test_mid_task_categories_are_perception_or_all(params_dict):
-    params_dict["trajectory"]["mid_task_categories"] = "all"
-    assert params_from_dict(params_dict).trajectory.mid_task_categories == "all"
-    params_dict["trajectory"]["mid_task_categories"] = "words"
-    with pytest.raises(ConfigError, match="trajectory.mid_task_categories"):
+@pytest.mark.parametrize(
+    "key, valid, invalid",
+    [("mid_task_categories", ("perception", "all"), "words"), ("score_fit_views", ("start", "all"), "mid_task")],
+)
+def test_a_trajectory_choice_takes_its_values_and_refuses_others(params_dict, key, valid, invalid):
+    for value in valid:
+        params_dict["trajectory"][key] = value
+        assert getattr(params_from_dict(params_dict).trajectory, key) == value
+    params_dict["trajectory"][key] = invalid
+    with pytest.raises(ConfigError, match=f"trajectory.{key}"):
         params_from_dict(params_dict)
 
 
@@ -227,14 +232,6 @@ def test_score_fit_steps_are_a_non_negative_count(params_dict):
     assert params_from_dict(params_dict).trajectory.score_fit_steps == 100
     params_dict["trajectory"]["score_fit_steps"] = -1
     with pytest.raises(ConfigError, match="trajectory.score_fit_steps"):
-        params_from_dict(params_dict)
-
-
-def test_score_fit_views_are_start_or_all(params_dict):
-    params_dict["trajectory"]["score_fit_views"] = "all"
-    assert params_from_dict(params_dict).trajectory.score_fit_views == "all"
-    params_dict["trajectory"]["score_fit_views"] = "mid_task"
-    with pytest.raises(ConfigError, match="trajectory.score_fit_views"):
         params_from_dict(params_dict)
 
 
