@@ -108,7 +108,8 @@ def main() -> None:
         results[f"refit, margin {margin}"] = {name: outcomes(model, params, data, features[name]) for name, data in sets.items()}
         if args.save is not None and margin == args.margin[-1]:
             args.save.mkdir(parents=True)
-            checkpoint.save(args.save / checkpoint.BEST, {**state, "model": checkpoint.model_state(model, params)})
+            kept = {k: v for k, v in state.items() if k != "finished"}  # the stage's refit figures are not this refit's
+            checkpoint.save(args.save / checkpoint.BEST, {**kept, "model": checkpoint.model_state(model, params)})
         head.score.load_state_dict(trained)
     perception = " | ".join(f"{c} pose / intent %" for c in PERCEPTION_CATEGORIES)
     for name, data in sets.items():
