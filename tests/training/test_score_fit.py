@@ -81,7 +81,8 @@ def test_a_planner_without_a_mixture_head_has_no_scores_to_refit():
 
 
 def test_training_with_score_fit_steps_saves_the_refit_scores_in_best(tiny_dataset, tmp_path, one_thread):
-    raw = tiny_train_params(trajectory={"modes": 2, "score_fit_steps": 50, "score_fit_margin": 0.0, "epochs": 1})
+    trajectory = {"modes": 2, "score_fit_steps": 50, "score_fit_margin": 0.0, "score_fit_views": "start", "epochs": 1}
+    raw = tiny_train_params(trajectory=trajectory)  # the start views: the rows the refit below reads
     raw["embedding"].update(epochs=1, warmup_epochs=0)
     params_path, split = write_params(tmp_path / "params.yaml", raw), tiny_dataset["split"]
     train_embedding.run(params_path, split / "train", split / "val", tmp_path / "embedding", tmp_path / "embedding.csv")
