@@ -35,7 +35,7 @@ from zstl.schema import keys
 from zstl.sim.execution import executed_commands
 from zstl.sim.instructions import PERCEPTION_CATEGORIES
 from zstl.training.batches import SplitData, load_split, with_depth_features
-from zstl.training.mid_task import with_mid_task_views
+from zstl.training.mid_task import training_views
 from zstl.training.objectives import build_trajectory_objective
 from zstl.training.score_fit import mixture_head, refit_scores
 
@@ -44,13 +44,11 @@ TRAIN = Path("data/split/train")
 
 
 def train_rows(params: object, views: str) -> SplitData:
-    """Train's start views, or (``views`` all) its start and mid-task views, as the stage builds them."""
+    """Train's start views, or (``views`` all) its start and mid-task views, as the stage builds them
+    (``training_views``; none where the planner trained without them)."""
     train = load_split(TRAIN, params.lidar.context)
-    if views == "start":
-        return train
-    cfg = params.trajectory
-    seed = cfg.training_seed(params.seed)
-    return with_mid_task_views(train, TRAIN, params.world, params.lidar.context, seed, cfg.mid_task_categories).data
+    mid = training_views(train, TRAIN, params) if views == "all" else None
+    return train if mid is None else mid.data
 
 
 def outcomes(model: torch.nn.Module, params: object, data: dict, features: torch.Tensor) -> dict[str, np.ndarray]:

@@ -15,7 +15,7 @@ from zstl.sim.sensors import depth_image, lidar_scans
 from zstl.sim.stored import scene_at
 from zstl.stages import train_trajectory
 from zstl.training.batches import BatchLoader, load_split
-from zstl.training.mid_task import view_steps, with_mid_task_views
+from zstl.training.mid_task import training_views, view_steps, with_mid_task_views
 
 
 
@@ -136,3 +136,15 @@ def test_train_trajectory_trains_on_mid_task_views(trained, tmp_path, monkeypatc
     state = train_trajectory.run(params, split / "train", split / "val", tmp_path / "out", tmp_path / "t.csv", trained["embedding"])
     assert state.epoch == 1 and math.isfinite(state.history[0]["val_total"])
     assert "mid-task views, each shown with probability 0.5" in capsys.readouterr().out
+
+
+def test_the_stage_views_follow_the_params(views, tiny_dataset):
+    path = tiny_dataset["split"] / "train"
+    base, perception, _ = views
+    raw = tiny_params_dict()
+    raw["seed"] = 0  # the views fixture's seed
+    raw["trajectory"].update(mid_task=0.5, mid_task_categories="perception", seed=None)
+    got = training_views(base, path, params_from_dict(raw))
+    assert torch.equal(got.views, perception.views) and got.data.sample_id == perception.data.sample_id  # seed 0
+    raw["trajectory"]["mid_task"] = 0.0
+    assert training_views(base, path, params_from_dict(raw)) is None  # no views to train on

@@ -34,7 +34,7 @@ from zstl.models import checkpoint
 from zstl.training.batches import with_depth_features
 from zstl.config import Params, load_params
 from zstl.models import TrajectoryModel, build_trajectory_model, load_encoders_from_embedding
-from zstl.training.mid_task import with_mid_task_views
+from zstl.training.mid_task import training_views
 from zstl.training.job import Finish, Job, TrainState, fingerprint, load_splits, prepare, run_job
 from zstl.training.objectives import TrajectoryObjective, build_trajectory_objective
 from zstl.training.batches import SplitData
@@ -83,10 +83,8 @@ def run(params_path: Path, train: Path, val: Path, out: Path, log_csv: Path, emb
     ctx = prepare(cfg, cfg.training_seed(params.seed))
     train_data, val_data = load_splits(train, val, params.lidar.context, ctx.device)
     views = None
-    if cfg.mid_task:
-        mid = with_mid_task_views(
-            train_data.to("cpu"), train, params.world, params.lidar.context, cfg.training_seed(params.seed), cfg.mid_task_categories
-        )
+    mid = training_views(train_data.to("cpu"), train, params)
+    if mid is not None:
         train_data, views = mid.data.to(ctx.device), (mid.views.to(ctx.device), cfg.mid_task)
         if ctx.is_main:
             print(f"{STAGE}: {int((mid.views >= 0).sum())} mid-task views, each shown with probability {cfg.mid_task}")

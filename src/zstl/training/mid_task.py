@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from zstl.config import CameraConfig, WorldConfig
+from zstl.config import CameraConfig, Params, WorldConfig
 from zstl.data.reader import load
 from zstl.schema import keys
 from zstl.sim.instructions import CATEGORIES, PERCEPTION_CATEGORIES
@@ -146,3 +146,14 @@ def with_mid_task_views(
         scene=data.scene.index(every),
     )
     return MidTaskViews(extended, views)
+
+
+def training_views(data: SplitData, path: Path, params: Params) -> MidTaskViews | None:
+    """The views the train-trajectory stage trains on: ``with_mid_task_views`` of the training split
+    ``data`` (read from ``path``) with ``params``' LiDAR context, training seed and
+    ``trajectory.mid_task_categories``; None when ``trajectory.mid_task`` is 0 (no views)."""
+    cfg = params.trajectory
+    if not cfg.mid_task:
+        return None
+    seed = cfg.training_seed(params.seed)
+    return with_mid_task_views(data, path, params.world, params.lidar.context, seed, cfg.mid_task_categories)
